@@ -479,3 +479,38 @@ class SocialTransmotion(nn.Module):
                 item[f"st.{i}"] = out[: n * t, b]
             scenes.append(item)
         return prediction, scenes
+
+
+def freeze_tables(model: SocialTransmotion) -> SocialTransmotion:
+    """Turn off lookup-time renormalisation: the tables are used exactly as stored.
+
+    For a model holding already renormalised tables (an exported weights
+    file).  `torch.embedding_renorm_` is not exactly idempotent (a renormalised
+    row may compute a norm a rounding above 1 and shrink by another ulp), so
+    without this a reference forward could differ in the last bit from the
+    engine, which reads the file's tables as they are.
+    """
+    for module in model.modules():
+        if isinstance(module, nn.Embedding):
+            module.max_norm = None
+    return model
+
+
+def load_weights_file(path: str, device: str = "cpu") -> tuple[SocialTransmotion, ModelConfig]:
+    """The reference model (eval mode, frozen tables) of an exported weights file.
+
+    The file holds only the tensors the preset uses (docs/format.md); the
+    other parameters keep their init and are never read.
+    """
+    from safetensors import safe_open
+
+    with safe_open(path, framework="pt") as f:
+        cfg = ModelConfig.from_metadata(f.metadata() or {})
+        state = {name: f.get_tensor(name) for name in f.keys()}
+    model = SocialTransmotion(cfg)
+    expected = set(cfg.used_tensor_names(list(model.state_dict())))
+    if set(state) != expected:
+        missing, extra = sorted(expected - set(state)), sorted(set(state) - expected)
+        raise ValueError(f"{path}: tensors do not fit preset {cfg.preset!r}: missing {missing[:3]}, unexpected {extra[:3]}")
+    model.load_state_dict(state, strict=False)
+    return freeze_tables(model).to(device).eval(), cfg

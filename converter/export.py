@@ -1,0 +1,194 @@
+#!/usr/bin/env python3
+"""Convert a Social-Transmotion checkpoint into the engine's weights file.
+
+    python3 converter/export.py CHECKPOINT OUT.safetensors [--preset jta|jrdb|traj]
+
+CHECKPOINT is either
+  * an original checkpoint, `{'model': state_dict, 'optimizer', 'epoch',
+    'config': cfg}` (model.md §7): the preset comes from
+    cfg['MODEL']['token_num'] (47 jta, 2 jrdb, 1 traj), the rest of the config
+    from cfg['MODEL'] and cfg['TRAIN'];
+  * or this project's trainer checkpoint, `{'model': state_dict,
+    'model_config': dataclasses.asdict(ModelConfig), ...}`.
+A `module.` prefix on every state-dict key (DDP) is removed.  The file is read
+with `torch.load(weights_only=True)`: a checkpoint never runs code.  `--preset`
+must agree with what the checkpoint says (or supplies a missing token_num).
+
+OUT.safetensors (docs/format.md, "Weights file", format version 1):
+  * tensors under the original names, all float32, row-major, linear weights
+    `out x in`, nothing transposed or repacked;
+  * every embedding table max-norm renormalised as nn.Embedding(max_norm=1)
+    does at lookup (torch.embedding_renorm_: rows of L2 norm > 1 scaled by
+    1/(norm + 1e-7)), so the engine reads the tables as they are;
+  * `id_encoder.*` and the tensors of cues the preset does not use dropped;
+  * `__metadata__`: format, format_version, preset, cues, frames, widths,
+    layer counts, joints, person_rows, seq_len, cue_scale, output_scale,
+    layer_norm_eps, embedding_max_norm, source and the checkpoint's whole
+    config as JSON (source_config).
+It is written to a temporary file next to OUT and renamed, so a failure leaves
+no OUT behind.  Any malformed input ends with one line on stderr,
+`export.py: error: ...`, and exit status 1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import torch
+from safetensors.torch import save_file
+
+from model import PRESET_CUES, ModelConfig, SocialTransmotion
+
+
+class ExportError(Exception):
+    """A checkpoint that cannot be converted; the message is one line for the user."""
+
+
+def _load_checkpoint(path: Path) -> dict:
+    if not path.is_file():
+        raise ExportError(f"{path}: no such file")
+    try:
+        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as err:  # torch raises many kinds here (pickle, zip, EOF, weights-only refusals)
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ExportError(f"{path}: not a loadable PyTorch checkpoint ({first})") from None
+    if not isinstance(ckpt, dict):
+        raise ExportError(f"{path}: checkpoint is a {type(ckpt).__name__}, not a dict")
+    if "model" not in ckpt:
+        raise ExportError(f"{path}: checkpoint has no 'model' entry (keys: {', '.join(map(str, sorted(ckpt, key=str)))})")
+    return ckpt
+
+
+def _config_of(ckpt: dict, preset: str | None) -> tuple[ModelConfig, str, dict]:
+    """(config, source, source_config) of a loaded checkpoint."""
+    try:
+        if "model_config" in ckpt:
+            raw = ckpt["model_config"]
+            if not isinstance(raw, dict):
+                raise ValueError("'model_config' is not a dict")
+            cfg = ModelConfig(**raw)
+            if preset is not None and preset != cfg.preset:
+                raise ValueError(f"checkpoint is preset {cfg.preset!r}, not {preset!r}")
+            return cfg, "transmotion-trainer", raw
+        if "config" in ckpt:
+            return ModelConfig.from_original(ckpt["config"], preset=preset), "original", ckpt["config"]
+    except (TypeError, ValueError) as err:
+        raise ExportError(f"bad model config: {err}") from None
+    raise ExportError("checkpoint has neither 'config' (original) nor 'model_config' (trainer)")
+
+
+def _clean_state_dict(state: object) -> dict[str, torch.Tensor]:
+    if not isinstance(state, dict) or not all(isinstance(k, str) for k in state):
+        raise ExportError("checkpoint 'model' entry is not a state dict")
+    if state and all(k.startswith("module.") for k in state):
+        state = {k[len("module."):]: v for k, v in state.items()}
+    for name, value in state.items():
+        if not isinstance(value, torch.Tensor):
+            raise ExportError(f"state dict entry {name!r} is a {type(value).__name__}, not a tensor")
+    return state
+
+
+def _short_list(names: list[str]) -> str:
+    head = ", ".join(names[:3])
+    return head + (f" (+{len(names) - 3} more)" if len(names) > 3 else "")
+
+
+def convert_state_dict(state: dict[str, torch.Tensor], cfg: ModelConfig) -> dict[str, torch.Tensor]:
+    """The tensors of the weights file: checked against the model, float32, renormalised.
+
+    The checkpoint must hold every tensor the preset reads, with the model's
+    shape and finite values; the unused ones (id_encoder, other cues' layers)
+    may be present (the original carries them) and are dropped.
+    """
+    expected = {name: tuple(t.shape) for name, t in SocialTransmotion(cfg).state_dict().items()}
+    used = cfg.used_tensor_names(list(expected))
+    unknown = sorted(set(state) - set(expected))
+    if unknown:
+        raise ExportError(f"unexpected tensors for preset {cfg.preset!r}: {_short_list(unknown)}")
+    missing = [n for n in used if n not in state]
+    if missing:
+        raise ExportError(f"missing tensors for preset {cfg.preset!r}: {_short_list(missing)}")
+    for name, value in state.items():
+        if tuple(value.shape) != expected[name]:
+            raise ExportError(f"tensor {name} has shape {list(value.shape)}, expected {list(expected[name])}")
+        if not value.is_floating_point():
+            raise ExportError(f"tensor {name} has dtype {value.dtype}, expected a floating-point type")
+    out = {}
+    for name in used:
+        value = state[name].detach().to(torch.float32).contiguous().clone()
+        if not bool(torch.isfinite(value).all()):
+            raise ExportError(f"tensor {name} holds NaN or infinite values")
+        if name.endswith("_encoding.weight"):
+            with torch.no_grad():
+                torch.embedding_renorm_(value, torch.arange(value.shape[0]), 1.0, 2.0)
+        out[name] = value
+    return out
+
+
+def write_weights(tensors: dict[str, torch.Tensor], metadata: dict[str, str], out: Path) -> None:
+    """Write a safetensors file atomically: a temporary file next to `out`, then a rename."""
+    out = Path(out)
+    if out.is_dir():
+        raise ExportError(f"{out}: is a directory")
+    if not out.parent.is_dir():
+        raise ExportError(f"{out.parent}: no such directory")
+    fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
+    os.close(fd)
+    try:
+        save_file(dict(sorted(tensors.items())), tmp, metadata=dict(sorted(metadata.items())))
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; give it an ordinary file's mode
+        os.replace(tmp, out)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
+def export_state_dict(state: dict[str, torch.Tensor], cfg: ModelConfig, out: Path,
+                      source: str, source_config: dict) -> None:
+    """Convert a state dict of `cfg`'s model and write it to `out` (the shared export path)."""
+    write_weights(convert_state_dict(state, cfg), cfg.to_metadata(source, source_config), out)
+
+
+def export_checkpoint(path: str | Path, out: str | Path, preset: str | None = None) -> ModelConfig:
+    """Convert checkpoint `path` into weights file `out`; raises ExportError on bad input."""
+    if preset is not None and preset not in PRESET_CUES:
+        raise ExportError(f"unknown preset {preset!r} (expected one of {', '.join(PRESET_CUES)})")
+    ckpt = _load_checkpoint(Path(path))
+    cfg, source, source_config = _config_of(ckpt, preset)
+    export_state_dict(_clean_state_dict(ckpt["model"]), cfg, Path(out), source, source_config)
+    return cfg
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line too."""
+
+    def error(self, message: str) -> None:
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _OneLineParser(prog="export.py", description=__doc__.splitlines()[0])
+    parser.add_argument("checkpoint", help="original (*.pth.tar) or trainer checkpoint")
+    parser.add_argument("out", help="weights file to write (*.safetensors)")
+    parser.add_argument("--preset", choices=sorted(PRESET_CUES), help="expected preset (checked against the checkpoint)")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(1)
+    try:
+        export_checkpoint(args.checkpoint, args.out, args.preset)
+    except ExportError as err:
+        print(f"export.py: error: {' '.join(str(err).split())}", file=sys.stderr)
+        return 1
+    except OSError as err:
+        print(f"export.py: error: {err.strerror or err}: {err.filename or args.out}", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
