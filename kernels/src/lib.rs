@@ -1,0 +1,53 @@
+//! # transmotion-kernels
+//!
+//! Allocation-free f32 kernels for exact CPU inference of Social-Transmotion:
+//! linear layers (GEMM through faer), layer norm, multi-head self-attention
+//! and the feed-forward block, each with its residual / bias / ReLU epilogue
+//! fused. The crate knows nothing of the model or the weight file.
+//!
+//! ## Conventions
+//!
+//! - Every matrix is a row-major `&[f32]`; linear weights are in PyTorch
+//!   layout `w: [n_out × k_in]`, so `y = x · wᵀ + b`.
+//! - Kernels are plain functions: **output first, dimensions last**.
+//! - **No kernel allocates.** Scratch is sized by the caller up front
+//!   ([`attention_scratch_len`], `rows * f` for [`mlp_residual`]) and handed
+//!   in. The one exception sits inside faer's GEMM: a per-thread packing
+//!   buffer made on that thread's first large product; call
+//!   [`warm_up_thread`] on each thread when building a workspace and every
+//!   later call is allocation-free (checked by `tests/no_alloc.rs`).
+//! - Slice lengths are checked at entry with a cheap `assert!`: a mismatch is
+//!   a bug in the caller, never user input.
+//! - Deterministic: sequential (`Par::Seq`), the result depends on the inputs
+//!   only.
+//! - Each kernel has a scalar twin in [`naive`] with the same signature whose
+//!   doc comment states the formula; the tests compare the two.
+
+mod attention;
+mod gemm;
+mod linear;
+mod mlp;
+pub mod naive;
+mod norm;
+mod reduce;
+
+pub use attention::{
+    attention_residual, attention_scratch_len, AttentionWeights, ATTENTION_QUERY_BLOCK,
+};
+pub use linear::{linear, linear_relu, linear_residual};
+pub use mlp::mlp_residual;
+pub use norm::{add_layer_norm, layer_norm};
+
+/// Makes faer's GEMM create this thread's packing buffer now, so that no
+/// later kernel call on this thread allocates. Cheap to call again. Call it
+/// once per thread that will run kernels (the engine: when it builds a
+/// workspace, and on each worker thread).
+pub fn warm_up_thread() {
+    // Large enough (m·n·k > 4096, m, n > 1) to take the packed GEMM path
+    // rather than nano-gemm or matvec; small enough for the stack.
+    const M: usize = 17;
+    let a = [1.0f32; M * M]; // [M × M]
+    let mut out = [0.0f32; M * M]; // [M × M]
+    gemm::gemm_nt(&mut out, &a, &a, M, M, M, false);
+    std::hint::black_box(&out);
+}

@@ -1,0 +1,68 @@
+//! Lane-parallel reductions. Eight independent accumulators let the
+//! compiler keep the loop in SIMD registers (it may not reassociate a
+//! single float accumulator) and, as a pairwise-like sum, keep the rounding
+//! error closer to PyTorch's vectorised reductions than a serial sum does.
+
+/// Number of independent accumulators.
+const LANES: usize = 8;
+
+/// `Σ x[i]`
+#[inline]
+pub(crate) fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for l in 0..LANES {
+            acc[l] += c[l];
+        }
+    }
+    let mut s = combine(acc);
+    for &v in tail {
+        s += v;
+    }
+    s
+}
+
+/// `Σ (x[i] - mean)²`
+#[inline]
+pub(crate) fn sum_sq_dev(x: &[f32], mean: f32) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for l in 0..LANES {
+            let d = c[l] - mean;
+            acc[l] += d * d;
+        }
+    }
+    let mut s = combine(acc);
+    for &v in tail {
+        let d = v - mean;
+        s += d * d;
+    }
+    s
+}
+
+/// `max x[i]`, `-inf` for an empty slice. NaNs are skipped (as `f32::max`).
+#[inline]
+pub(crate) fn max(x: &[f32]) -> f32 {
+    let mut acc = [f32::NEG_INFINITY; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for l in 0..LANES {
+            acc[l] = acc[l].max(c[l]);
+        }
+    }
+    let mut m = acc.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    for &v in tail {
+        m = m.max(v);
+    }
+    m
+}
+
+#[inline]
+fn combine(acc: [f32; LANES]) -> f32 {
+    ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
