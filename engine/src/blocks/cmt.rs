@@ -1,0 +1,63 @@
+//! The cross-modality transformer (`local_former`, model.md §5.1): runs on
+//! each agent's token sequence on its own, with the outer residual
+//! `h = CMT(x) * output_scale + x`; only the first T tokens (trajectory and
+//! latent queries) go on, so the last layer computes only those rows.
+
+use super::encoder_layer::{EncoderStack, LayerScratch};
+use crate::config::Config;
+use crate::error::Result;
+use crate::weights::{Loader, Weights};
+
+#[derive(Debug, Clone)]
+pub(crate) struct Cmt {
+    stack: EncoderStack,
+    output_scale: f32,
+    seq_len: usize,
+    t: usize,
+    d: usize,
+}
+
+impl Cmt {
+    pub(crate) fn load(l: &mut Loader, c: &Config) -> Result<Self> {
+        Ok(Cmt {
+            stack: EncoderStack::load(
+                l,
+                "local_former",
+                c.num_layers_local,
+                c.d_model,
+                c.dim_feedforward,
+                c.num_heads,
+                c.layer_norm_eps,
+            )?,
+            output_scale: c.output_scale,
+            seq_len: c.seq_len(),
+            t: c.t_total(),
+            d: c.d_model,
+        })
+    }
+
+    /// `h[T × D] = CMT(x)[..T] * output_scale + x[..T]` for one agent.
+    /// `x[S × D]` (the agent's embedded tokens) and `tmp[S × D]` are used as
+    /// ping-pong buffers and overwritten.
+    pub(crate) fn forward(
+        &self,
+        w: &Weights,
+        h: &mut [f32],
+        x: &mut [f32],
+        tmp: &mut [f32],
+        scratch: &mut LayerScratch,
+        on_layer: impl FnMut(usize, &[f32]),
+    ) {
+        let td = self.t * self.d;
+        h[..td].copy_from_slice(&x[..td]);
+        let out = self.stack.forward(w, x, tmp, self.seq_len, self.t, scratch, on_layer);
+        outer_residual(&mut h[..td], out, self.output_scale);
+    }
+}
+
+/// `h = out * scale + h` (the outer residual of both transformers).
+pub(crate) fn outer_residual(h: &mut [f32], out: &[f32], scale: f32) {
+    for (h, &o) in h.iter_mut().zip(out) {
+        *h += o * scale;
+    }
+}

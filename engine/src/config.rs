@@ -1,0 +1,243 @@
+//! The model configuration, read from the weights file's `__metadata__`
+//! (docs/format.md). Every size the engine allocates is derived from here, so
+//! each value is checked against sane bounds before anything is sized by it.
+
+use crate::error::{Error, Result};
+use std::collections::HashMap;
+
+/// The weights format version this engine reads.
+pub const FORMAT_VERSION: u32 = 1;
+
+/// A cue: one kind of per-agent input (model.md §1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Cue {
+    Trajectory,
+    Box3d,
+    Box2d,
+    Pose3d,
+    Pose2d,
+}
+
+impl Cue {
+    /// Every cue in CMT sequence order.
+    pub const ALL: [Cue; 5] = [Cue::Trajectory, Cue::Box3d, Cue::Box2d, Cue::Pose3d, Cue::Pose2d];
+    /// The four optional visual cues, in CMT order.
+    pub const VISUAL: [Cue; 4] = [Cue::Box3d, Cue::Box2d, Cue::Pose3d, Cue::Pose2d];
+
+    /// The name used in the metadata, the scene JSON and the CLI.
+    pub fn name(self) -> &'static str {
+        match self {
+            Cue::Trajectory => "traj",
+            Cue::Box3d => "box_3d",
+            Cue::Box2d => "box_2d",
+            Cue::Pose3d => "pose_3d",
+            Cue::Pose2d => "pose_2d",
+        }
+    }
+
+    /// The scene JSON key (the trajectory is `trajectory` there).
+    pub fn json_key(self) -> &'static str {
+        match self {
+            Cue::Trajectory => "trajectory",
+            other => other.name(),
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Cue> {
+        match name {
+            "traj" | "trajectory" => Some(Cue::Trajectory),
+            "box_3d" => Some(Cue::Box3d),
+            "box_2d" => Some(Cue::Box2d),
+            "pose_3d" => Some(Cue::Pose3d),
+            "pose_2d" => Some(Cue::Pose2d),
+            _ => None,
+        }
+    }
+
+    /// Values per point (per frame for boxes, per joint for poses).
+    pub fn channels(self) -> usize {
+        match self {
+            Cue::Trajectory | Cue::Pose2d => 2,
+            Cue::Pose3d => 3,
+            Cue::Box3d | Cue::Box2d => 4,
+        }
+    }
+
+    pub fn is_pose(self) -> bool {
+        matches!(self, Cue::Pose3d | Cue::Pose2d)
+    }
+
+    /// Index 0..4 among the visual cues.
+    pub(crate) fn visual_index(self) -> Option<usize> {
+        Cue::VISUAL.iter().position(|&c| c == self)
+    }
+}
+
+/// Everything the engine needs to know about a model, from the file's metadata.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    pub preset: String,
+    /// Cues the model has, in CMT order; always starts with the trajectory.
+    pub cues: Vec<Cue>,
+    pub t_obs: usize,
+    pub t_pred: usize,
+    pub d_model: usize,
+    pub num_heads: usize,
+    pub dim_feedforward: usize,
+    pub num_layers_local: usize,
+    pub num_layers_global: usize,
+    pub joints: usize,
+    /// Rows of the person table: the most agents one scene may have.
+    pub person_rows: usize,
+    /// Multiplier of every normalised visual cue (model.md §2).
+    pub cue_scale: f64,
+    /// `h = CMT(x) * output_scale + x` (model.md §5).
+    pub output_scale: f32,
+    pub layer_norm_eps: f32,
+    pub format_version: u32,
+    pub source: String,
+    /// Every metadata entry, as found (for `inspect`).
+    pub raw: Vec<(String, String)>,
+}
+
+// Bounds that keep workspace sizes sane for any file; the real models are far inside them.
+const MAX_WIDTH: usize = 8192;
+const MAX_FRAMES: usize = 1024;
+const MAX_LAYERS: usize = 256;
+const MAX_JOINTS: usize = 256;
+const MAX_PERSON_ROWS: usize = 100_000;
+
+impl Config {
+    /// Total frames `T = t_obs + t_pred`.
+    pub fn t_total(&self) -> usize {
+        self.t_obs + self.t_pred
+    }
+
+    pub fn has_cue(&self, cue: Cue) -> bool {
+        self.cues.contains(&cue)
+    }
+
+    /// Number of CMT tokens one agent contributes for `cue`.
+    pub fn tokens_of(&self, cue: Cue) -> usize {
+        match cue {
+            Cue::Trajectory => self.t_total(),
+            Cue::Box3d | Cue::Box2d => self.t_obs,
+            Cue::Pose3d | Cue::Pose2d => self.t_obs * self.joints,
+        }
+    }
+
+    /// CMT sequence length of one agent (435 for jta, 30 for jrdb).
+    pub fn seq_len(&self) -> usize {
+        self.cues.iter().map(|&c| self.tokens_of(c)).sum()
+    }
+
+    /// Number of raw values one agent's cue holds over the observed frames.
+    pub fn values_of(&self, cue: Cue) -> usize {
+        let points = if cue.is_pose() { self.t_obs * self.joints } else { self.t_obs };
+        points * cue.channels()
+    }
+
+    /// Reads and checks the config from a safetensors `__metadata__` map.
+    pub fn from_metadata(md: &HashMap<String, String>) -> Result<Config> {
+        let get = |key: &str| -> Result<&str> {
+            md.get(key).map(String::as_str).ok_or_else(|| Error::metadata(key, "missing"))
+        };
+        let format = get("format")?;
+        if format != "transmotion" {
+            return Err(Error::metadata("format", format!("expected `transmotion`, found `{format}`")));
+        }
+        let format_version: u32 = parse(get("format_version")?, "format_version")?;
+        if format_version > FORMAT_VERSION {
+            return Err(Error::UnsupportedVersion { found: format_version, supported: FORMAT_VERSION });
+        }
+        if format_version == 0 {
+            return Err(Error::metadata("format_version", "0 is not a valid version"));
+        }
+        let uint = |key: &str, lo: usize, hi: usize| -> Result<usize> {
+            let v: usize = parse(get(key)?, key)?;
+            if v < lo || v > hi {
+                return Err(Error::metadata(key, format!("{v} is outside {lo}..={hi}")));
+            }
+            Ok(v)
+        };
+        let float = |key: &str| -> Result<f64> {
+            let v: f64 = parse(get(key)?, key)?;
+            if !v.is_finite() {
+                return Err(Error::metadata(key, format!("{v} is not finite")));
+            }
+            Ok(v)
+        };
+
+        let mut cues = Vec::new();
+        for name in get("cues")?.split(',').map(str::trim) {
+            let cue = Cue::from_name(name)
+                .ok_or_else(|| Error::metadata("cues", format!("unknown cue `{name}`")))?;
+            if cues.contains(&cue) {
+                return Err(Error::metadata("cues", format!("cue `{name}` listed twice")));
+            }
+            cues.push(cue);
+        }
+        if cues.first() != Some(&Cue::Trajectory) {
+            return Err(Error::metadata("cues", "must start with `traj`"));
+        }
+        let order = |c: &Cue| Cue::ALL.iter().position(|x| x == c);
+        if !cues.windows(2).all(|w| order(&w[0]) < order(&w[1])) {
+            return Err(Error::metadata(
+                "cues",
+                "must be in CMT order traj,box_3d,box_2d,pose_3d,pose_2d",
+            ));
+        }
+
+        let d_model = uint("d_model", 2, MAX_WIDTH)?;
+        let num_heads = uint("num_heads", 1, d_model)?;
+        if d_model % 2 != 0 {
+            return Err(Error::metadata("d_model", format!("{d_model} is odd; the interleaved encodings need it even")));
+        }
+        if d_model % num_heads != 0 {
+            return Err(Error::metadata("num_heads", format!("{num_heads} does not divide d_model {d_model}")));
+        }
+        let cue_scale = float("cue_scale")?;
+        let output_scale = float("output_scale")? as f32;
+        let layer_norm_eps = float("layer_norm_eps")? as f32;
+        if !(layer_norm_eps > 0.0) {
+            return Err(Error::metadata("layer_norm_eps", "must be positive"));
+        }
+        let config = Config {
+            preset: get("preset")?.to_string(),
+            cues,
+            t_obs: uint("t_obs", 1, MAX_FRAMES)?,
+            t_pred: uint("t_pred", 1, MAX_FRAMES)?,
+            d_model,
+            num_heads,
+            dim_feedforward: uint("dim_feedforward", 1, 8 * MAX_WIDTH)?,
+            num_layers_local: uint("num_layers_local", 1, MAX_LAYERS)?,
+            num_layers_global: uint("num_layers_global", 1, MAX_LAYERS)?,
+            joints: uint("joints", 1, MAX_JOINTS)?,
+            person_rows: uint("person_rows", 1, MAX_PERSON_ROWS)?,
+            cue_scale,
+            output_scale,
+            layer_norm_eps,
+            format_version,
+            source: md.get("source").cloned().unwrap_or_default(),
+            raw: {
+                let mut raw: Vec<_> = md.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+                raw.sort();
+                raw
+            },
+        };
+        if let Some(seq) = md.get("seq_len") {
+            let seq: usize = parse(seq, "seq_len")?;
+            if seq != config.seq_len() {
+                return Err(Error::metadata(
+                    "seq_len",
+                    format!("{seq} disagrees with the cues and frames, which give {}", config.seq_len()),
+                ));
+            }
+        }
+        Ok(config)
+    }
+}
+
+fn parse<T: std::str::FromStr>(s: &str, key: &str) -> Result<T> {
+    s.trim().parse().map_err(|_| Error::metadata(key, format!("cannot parse `{s}`")))
+}

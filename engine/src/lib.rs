@@ -1,0 +1,43 @@
+//! # transmotion
+//!
+//! Exact CPU inference for Social-Transmotion (Saadatnejad et al., ICLR 2024):
+//! predicts a pedestrian's next positions from the observed trajectories of
+//! everyone in the scene plus whatever visual cues are available.
+//!
+//! - [`Model`]: immutable, `Send + Sync`, memory-mapped safetensors weights
+//!   written by `converter/export.py` (format: `docs/format.md`).
+//! - [`Session`]: per-run workspace; `predict*` never allocate.
+//! - [`Scene`]: per-agent inputs with per-value missing marks.
+//!
+//! ```no_run
+//! use transmotion::{Model, Scene};
+//! let model = Model::load("weights/default.safetensors")?;
+//! let mut session = model.session(64)?;
+//! let mut scene = Scene::for_config(model.config());
+//! let a = scene.add_agent("ped-1");
+//! for t in 0..model.config().t_obs {
+//!     scene.set_position(a, t, [1.0 + 0.4 * t as f64, 2.0])?;
+//! }
+//! let mut future = vec![[0.0f32; 2]; model.config().t_pred];
+//! session.predict(&scene, &mut future)?;
+//! # Ok::<(), transmotion::Error>(())
+//! ```
+//!
+//! The computation is `shared/docs/model.md`; each block lives in `blocks/`.
+
+mod blocks;
+pub mod config;
+pub mod error;
+pub mod json;
+mod model;
+mod normalise;
+pub mod scene;
+mod session;
+mod weights;
+
+pub use config::{Config, Cue};
+pub use error::{Error, Result};
+pub use model::Model;
+pub use scene::Scene;
+pub use session::{NoTrace, Session, TracePoint, Tracer};
+pub use weights::{LoadMode, TensorInfo};

@@ -1,0 +1,243 @@
+//! `Session`: the per-run workspace. Every buffer a prediction needs is
+//! allocated in `Session::new`; `predict*` never allocate.
+
+use crate::blocks::encoder_layer::LayerScratch;
+use crate::config::Cue;
+use crate::error::{Error, Result};
+use crate::model::Model;
+use crate::normalise::NormInputs;
+use crate::scene::Scene;
+
+/// Where in the forward pass a traced tensor comes from (for golden tests and debugging).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TracePoint {
+    /// Normalised inputs of one cue, all agents in model order.
+    Normalised(Cue),
+    /// `[S × D]` CMT input tokens of the agent at this model index.
+    Embed { agent: usize },
+    /// The primary agent after CMT layer `layer` (`[S × D]`, or `[T × D]` for the pruned last layer).
+    Cmt { layer: usize },
+    /// `[N × T × D]` after the CMT outer residual.
+    CmtOut,
+    /// After ST layer `layer` (`[N·T × D]`, or the primary's `[T × D]` for the pruned last layer).
+    St { layer: usize },
+    /// `[T × D]` the primary's tokens after the ST outer residual.
+    StOut,
+    /// `[T_pred × 2]` the prediction in the normalised frame.
+    PredictionNormalised,
+}
+
+/// Receives intermediate tensors. The default prediction path uses [`NoTrace`],
+/// which compiles to nothing.
+pub trait Tracer {
+    fn record(&mut self, point: TracePoint, values: &[f32]);
+}
+
+/// A tracer that records nothing.
+pub struct NoTrace;
+impl Tracer for NoTrace {
+    #[inline(always)]
+    fn record(&mut self, _: TracePoint, _: &[f32]) {}
+}
+
+/// Per-run state for one model: the workspace, sized for `max_agents`.
+/// One session per thread; sessions of one model share its weights.
+pub struct Session<'m> {
+    model: &'m Model,
+    max_agents: usize,
+    inputs: NormInputs,
+    x: Vec<f32>,      // [S × D] one agent's CMT tokens
+    x_tmp: Vec<f32>,  // [S × D]
+    h: Vec<f32>,      // [max_agents·T × D] CMT outputs, ST input
+    h_tmp: Vec<f32>,  // [max_agents·T × D]
+    g: Vec<f32>,      // [T × D] the primary after the ST
+    pred: Vec<f32>,   // [T_pred × 2]
+    scratch: LayerScratch,
+}
+
+impl<'m> Session<'m> {
+    /// Allocates the workspace for scenes of up to `max_agents` agents.
+    pub fn new(model: &'m Model, max_agents: usize) -> Result<Session<'m>> {
+        let c = &model.config;
+        if max_agents == 0 {
+            return Err(Error::InvalidArgument("max_agents must be at least 1".into()));
+        }
+        if max_agents > c.person_rows {
+            return Err(Error::TooManyAgents {
+                agents: max_agents,
+                max: c.person_rows,
+                limit: "rows of the model's person table",
+            });
+        }
+        let (s, t, d) = (c.seq_len(), c.t_total(), c.d_model);
+        let rows = s.max(max_agents * t);
+        Ok(Session {
+            model,
+            max_agents,
+            inputs: NormInputs::new(c, max_agents),
+            x: vec![0.0; s * d],
+            x_tmp: vec![0.0; s * d],
+            h: vec![0.0; max_agents * t * d],
+            h_tmp: vec![0.0; max_agents * t * d],
+            g: vec![0.0; t * d],
+            pred: vec![0.0; c.t_pred * 2],
+            scratch: LayerScratch::new(rows, d, c.dim_feedforward),
+        })
+    }
+
+    pub fn model(&self) -> &'m Model {
+        self.model
+    }
+
+    pub fn max_agents(&self) -> usize {
+        self.max_agents
+    }
+
+    /// Predicts the scene's primary agent: `out[T_pred]` world positions.
+    pub fn predict(&mut self, scene: &Scene, out: &mut [[f32; 2]]) -> Result<()> {
+        self.predict_agent(scene, scene.primary(), out)
+    }
+
+    /// Predicts `agent` as the primary (the others keep their order behind it).
+    pub fn predict_agent(&mut self, scene: &Scene, agent: usize, out: &mut [[f32; 2]]) -> Result<()> {
+        self.predict_traced(scene, agent, out, &mut NoTrace)
+    }
+
+    /// Predicts every agent in turn as the primary: `out[N × T_pred]`, agent-major.
+    pub fn predict_all(&mut self, scene: &Scene, out: &mut [[f32; 2]]) -> Result<()> {
+        let t_pred = self.model.config.t_pred;
+        let need = scene.agents() * t_pred;
+        if out.len() < need {
+            return Err(Error::InvalidArgument(format!(
+                "output holds {} positions, predict_all needs {need}",
+                out.len()
+            )));
+        }
+        for (agent, chunk) in out[..need].chunks_exact_mut(t_pred).enumerate() {
+            self.predict_agent(scene, agent, chunk)?;
+        }
+        Ok(())
+    }
+
+    /// Predicts the primary of each scene: `out[B × T_pred]`. Each result is
+    /// exactly the one the scene gets alone (scenes never see each other).
+    pub fn predict_batch(&mut self, scenes: &[Scene], out: &mut [[f32; 2]]) -> Result<()> {
+        let t_pred = self.model.config.t_pred;
+        let need = scenes.len() * t_pred;
+        if out.len() < need {
+            return Err(Error::InvalidArgument(format!(
+                "output holds {} positions, predict_batch needs {need}",
+                out.len()
+            )));
+        }
+        for (scene, chunk) in scenes.iter().zip(out[..need].chunks_exact_mut(t_pred)) {
+            self.predict(scene, chunk)?;
+        }
+        Ok(())
+    }
+
+    /// Checks that `scene` fits this model and session and `agent` can be the primary.
+    pub fn check_scene(&self, scene: &Scene, agent: usize) -> Result<()> {
+        let c = &self.model.config;
+        if scene.t_obs() != c.t_obs || scene.joints() != c.joints {
+            return Err(Error::scene(
+                "",
+                format!(
+                    "scene is shaped for {} observed frames and {} joints, the model has {} and {}",
+                    scene.t_obs(),
+                    scene.joints(),
+                    c.t_obs,
+                    c.joints
+                ),
+            ));
+        }
+        if let Some(cue) = scene.given_cues().find(|&cue| !c.has_cue(cue)) {
+            return Err(Error::scene(
+                cue.json_key(),
+                format!("the model ({} preset) has no {} cue", c.preset, cue.name()),
+            ));
+        }
+        if scene.agents() == 0 {
+            return Err(Error::scene("agents", "the scene has no agents"));
+        }
+        if scene.agents() > c.person_rows {
+            return Err(Error::TooManyAgents {
+                agents: scene.agents(),
+                max: c.person_rows,
+                limit: "rows of the model's person table",
+            });
+        }
+        if scene.agents() > self.max_agents {
+            return Err(Error::TooManyAgents { agents: scene.agents(), max: self.max_agents, limit: "session" });
+        }
+        if agent >= scene.agents() {
+            return Err(Error::scene(
+                "primary",
+                format!("{agent} is out of range for a scene of {} agents", scene.agents()),
+            ));
+        }
+        if !scene.has_last_position(agent) {
+            return Err(Error::scene(
+                format!("agents[{agent}].trajectory[{}]", c.t_obs - 1),
+                "the primary agent's last observed position is missing",
+            ));
+        }
+        Ok(())
+    }
+
+    /// [`Session::predict_agent`], handing every intermediate tensor to `tracer`.
+    pub fn predict_traced(
+        &mut self,
+        scene: &Scene,
+        agent: usize,
+        out: &mut [[f32; 2]],
+        tracer: &mut impl Tracer,
+    ) -> Result<()> {
+        self.check_scene(scene, agent)?;
+        let model = self.model;
+        let c = &model.config;
+        let w = &model.weights;
+        if out.len() < c.t_pred {
+            return Err(Error::InvalidArgument(format!(
+                "output holds {} positions, the model predicts {}",
+                out.len(),
+                c.t_pred
+            )));
+        }
+        let (n, t, d) = (scene.agents(), c.t_total(), c.d_model);
+
+        let origin = self.inputs.fill(c, scene, agent);
+        for &cue in &c.cues {
+            tracer.record(TracePoint::Normalised(cue), self.inputs.all(cue, n));
+        }
+
+        for m in 0..n {
+            model.embeddings.forward(w, &mut self.x, &self.inputs, m);
+            tracer.record(TracePoint::Embed { agent: m }, &self.x);
+            let h = &mut self.h[m * t * d..(m + 1) * t * d];
+            model.cmt.forward(w, h, &mut self.x, &mut self.x_tmp, &mut self.scratch, |layer, rows| {
+                if m == 0 {
+                    tracer.record(TracePoint::Cmt { layer }, rows);
+                }
+            });
+        }
+        tracer.record(TracePoint::CmtOut, &self.h[..n * t * d]);
+
+        model.st.forward(w, &mut self.g, &mut self.h, &mut self.h_tmp, n, &mut self.scratch, |layer, rows| {
+            tracer.record(TracePoint::St { layer }, rows)
+        });
+        tracer.record(TracePoint::StOut, &self.g);
+
+        model.head.forward(w, &mut self.pred, &self.g);
+        tracer.record(TracePoint::PredictionNormalised, &self.pred);
+
+        for (o, p) in out.iter_mut().zip(self.pred.chunks_exact(2)) {
+            let world = [(p[0] as f64 + origin[0]) as f32, (p[1] as f64 + origin[1]) as f32];
+            if !(world[0].is_finite() && world[1].is_finite()) {
+                return Err(Error::NonFiniteOutput { agent });
+            }
+            *o = world;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,224 @@
+//! The weights file: memory-mapped (or read into memory) safetensors, with
+//! zero-copy `&[f32]` views where a tensor's data is 4-byte aligned and one
+//! aligned copy where it is not.
+//!
+//! Blocks take their tensors through [`Loader`], by name, with the shape they
+//! expect; the loader remembers which names were claimed, so after every block
+//! has loaded, anything left over is an unexpected tensor.
+
+use crate::error::{Error, Result};
+use safetensors::tensor::{Dtype, Metadata, SafeTensors};
+use std::collections::{HashMap, HashSet};
+use std::fs::File;
+use std::path::Path;
+
+/// How the file's bytes are held.
+enum Storage {
+    /// The file mapped read-only. Hazard: if another process truncates or
+    /// rewrites the file while it is mapped, reads may see the new bytes or
+    /// fault (SIGBUS). Replace weights files by renaming a new file into place
+    /// (the old mapping keeps the old inode), or load with [`LoadMode::Memory`].
+    Mapped(memmap2::Mmap),
+    /// The file read into a heap buffer; `Vec<f32>` so its start is 4-byte aligned.
+    Memory { buf: Vec<f32>, len: usize },
+}
+
+impl Storage {
+    fn bytes(&self) -> &[u8] {
+        match self {
+            Storage::Mapped(map) => map,
+            Storage::Memory { buf, len } => &bytemuck::cast_slice(buf)[..*len],
+        }
+    }
+}
+
+/// Where a tensor's f32 values are: in the file bytes, or in the aligned copy.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum TensorRef {
+    Mapped { byte_start: usize, len: usize },
+    Owned { start: usize, len: usize },
+}
+
+/// How [`crate::Model::load_with`] holds the file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LoadMode {
+    /// Memory-map the file (default: nothing is copied, pages are shared between processes).
+    #[default]
+    Map,
+    /// Read the whole file into memory: immune to the file being replaced while in use.
+    Memory,
+}
+
+/// The loaded bytes plus the aligned copies of misaligned tensors.
+pub(crate) struct Weights {
+    storage: Storage,
+    owned: Vec<f32>,
+    /// Number of tensors served by the aligned copy (reported by `inspect`).
+    pub(crate) copied_tensors: usize,
+}
+
+impl Weights {
+    /// The f32 values of a tensor claimed through the loader.
+    #[inline]
+    pub(crate) fn get(&self, r: TensorRef) -> &[f32] {
+        match r {
+            TensorRef::Mapped { byte_start, len } => {
+                let bytes = &self.storage.bytes()[byte_start..byte_start + 4 * len];
+                // Alignment and length were checked when the reference was made.
+                bytemuck::cast_slice(bytes)
+            }
+            TensorRef::Owned { start, len } => &self.owned[start..start + len],
+        }
+    }
+
+    pub(crate) fn is_mapped(&self) -> bool {
+        matches!(self.storage, Storage::Mapped(_))
+    }
+}
+
+/// Description of one tensor for `inspect`.
+#[derive(Debug, Clone)]
+pub struct TensorInfo {
+    pub name: String,
+    pub shape: Vec<usize>,
+    pub dtype: String,
+    /// True when the data is used in place (not copied).
+    pub zero_copy: bool,
+}
+
+/// Parses the file and hands tensors to the blocks that claim them.
+pub(crate) struct Loader {
+    weights: Weights,
+    data_start: usize,
+    infos: HashMap<String, (Dtype, Vec<usize>, (usize, usize))>,
+    claimed: HashSet<String>,
+    pub(crate) table: Vec<TensorInfo>,
+}
+
+impl Loader {
+    pub(crate) fn open(path: &Path, mode: LoadMode) -> Result<(Loader, HashMap<String, String>)> {
+        let io = |source| Error::Io { path: path.to_path_buf(), source };
+        let file = File::open(path).map_err(io)?;
+        let meta = file.metadata().map_err(io)?;
+        if meta.is_dir() {
+            return Err(io(std::io::Error::other("is a directory")));
+        }
+        let storage = match mode {
+            LoadMode::Map => {
+                if meta.len() == 0 {
+                    return Err(Error::Format("the file is empty (0 bytes)".into()));
+                }
+                // SAFETY: the mapping is read-only and the engine never writes
+                // through it. The remaining hazard, another process modifying
+                // the file while it is mapped, is documented on `Storage::Mapped`
+                // and avoided by `LoadMode::Memory`.
+                let map = unsafe { memmap2::Mmap::map(&file) }.map_err(io)?;
+                Storage::Mapped(map)
+            }
+            LoadMode::Memory => {
+                use std::io::Read;
+                let len = usize::try_from(meta.len())
+                    .map_err(|_| Error::Format("file too large for this platform".into()))?;
+                let mut buf = vec![0f32; len.div_ceil(4)];
+                let mut file = file;
+                file.read_exact(&mut bytemuck::cast_slice_mut(&mut buf)[..len]).map_err(io)?;
+                Storage::Memory { buf, len }
+            }
+        };
+        let (header_len, metadata) = SafeTensors::read_metadata(storage.bytes())
+            .map_err(|e| Error::Format(describe_safetensors_error(&e)))?;
+        let data_start = 8 + header_len;
+        let md = metadata.metadata().clone().unwrap_or_default();
+        let infos = collect_infos(&metadata);
+        let weights = Weights { storage, owned: Vec::new(), copied_tensors: 0 };
+        Ok((Loader { weights, data_start, infos, claimed: HashSet::new(), table: Vec::new() }, md))
+    }
+
+    /// Claims tensor `name`, which must be F32 of exactly `shape` and finite.
+    pub(crate) fn tensor(&mut self, name: &str, shape: &[usize]) -> Result<TensorRef> {
+        let Some((dtype, found, (begin, end))) = self.infos.get(name) else {
+            return Err(Error::MissingTensor { name: name.to_string(), expected_shape: shape.to_vec() });
+        };
+        if *dtype != Dtype::F32 {
+            return Err(Error::TensorDtype { name: name.to_string(), found: format!("{dtype:?}") });
+        }
+        if found.as_slice() != shape {
+            return Err(Error::TensorShape {
+                name: name.to_string(),
+                expected: shape.to_vec(),
+                found: found.clone(),
+            });
+        }
+        let len: usize = shape.iter().product();
+        let byte_start = self.data_start + begin;
+        let bytes = &self.weights.storage.bytes()[byte_start..self.data_start + end];
+        let reference = match bytemuck::try_cast_slice::<u8, f32>(bytes) {
+            Ok(values) => {
+                check_finite(name, values)?;
+                TensorRef::Mapped { byte_start, len }
+            }
+            Err(_) => {
+                // Misaligned data: the one aligned copy.
+                let start = self.weights.owned.len();
+                self.weights.owned.extend(
+                    bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+                );
+                check_finite(name, &self.weights.owned[start..])?;
+                self.weights.copied_tensors += 1;
+                TensorRef::Owned { start, len }
+            }
+        };
+        self.table.push(TensorInfo {
+            name: name.to_string(),
+            shape: shape.to_vec(),
+            dtype: "F32".into(),
+            zero_copy: matches!(reference, TensorRef::Mapped { .. }),
+        });
+        self.claimed.insert(name.to_string());
+        Ok(reference)
+    }
+
+    /// Fails on any tensor no block claimed; returns the weights.
+    pub(crate) fn finish(self) -> Result<(Weights, Vec<TensorInfo>)> {
+        let mut extra: Vec<&String> =
+            self.infos.keys().filter(|name| !self.claimed.contains(*name)).collect();
+        extra.sort();
+        if let Some(name) = extra.first() {
+            return Err(Error::UnexpectedTensor { name: (*name).clone() });
+        }
+        Ok((self.weights, self.table))
+    }
+}
+
+fn collect_infos(metadata: &Metadata) -> HashMap<String, (Dtype, Vec<usize>, (usize, usize))> {
+    metadata
+        .tensors()
+        .into_iter()
+        .map(|(name, info)| (name, (info.dtype, info.shape.clone(), info.data_offsets)))
+        .collect()
+}
+
+fn check_finite(name: &str, values: &[f32]) -> Result<()> {
+    match values.iter().position(|v| !v.is_finite()) {
+        Some(index) => Err(Error::NonFiniteWeight { name: name.to_string(), index }),
+        None => Ok(()),
+    }
+}
+
+fn describe_safetensors_error(e: &safetensors::SafeTensorError) -> String {
+    use safetensors::SafeTensorError as E;
+    match e {
+        E::HeaderTooSmall => "shorter than the 8-byte header length".into(),
+        E::HeaderTooLarge => "header length is absurdly large".into(),
+        E::InvalidHeaderLength => "header length runs past the end of the file".into(),
+        E::InvalidHeader(_) => "header is not UTF-8".into(),
+        E::InvalidHeaderDeserialization(err) => format!("header is not a valid JSON tensor table ({err})"),
+        E::MetadataIncompleteBuffer => {
+            "data section size disagrees with the tensor offsets (truncated or padded file)".into()
+        }
+        E::InvalidOffset(name) => format!("tensor `{name}` has overlapping or out-of-order offsets"),
+        E::TensorInvalidInfo => "a tensor's byte size disagrees with its dtype and shape".into(),
+        E::ValidationOverflow => "a tensor's size overflows".into(),
+        other => format!("{other}"),
+    }
+}

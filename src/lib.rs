@@ -1,0 +1,1 @@
+//! Golden tests and benchmarks live in tests/ and benches/.
