@@ -33,13 +33,15 @@ no OUT behind.  Any malformed input ends with one line on stderr,
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import struct
 import sys
 import tempfile
 from pathlib import Path
 
 import torch
-from safetensors.torch import save_file
+from safetensors.torch import save
 
 from model import PRESET_CUES, ModelConfig, SocialTransmotion
 
@@ -129,6 +131,21 @@ def convert_state_dict(state: dict[str, torch.Tensor], cfg: ModelConfig) -> dict
     return out
 
 
+def safetensors_bytes(tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None) -> bytes:
+    """A safetensors file's bytes, reproducible: the header's JSON keys sorted.
+
+    The safetensors library writes `__metadata__` in hash-map order, which
+    changes from run to run; the data layout it chooses is deterministic.  The
+    header is re-encoded compactly with sorted keys and padded with spaces to a
+    multiple of 8 bytes, as the library itself pads.
+    """
+    raw = save(tensors, metadata=metadata)
+    size = struct.unpack("<Q", raw[:8])[0]
+    header = json.dumps(json.loads(raw[8:8 + size]), sort_keys=True, separators=(",", ":")).encode()
+    header += b" " * (-len(header) % 8)
+    return struct.pack("<Q", len(header)) + header + raw[8 + size:]
+
+
 def write_weights(tensors: dict[str, torch.Tensor], metadata: dict[str, str], out: Path) -> None:
     """Write a safetensors file atomically: a temporary file next to `out`, then a rename."""
     out = Path(out)
@@ -139,7 +156,7 @@ def write_weights(tensors: dict[str, torch.Tensor], metadata: dict[str, str], ou
     fd, tmp = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent)
     os.close(fd)
     try:
-        save_file(dict(sorted(tensors.items())), tmp, metadata=dict(sorted(metadata.items())))
+        Path(tmp).write_bytes(safetensors_bytes(tensors, metadata))
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; give it an ordinary file's mode
