@@ -20,7 +20,13 @@ pub enum Cue {
 
 impl Cue {
     /// Every cue in CMT sequence order.
-    pub const ALL: [Cue; 5] = [Cue::Trajectory, Cue::Box3d, Cue::Box2d, Cue::Pose3d, Cue::Pose2d];
+    pub const ALL: [Cue; 5] = [
+        Cue::Trajectory,
+        Cue::Box3d,
+        Cue::Box2d,
+        Cue::Pose3d,
+        Cue::Pose2d,
+    ];
     /// The four optional visual cues, in CMT order.
     pub const VISUAL: [Cue; 4] = [Cue::Box3d, Cue::Box2d, Cue::Pose3d, Cue::Pose2d];
 
@@ -133,25 +139,40 @@ impl Config {
 
     /// Number of raw values one agent's cue holds over the observed frames.
     pub fn values_of(&self, cue: Cue) -> usize {
-        let points = if cue.is_pose() { self.t_obs * self.joints } else { self.t_obs };
+        let points = if cue.is_pose() {
+            self.t_obs * self.joints
+        } else {
+            self.t_obs
+        };
         points * cue.channels()
     }
 
     /// Reads and checks the config from a safetensors `__metadata__` map.
     pub fn from_metadata(md: &HashMap<String, String>) -> Result<Config> {
         let get = |key: &str| -> Result<&str> {
-            md.get(key).map(String::as_str).ok_or_else(|| Error::metadata(key, "missing"))
+            md.get(key)
+                .map(String::as_str)
+                .ok_or_else(|| Error::metadata(key, "missing"))
         };
         let format = get("format")?;
         if format != "transmotion" {
-            return Err(Error::metadata("format", format!("expected `transmotion`, found `{format}`")));
+            return Err(Error::metadata(
+                "format",
+                format!("expected `transmotion`, found `{format}`"),
+            ));
         }
         let format_version: u32 = parse(get("format_version")?, "format_version")?;
         if format_version > FORMAT_VERSION {
-            return Err(Error::UnsupportedVersion { found: format_version, supported: FORMAT_VERSION });
+            return Err(Error::UnsupportedVersion {
+                found: format_version,
+                supported: FORMAT_VERSION,
+            });
         }
         if format_version == 0 {
-            return Err(Error::metadata("format_version", "0 is not a valid version"));
+            return Err(Error::metadata(
+                "format_version",
+                "0 is not a valid version",
+            ));
         }
         let uint = |key: &str, lo: usize, hi: usize| -> Result<usize> {
             let v: usize = parse(get(key)?, key)?;
@@ -173,7 +194,10 @@ impl Config {
             let cue = Cue::from_name(name)
                 .ok_or_else(|| Error::metadata("cues", format!("unknown cue `{name}`")))?;
             if cues.contains(&cue) {
-                return Err(Error::metadata("cues", format!("cue `{name}` listed twice")));
+                return Err(Error::metadata(
+                    "cues",
+                    format!("cue `{name}` listed twice"),
+                ));
             }
             cues.push(cue);
         }
@@ -191,10 +215,16 @@ impl Config {
         let d_model = uint("d_model", 2, MAX_WIDTH)?;
         let num_heads = uint("num_heads", 1, d_model)?;
         if d_model % 2 != 0 {
-            return Err(Error::metadata("d_model", format!("{d_model} is odd; the interleaved encodings need it even")));
+            return Err(Error::metadata(
+                "d_model",
+                format!("{d_model} is odd; the interleaved encodings need it even"),
+            ));
         }
         if d_model % num_heads != 0 {
-            return Err(Error::metadata("num_heads", format!("{num_heads} does not divide d_model {d_model}")));
+            return Err(Error::metadata(
+                "num_heads",
+                format!("{num_heads} does not divide d_model {d_model}"),
+            ));
         }
         let cue_scale = float("cue_scale")?;
         let output_scale = float("output_scale")? as f32;
@@ -230,7 +260,10 @@ impl Config {
             if seq != config.seq_len() {
                 return Err(Error::metadata(
                     "seq_len",
-                    format!("{seq} disagrees with the cues and frames, which give {}", config.seq_len()),
+                    format!(
+                        "{seq} disagrees with the cues and frames, which give {}",
+                        config.seq_len()
+                    ),
                 ));
             }
         }
@@ -239,5 +272,7 @@ impl Config {
 }
 
 fn parse<T: std::str::FromStr>(s: &str, key: &str) -> Result<T> {
-    s.trim().parse().map_err(|_| Error::metadata(key, format!("cannot parse `{s}`")))
+    s.trim()
+        .parse()
+        .map_err(|_| Error::metadata(key, format!("cannot parse `{s}`")))
 }

@@ -9,7 +9,10 @@ use std::path::PathBuf;
 #[derive(Debug)]
 pub enum Error {
     /// The weights file could not be opened, mapped or read.
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     /// The file is not a valid safetensors file (header, offsets, sizes).
     Format(String),
     /// A `__metadata__` entry is missing, unparsable or inconsistent.
@@ -17,11 +20,18 @@ pub enum Error {
     /// The file was written by a newer converter than this engine understands.
     UnsupportedVersion { found: u32, supported: u32 },
     /// An expected tensor is not in the file.
-    MissingTensor { name: String, expected_shape: Vec<usize> },
+    MissingTensor {
+        name: String,
+        expected_shape: Vec<usize>,
+    },
     /// The file holds a tensor the model does not use.
     UnexpectedTensor { name: String },
     /// A tensor has the wrong shape.
-    TensorShape { name: String, expected: Vec<usize>, found: Vec<usize> },
+    TensorShape {
+        name: String,
+        expected: Vec<usize>,
+        found: Vec<usize>,
+    },
     /// A tensor is not float32.
     TensorDtype { name: String, found: String },
     /// A weight is NaN or infinite.
@@ -29,7 +39,11 @@ pub enum Error {
     /// The scene is malformed; `path` points into the scene (e.g. `agents[2].pose_3d[4][7]`).
     Scene { path: String, problem: String },
     /// The scene has more agents than the session (or the model's person table) allows.
-    TooManyAgents { agents: usize, max: usize, limit: &'static str },
+    TooManyAgents {
+        agents: usize,
+        max: usize,
+        limit: &'static str,
+    },
     /// An argument given to the API is out of range (agent index, output length).
     InvalidArgument(String),
     /// The forward pass produced a NaN or infinite value (inputs of absurd magnitude).
@@ -38,10 +52,16 @@ pub enum Error {
 
 impl Error {
     pub(crate) fn scene(path: impl Into<String>, problem: impl Into<String>) -> Self {
-        Error::Scene { path: path.into(), problem: problem.into() }
+        Error::Scene {
+            path: path.into(),
+            problem: problem.into(),
+        }
     }
     pub(crate) fn metadata(key: impl Into<String>, problem: impl Into<String>) -> Self {
-        Error::Metadata { key: key.into(), problem: problem.into() }
+        Error::Metadata {
+            key: key.into(),
+            problem: problem.into(),
+        }
     }
 }
 

@@ -14,7 +14,8 @@ use std::collections::HashSet;
 
 /// Parses scene JSON text into `scene` (cleared first) for a model of `config`.
 pub fn parse_scene(text: &str, config: &Config, scene: &mut Scene) -> Result<()> {
-    let value: Value = serde_json::from_str(text).map_err(|e| Error::scene("", format!("not valid JSON: {e}")))?;
+    let value: Value =
+        serde_json::from_str(text).map_err(|e| Error::scene("", format!("not valid JSON: {e}")))?;
     scene_from_value(&value, config, scene)
 }
 
@@ -26,9 +27,14 @@ pub fn scene_from_value(value: &Value, config: &Config, scene: &mut Scene) -> Re
     } else {
         Scene::for_config(config)
     };
-    let top = value.as_object().ok_or_else(|| Error::scene("", "a scene must be a JSON object"))?;
+    let top = value
+        .as_object()
+        .ok_or_else(|| Error::scene("", "a scene must be a JSON object"))?;
     if let Some(key) = top.keys().find(|k| *k != "agents" && *k != "primary") {
-        return Err(Error::scene(key.as_str(), "unknown key (expected `agents` and optionally `primary`)"));
+        return Err(Error::scene(
+            key.as_str(),
+            "unknown key (expected `agents` and optionally `primary`)",
+        ));
     }
     let agents = top
         .get("agents")
@@ -48,7 +54,9 @@ pub fn scene_from_value(value: &Value, config: &Config, scene: &mut Scene) -> Re
     let mut seen = HashSet::new();
     for (i, agent) in agents.iter().enumerate() {
         let here = format!("agents[{i}]");
-        let obj = agent.as_object().ok_or_else(|| Error::scene(&here, "an agent must be a JSON object"))?;
+        let obj = agent
+            .as_object()
+            .ok_or_else(|| Error::scene(&here, "an agent must be a JSON object"))?;
         let id = match obj.get("id") {
             None | Some(Value::Null) => i.to_string(),
             Some(Value::String(s)) => s.clone(),
@@ -56,7 +64,10 @@ pub fn scene_from_value(value: &Value, config: &Config, scene: &mut Scene) -> Re
             Some(_) => return Err(Error::scene(format!("{here}.id"), "must be a string")),
         };
         if !seen.insert(id.clone()) {
-            return Err(Error::scene(format!("{here}.id"), format!("duplicate id `{id}`")));
+            return Err(Error::scene(
+                format!("{here}.id"),
+                format!("duplicate id `{id}`"),
+            ));
         }
         let a = scene.add_agent(&id);
         for (key, v) in obj {
@@ -69,14 +80,21 @@ pub fn scene_from_value(value: &Value, config: &Config, scene: &mut Scene) -> Re
             if !config.has_cue(cue) {
                 return Err(Error::scene(
                     format!("{here}.{key}"),
-                    format!("the model ({} preset) has no {} cue", config.preset, cue.name()),
+                    format!(
+                        "the model ({} preset) has no {} cue",
+                        config.preset,
+                        cue.name()
+                    ),
                 ));
             }
             scene.declare_cue(cue);
             read_cue(scene, config, cue, a, v, &format!("{here}.{key}"))?;
         }
         if !obj.contains_key("trajectory") {
-            return Err(Error::scene(format!("{here}.trajectory"), "missing (the trajectory is required)"));
+            return Err(Error::scene(
+                format!("{here}.trajectory"),
+                "missing (the trajectory is required)",
+            ));
         }
     }
     match top.get("primary") {
@@ -91,19 +109,36 @@ pub fn scene_from_value(value: &Value, config: &Config, scene: &mut Scene) -> Re
     }
     if !scene.has_last_position(scene.primary()) {
         return Err(Error::scene(
-            format!("agents[{}].trajectory[{}]", scene.primary(), config.t_obs - 1),
+            format!(
+                "agents[{}].trajectory[{}]",
+                scene.primary(),
+                config.t_obs - 1
+            ),
             "the primary agent's last observed position is missing",
         ));
     }
     Ok(())
 }
 
-fn read_cue(scene: &mut Scene, config: &Config, cue: Cue, agent: usize, v: &Value, here: &str) -> Result<()> {
-    let frames = v.as_array().ok_or_else(|| Error::scene(here, "must be a list of frames"))?;
+fn read_cue(
+    scene: &mut Scene,
+    config: &Config,
+    cue: Cue,
+    agent: usize,
+    v: &Value,
+    here: &str,
+) -> Result<()> {
+    let frames = v
+        .as_array()
+        .ok_or_else(|| Error::scene(here, "must be a list of frames"))?;
     if frames.len() != config.t_obs {
         return Err(Error::scene(
             here,
-            format!("expected {} frames (the model's observed frames), found {}", config.t_obs, frames.len()),
+            format!(
+                "expected {} frames (the model's observed frames), found {}",
+                config.t_obs,
+                frames.len()
+            ),
         ));
     }
     let mut values = [0f64; 4];
@@ -117,7 +152,10 @@ fn read_cue(scene: &mut Scene, config: &Config, cue: Cue, agent: usize, v: &Valu
                 .as_array()
                 .ok_or_else(|| Error::scene(&here, "must be a list of joints or null"))?;
             if joints.len() != config.joints {
-                return Err(Error::scene(&here, format!("expected {} joints, found {}", config.joints, joints.len())));
+                return Err(Error::scene(
+                    &here,
+                    format!("expected {} joints, found {}", config.joints, joints.len()),
+                ));
             }
             for (j, joint) in joints.iter().enumerate() {
                 if joint.is_null() {
@@ -125,20 +163,37 @@ fn read_cue(scene: &mut Scene, config: &Config, cue: Cue, agent: usize, v: &Valu
                 }
                 let here = format!("{here}[{j}]");
                 let vals = read_point(joint, cue.channels(), &here, &mut values)?;
-                scene.set(cue, agent, t, j, vals).map_err(|e| relocate(e, &here))?;
+                scene
+                    .set(cue, agent, t, j, vals)
+                    .map_err(|e| relocate(e, &here))?;
             }
         } else {
             let vals = read_point(frame, cue.channels(), &here, &mut values)?;
-            scene.set(cue, agent, t, 0, vals).map_err(|e| relocate(e, &here))?;
+            scene
+                .set(cue, agent, t, 0, vals)
+                .map_err(|e| relocate(e, &here))?;
         }
     }
     Ok(())
 }
 
-fn read_point<'a>(v: &Value, channels: usize, here: &str, buf: &'a mut [f64; 4]) -> Result<&'a [f64]> {
-    let list = v.as_array().ok_or_else(|| Error::scene(here, format!("expected a list of {channels} numbers or null")))?;
+fn read_point<'a>(
+    v: &Value,
+    channels: usize,
+    here: &str,
+    buf: &'a mut [f64; 4],
+) -> Result<&'a [f64]> {
+    let list = v.as_array().ok_or_else(|| {
+        Error::scene(
+            here,
+            format!("expected a list of {channels} numbers or null"),
+        )
+    })?;
     if list.len() != channels {
-        return Err(Error::scene(here, format!("expected {channels} values, found {}", list.len())));
+        return Err(Error::scene(
+            here,
+            format!("expected {channels} values, found {}", list.len()),
+        ));
     }
     for (slot, x) in buf.iter_mut().zip(list) {
         *slot = x

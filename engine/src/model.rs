@@ -21,7 +21,9 @@ pub struct Model {
 
 impl std::fmt::Debug for Model {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("Model").field("config", &self.config).finish_non_exhaustive()
+        f.debug_struct("Model")
+            .field("config", &self.config)
+            .finish_non_exhaustive()
     }
 }
 
@@ -47,7 +49,15 @@ impl Model {
         let head = Head::load(&mut loader, &config)?;
         let (weights, mut tensors) = loader.finish()?;
         tensors.sort_by(|a, b| a.name.cmp(&b.name));
-        Ok(Model { config, weights, embeddings, cmt, st, head, tensors })
+        Ok(Model {
+            config,
+            weights,
+            embeddings,
+            cmt,
+            st,
+            head,
+            tensors,
+        })
     }
 
     pub fn config(&self) -> &Config {
@@ -71,7 +81,10 @@ impl Model {
 
     /// Total number of parameters.
     pub fn parameters(&self) -> usize {
-        self.tensors.iter().map(|t| t.shape.iter().product::<usize>()).sum()
+        self.tensors
+            .iter()
+            .map(|t| t.shape.iter().product::<usize>())
+            .sum()
     }
 
     /// A session with room for scenes of up to `max_agents` agents.

@@ -22,7 +22,13 @@ pub(crate) struct NormInputs {
 
 impl NormInputs {
     pub(crate) fn new(config: &Config, max_agents: usize) -> Self {
-        let per_agent = Cue::VISUAL.map(|c| if config.has_cue(c) { config.values_of(c) } else { 0 });
+        let per_agent = Cue::VISUAL.map(|c| {
+            if config.has_cue(c) {
+                config.values_of(c)
+            } else {
+                0
+            }
+        });
         NormInputs {
             t: config.t_total(),
             traj: vec![0.0; max_agents * config.t_total() * 2],

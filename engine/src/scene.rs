@@ -100,12 +100,15 @@ impl Scene {
         let index = self.agents;
         self.ids.push_str(id);
         self.id_ends.push(self.ids.len());
-        self.trajectory.extend(std::iter::repeat_n(0.0, self.t_obs * 2));
-        self.trajectory_mask.extend(std::iter::repeat_n(false, self.t_obs));
+        self.trajectory
+            .extend(std::iter::repeat_n(0.0, self.t_obs * 2));
+        self.trajectory_mask
+            .extend(std::iter::repeat_n(false, self.t_obs));
         for cue in Cue::VISUAL {
             let points = self.points(cue);
             let data = &mut self.cues[cue.visual_index().unwrap_or(0)];
-            data.values.extend(std::iter::repeat_n(0.0, points * cue.channels()));
+            data.values
+                .extend(std::iter::repeat_n(0.0, points * cue.channels()));
             data.mask.extend(std::iter::repeat_n(false, points));
         }
         self.agents += 1;
@@ -117,7 +120,10 @@ impl Scene {
         if agent >= self.agents {
             return Err(Error::scene(
                 "primary",
-                format!("{agent} is out of range for a scene of {} agents", self.agents),
+                format!(
+                    "{agent} is out of range for a scene of {} agents",
+                    self.agents
+                ),
             ));
         }
         self.primary = agent;
@@ -133,7 +139,9 @@ impl Scene {
 
     /// The visual cues this scene gives.
     pub fn given_cues(&self) -> impl Iterator<Item = Cue> + '_ {
-        Cue::VISUAL.into_iter().filter(|c| self.cues[c.visual_index().unwrap_or(0)].given)
+        Cue::VISUAL
+            .into_iter()
+            .filter(|c| self.cues[c.visual_index().unwrap_or(0)].given)
     }
 
     /// Sets agent `agent`'s position at observed frame `frame`.
@@ -149,28 +157,56 @@ impl Scene {
         self.set(Cue::Box2d, agent, frame, 0, &ltwh)
     }
     /// Sets one 3D joint `[x, y, z]`.
-    pub fn set_joint_3d(&mut self, agent: usize, frame: usize, joint: usize, xyz: [f64; 3]) -> Result<()> {
+    pub fn set_joint_3d(
+        &mut self,
+        agent: usize,
+        frame: usize,
+        joint: usize,
+        xyz: [f64; 3],
+    ) -> Result<()> {
         self.set(Cue::Pose3d, agent, frame, joint, &xyz)
     }
     /// Sets one 2D joint `[u, v]`.
-    pub fn set_joint_2d(&mut self, agent: usize, frame: usize, joint: usize, uv: [f64; 2]) -> Result<()> {
+    pub fn set_joint_2d(
+        &mut self,
+        agent: usize,
+        frame: usize,
+        joint: usize,
+        uv: [f64; 2],
+    ) -> Result<()> {
         self.set(Cue::Pose2d, agent, frame, joint, &uv)
     }
 
     /// Sets one point (a position, a box, or a joint when `cue` is a pose) of
     /// `cue`; `values.len()` must be the cue's channel count. Values must be
     /// finite and representable in float32.
-    pub fn set(&mut self, cue: Cue, agent: usize, frame: usize, joint: usize, values: &[f64]) -> Result<()> {
+    pub fn set(
+        &mut self,
+        cue: Cue,
+        agent: usize,
+        frame: usize,
+        joint: usize,
+        values: &[f64],
+    ) -> Result<()> {
         let here = || format!("agent {agent} {} frame {frame}", cue.json_key());
         if agent >= self.agents {
-            return Err(Error::scene(here(), format!("agent out of range ({} agents)", self.agents)));
+            return Err(Error::scene(
+                here(),
+                format!("agent out of range ({} agents)", self.agents),
+            ));
         }
         if frame >= self.t_obs {
-            return Err(Error::scene(here(), format!("frame out of range ({} observed frames)", self.t_obs)));
+            return Err(Error::scene(
+                here(),
+                format!("frame out of range ({} observed frames)", self.t_obs),
+            ));
         }
         let joints = if cue.is_pose() { self.joints } else { 1 };
         if joint >= joints {
-            return Err(Error::scene(here(), format!("joint {joint} out of range ({joints} joints)")));
+            return Err(Error::scene(
+                here(),
+                format!("joint {joint} out of range ({joints} joints)"),
+            ));
         }
         if values.len() != cue.channels() {
             return Err(Error::scene(
@@ -199,7 +235,10 @@ impl Scene {
         let ch = cue.channels();
         let index = agent * self.points(cue) + point;
         match cue.visual_index() {
-            None => (&self.trajectory[index * ch..(index + 1) * ch], self.trajectory_mask[index]),
+            None => (
+                &self.trajectory[index * ch..(index + 1) * ch],
+                self.trajectory_mask[index],
+            ),
             Some(i) => {
                 let c = &self.cues[i];
                 (&c.values[index * ch..(index + 1) * ch], c.mask[index])

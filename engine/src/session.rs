@@ -46,12 +46,12 @@ pub struct Session<'m> {
     model: &'m Model,
     max_agents: usize,
     inputs: NormInputs,
-    x: Vec<f32>,      // [S × D] one agent's CMT tokens
-    x_tmp: Vec<f32>,  // [S × D]
-    h: Vec<f32>,      // [max_agents·T × D] CMT outputs, ST input
-    h_tmp: Vec<f32>,  // [max_agents·T × D]
-    g: Vec<f32>,      // [T × D] the primary after the ST
-    pred: Vec<f32>,   // [T_pred × 2]
+    x: Vec<f32>,     // [S × D] one agent's CMT tokens
+    x_tmp: Vec<f32>, // [S × D]
+    h: Vec<f32>,     // [max_agents·T × D] CMT outputs, ST input
+    h_tmp: Vec<f32>, // [max_agents·T × D]
+    g: Vec<f32>,     // [T × D] the primary after the ST
+    pred: Vec<f32>,  // [T_pred × 2]
     scratch: LayerScratch,
 }
 
@@ -60,7 +60,9 @@ impl<'m> Session<'m> {
     pub fn new(model: &'m Model, max_agents: usize) -> Result<Session<'m>> {
         let c = &model.config;
         if max_agents == 0 {
-            return Err(Error::InvalidArgument("max_agents must be at least 1".into()));
+            return Err(Error::InvalidArgument(
+                "max_agents must be at least 1".into(),
+            ));
         }
         if max_agents > c.person_rows {
             return Err(Error::TooManyAgents {
@@ -99,7 +101,12 @@ impl<'m> Session<'m> {
     }
 
     /// Predicts `agent` as the primary (the others keep their order behind it).
-    pub fn predict_agent(&mut self, scene: &Scene, agent: usize, out: &mut [[f32; 2]]) -> Result<()> {
+    pub fn predict_agent(
+        &mut self,
+        scene: &Scene,
+        agent: usize,
+        out: &mut [[f32; 2]],
+    ) -> Result<()> {
         self.predict_traced(scene, agent, out, &mut NoTrace)
     }
 
@@ -168,12 +175,19 @@ impl<'m> Session<'m> {
             });
         }
         if scene.agents() > self.max_agents {
-            return Err(Error::TooManyAgents { agents: scene.agents(), max: self.max_agents, limit: "session" });
+            return Err(Error::TooManyAgents {
+                agents: scene.agents(),
+                max: self.max_agents,
+                limit: "session",
+            });
         }
         if agent >= scene.agents() {
             return Err(Error::scene(
                 "primary",
-                format!("{agent} is out of range for a scene of {} agents", scene.agents()),
+                format!(
+                    "{agent} is out of range for a scene of {} agents",
+                    scene.agents()
+                ),
             ));
         }
         if !scene.has_last_position(agent) {
@@ -215,24 +229,40 @@ impl<'m> Session<'m> {
             model.embeddings.forward(w, &mut self.x, &self.inputs, m);
             tracer.record(TracePoint::Embed { agent: m }, &self.x);
             let h = &mut self.h[m * t * d..(m + 1) * t * d];
-            model.cmt.forward(w, h, &mut self.x, &mut self.x_tmp, &mut self.scratch, |layer, rows| {
-                if m == 0 {
-                    tracer.record(TracePoint::Cmt { layer }, rows);
-                }
-            });
+            model.cmt.forward(
+                w,
+                h,
+                &mut self.x,
+                &mut self.x_tmp,
+                &mut self.scratch,
+                |layer, rows| {
+                    if m == 0 {
+                        tracer.record(TracePoint::Cmt { layer }, rows);
+                    }
+                },
+            );
         }
         tracer.record(TracePoint::CmtOut, &self.h[..n * t * d]);
 
-        model.st.forward(w, &mut self.g, &mut self.h, &mut self.h_tmp, n, &mut self.scratch, |layer, rows| {
-            tracer.record(TracePoint::St { layer }, rows)
-        });
+        model.st.forward(
+            w,
+            &mut self.g,
+            &mut self.h,
+            &mut self.h_tmp,
+            n,
+            &mut self.scratch,
+            |layer, rows| tracer.record(TracePoint::St { layer }, rows),
+        );
         tracer.record(TracePoint::StOut, &self.g);
 
         model.head.forward(w, &mut self.pred, &self.g);
         tracer.record(TracePoint::PredictionNormalised, &self.pred);
 
         for (o, p) in out.iter_mut().zip(self.pred.chunks_exact(2)) {
-            let world = [(p[0] as f64 + origin[0]) as f32, (p[1] as f64 + origin[1]) as f32];
+            let world = [
+                (p[0] as f64 + origin[0]) as f32,
+                (p[1] as f64 + origin[1]) as f32,
+            ];
             if !(world[0].is_finite() && world[1].is_finite()) {
                 return Err(Error::NonFiniteOutput { agent });
             }

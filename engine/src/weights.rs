@@ -97,7 +97,10 @@ pub(crate) struct Loader {
 
 impl Loader {
     pub(crate) fn open(path: &Path, mode: LoadMode) -> Result<(Loader, HashMap<String, String>)> {
-        let io = |source| Error::Io { path: path.to_path_buf(), source };
+        let io = |source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        };
         let file = File::open(path).map_err(io)?;
         let meta = file.metadata().map_err(io)?;
         if meta.is_dir() {
@@ -121,7 +124,8 @@ impl Loader {
                     .map_err(|_| Error::Format("file too large for this platform".into()))?;
                 let mut buf = vec![0f32; len.div_ceil(4)];
                 let mut file = file;
-                file.read_exact(&mut bytemuck::cast_slice_mut(&mut buf)[..len]).map_err(io)?;
+                file.read_exact(&mut bytemuck::cast_slice_mut(&mut buf)[..len])
+                    .map_err(io)?;
                 Storage::Memory { buf, len }
             }
         };
@@ -130,17 +134,36 @@ impl Loader {
         let data_start = 8 + header_len;
         let md = metadata.metadata().clone().unwrap_or_default();
         let infos = collect_infos(&metadata);
-        let weights = Weights { storage, owned: Vec::new(), copied_tensors: 0 };
-        Ok((Loader { weights, data_start, infos, claimed: HashSet::new(), table: Vec::new() }, md))
+        let weights = Weights {
+            storage,
+            owned: Vec::new(),
+            copied_tensors: 0,
+        };
+        Ok((
+            Loader {
+                weights,
+                data_start,
+                infos,
+                claimed: HashSet::new(),
+                table: Vec::new(),
+            },
+            md,
+        ))
     }
 
     /// Claims tensor `name`, which must be F32 of exactly `shape` and finite.
     pub(crate) fn tensor(&mut self, name: &str, shape: &[usize]) -> Result<TensorRef> {
         let Some((dtype, found, (begin, end))) = self.infos.get(name) else {
-            return Err(Error::MissingTensor { name: name.to_string(), expected_shape: shape.to_vec() });
+            return Err(Error::MissingTensor {
+                name: name.to_string(),
+                expected_shape: shape.to_vec(),
+            });
         };
         if *dtype != Dtype::F32 {
-            return Err(Error::TensorDtype { name: name.to_string(), found: format!("{dtype:?}") });
+            return Err(Error::TensorDtype {
+                name: name.to_string(),
+                found: format!("{dtype:?}"),
+            });
         }
         if found.as_slice() != shape {
             return Err(Error::TensorShape {
@@ -161,7 +184,9 @@ impl Loader {
                 // Misaligned data: the one aligned copy.
                 let start = self.weights.owned.len();
                 self.weights.owned.extend(
-                    bytes.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+                    bytes
+                        .chunks_exact(4)
+                        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
                 );
                 check_finite(name, &self.weights.owned[start..])?;
                 self.weights.copied_tensors += 1;
@@ -180,11 +205,16 @@ impl Loader {
 
     /// Fails on any tensor no block claimed; returns the weights.
     pub(crate) fn finish(self) -> Result<(Weights, Vec<TensorInfo>)> {
-        let mut extra: Vec<&String> =
-            self.infos.keys().filter(|name| !self.claimed.contains(*name)).collect();
+        let mut extra: Vec<&String> = self
+            .infos
+            .keys()
+            .filter(|name| !self.claimed.contains(*name))
+            .collect();
         extra.sort();
         if let Some(name) = extra.first() {
-            return Err(Error::UnexpectedTensor { name: (*name).clone() });
+            return Err(Error::UnexpectedTensor {
+                name: (*name).clone(),
+            });
         }
         Ok((self.weights, self.table))
     }
@@ -200,7 +230,10 @@ fn collect_infos(metadata: &Metadata) -> HashMap<String, (Dtype, Vec<usize>, (us
 
 fn check_finite(name: &str, values: &[f32]) -> Result<()> {
     match values.iter().position(|v| !v.is_finite()) {
-        Some(index) => Err(Error::NonFiniteWeight { name: name.to_string(), index }),
+        Some(index) => Err(Error::NonFiniteWeight {
+            name: name.to_string(),
+            index,
+        }),
         None => Ok(()),
     }
 }
@@ -212,11 +245,15 @@ fn describe_safetensors_error(e: &safetensors::SafeTensorError) -> String {
         E::HeaderTooLarge => "header length is absurdly large".into(),
         E::InvalidHeaderLength => "header length runs past the end of the file".into(),
         E::InvalidHeader(_) => "header is not UTF-8".into(),
-        E::InvalidHeaderDeserialization(err) => format!("header is not a valid JSON tensor table ({err})"),
+        E::InvalidHeaderDeserialization(err) => {
+            format!("header is not a valid JSON tensor table ({err})")
+        }
         E::MetadataIncompleteBuffer => {
             "data section size disagrees with the tensor offsets (truncated or padded file)".into()
         }
-        E::InvalidOffset(name) => format!("tensor `{name}` has overlapping or out-of-order offsets"),
+        E::InvalidOffset(name) => {
+            format!("tensor `{name}` has overlapping or out-of-order offsets")
+        }
         E::TensorInvalidInfo => "a tensor's byte size disagrees with its dtype and shape".into(),
         E::ValidationOverflow => "a tensor's size overflows".into(),
         other => format!("{other}"),

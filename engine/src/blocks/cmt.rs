@@ -50,7 +50,9 @@ impl Cmt {
     ) {
         let td = self.t * self.d;
         h[..td].copy_from_slice(&x[..td]);
-        let out = self.stack.forward(w, x, tmp, self.seq_len, self.t, scratch, on_layer);
+        let out = self
+            .stack
+            .forward(w, x, tmp, self.seq_len, self.t, scratch, on_layer);
         outer_residual(&mut h[..td], out, self.output_scale);
     }
 }

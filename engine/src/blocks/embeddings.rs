@@ -21,9 +21,9 @@ struct CueEmbedding {
 
 #[derive(Debug, Clone)]
 pub(crate) struct Embeddings {
-    traj: Linear,          // fc_in_traj [D × 2]
-    temporal: TensorRef,   // double_id_encoder.learned_encoding [T × D/2]
-    person: TensorRef,     // double_id_encoder.person_encoding [person_rows × D/2]
+    traj: Linear,            // fc_in_traj [D × 2]
+    temporal: TensorRef,     // double_id_encoder.learned_encoding [T × D/2]
+    person: TensorRef,       // double_id_encoder.person_encoding [person_rows × D/2]
     cues: Vec<CueEmbedding>, // visual cues in CMT order
     t: usize,
     d: usize,
@@ -44,7 +44,10 @@ impl Embeddings {
         let (t, d) = (c.t_total(), c.d_model);
         let traj = Linear::load(l, "fc_in_traj", d, 2)?;
         let temporal = l.tensor("double_id_encoder.learned_encoding.weight", &[t, d / 2])?;
-        let person = l.tensor("double_id_encoder.person_encoding.weight", &[c.person_rows, d / 2])?;
+        let person = l.tensor(
+            "double_id_encoder.person_encoding.weight",
+            &[c.person_rows, d / 2],
+        )?;
         let mut cues = Vec::new();
         for &cue in c.cues.iter().filter(|&&cue| cue != Cue::Trajectory) {
             let (fc, table) = names(cue);
@@ -56,14 +59,29 @@ impl Embeddings {
                 tokens,
             });
         }
-        Ok(Embeddings { traj, temporal, person, cues, t, d })
+        Ok(Embeddings {
+            traj,
+            temporal,
+            person,
+            cues,
+            t,
+            d,
+        })
     }
 
     /// `out[S × D]`: the CMT input sequence of the agent at model index `agent`.
     pub(crate) fn forward(&self, w: &Weights, out: &mut [f32], inputs: &NormInputs, agent: usize) {
         let (t, d, half) = (self.t, self.d, self.d / 2);
         let traj_out = &mut out[..t * d];
-        k::linear(traj_out, inputs.trajectory(agent), w.get(self.traj.weight), w.get(self.traj.bias), t, 2, d);
+        k::linear(
+            traj_out,
+            inputs.trajectory(agent),
+            w.get(self.traj.weight),
+            w.get(self.traj.bias),
+            t,
+            2,
+            d,
+        );
         let temporal = w.get(self.temporal);
         let person = &w.get(self.person)[agent * half..(agent + 1) * half];
         for (frame, token) in traj_out.chunks_exact_mut(d).enumerate() {

@@ -44,7 +44,14 @@ impl LayerScratch {
 }
 
 impl EncoderLayer {
-    pub(crate) fn load(l: &mut Loader, prefix: &str, d: usize, f: usize, heads: usize, eps: f32) -> Result<Self> {
+    pub(crate) fn load(
+        l: &mut Loader,
+        prefix: &str,
+        d: usize,
+        f: usize,
+        heads: usize,
+        eps: f32,
+    ) -> Result<Self> {
         Ok(EncoderLayer {
             in_proj_weight: l.tensor(&format!("{prefix}.self_attn.in_proj_weight"), &[3 * d, d])?,
             in_proj_bias: l.tensor(&format!("{prefix}.self_attn.in_proj_bias"), &[3 * d])?,
@@ -64,7 +71,15 @@ impl EncoderLayer {
     /// `out[nq × D]` = the layer applied to `x[s × D]`, for the first `nq` rows
     /// only (keys and values still come from all `s` rows: the exact pruning
     /// of a last layer when `nq < s`).
-    pub(crate) fn forward(&self, w: &Weights, out: &mut [f32], x: &[f32], s: usize, nq: usize, scratch: &mut LayerScratch) {
+    pub(crate) fn forward(
+        &self,
+        w: &Weights,
+        out: &mut [f32],
+        x: &[f32],
+        s: usize,
+        nq: usize,
+        scratch: &mut LayerScratch,
+    ) {
         let (d, f) = (self.d, self.f);
         let mid = &mut scratch.mid[..nq * d];
         k::attention_residual(
@@ -82,7 +97,14 @@ impl EncoderLayer {
             self.heads,
             &mut scratch.attn,
         );
-        k::layer_norm(mid, w.get(self.norm1.weight), w.get(self.norm1.bias), nq, d, self.eps);
+        k::layer_norm(
+            mid,
+            w.get(self.norm1.weight),
+            w.get(self.norm1.bias),
+            nq,
+            d,
+            self.eps,
+        );
         let out = &mut out[..nq * d];
         let block_cap = scratch.hidden.len() / f;
         let mut r0 = 0;
@@ -102,7 +124,14 @@ impl EncoderLayer {
             );
             r0 += rows;
         }
-        k::layer_norm(out, w.get(self.norm2.weight), w.get(self.norm2.bias), nq, d, self.eps);
+        k::layer_norm(
+            out,
+            w.get(self.norm2.weight),
+            w.get(self.norm2.bias),
+            nq,
+            d,
+            self.eps,
+        );
     }
 }
 
@@ -114,7 +143,15 @@ pub(crate) struct EncoderStack {
 }
 
 impl EncoderStack {
-    pub(crate) fn load(l: &mut Loader, prefix: &str, count: usize, d: usize, f: usize, heads: usize, eps: f32) -> Result<Self> {
+    pub(crate) fn load(
+        l: &mut Loader,
+        prefix: &str,
+        count: usize,
+        d: usize,
+        f: usize,
+        heads: usize,
+        eps: f32,
+    ) -> Result<Self> {
         let layers = (0..count)
             .map(|i| EncoderLayer::load(l, &format!("{prefix}.layers.{i}"), d, f, heads, eps))
             .collect::<Result<Vec<_>>>()?;

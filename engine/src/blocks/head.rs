@@ -28,6 +28,14 @@ impl Head {
     /// `out[T_pred × 2]` from the primary's `g[T × D]`.
     pub(crate) fn forward(&self, w: &Weights, out: &mut [f32], g: &[f32]) {
         let queries = &g[self.t_obs * self.d..(self.t_obs + self.t_pred) * self.d];
-        k::linear(out, queries, w.get(self.fc_out.weight), w.get(self.fc_out.bias), self.t_pred, self.d, 2);
+        k::linear(
+            out,
+            queries,
+            w.get(self.fc_out.weight),
+            w.get(self.fc_out.bias),
+            self.t_pred,
+            self.d,
+            2,
+        );
     }
 }

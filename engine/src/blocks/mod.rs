@@ -15,17 +15,18 @@ use crate::weights::{Loader, TensorRef};
 pub(crate) struct Linear {
     pub weight: TensorRef,
     pub bias: TensorRef,
-    pub out_features: usize,
-    pub in_features: usize,
 }
 
 impl Linear {
-    pub(crate) fn load(l: &mut Loader, prefix: &str, out_features: usize, in_features: usize) -> Result<Self> {
+    pub(crate) fn load(
+        l: &mut Loader,
+        prefix: &str,
+        out_features: usize,
+        in_features: usize,
+    ) -> Result<Self> {
         Ok(Linear {
             weight: l.tensor(&format!("{prefix}.weight"), &[out_features, in_features])?,
             bias: l.tensor(&format!("{prefix}.bias"), &[out_features])?,
-            out_features,
-            in_features,
         })
     }
 }

@@ -50,7 +50,15 @@ impl St {
         let td = self.t * self.d;
         g[..td].copy_from_slice(&h[..td]);
         let rows = agents * self.t;
-        let out = self.stack.forward(w, &mut h[..rows * self.d], &mut tmp[..rows * self.d], rows, self.t, scratch, on_layer);
+        let out = self.stack.forward(
+            w,
+            &mut h[..rows * self.d],
+            &mut tmp[..rows * self.d],
+            rows,
+            self.t,
+            scratch,
+            on_layer,
+        );
         outer_residual(&mut g[..td], out, self.output_scale);
     }
 }
