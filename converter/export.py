@@ -43,7 +43,7 @@ from pathlib import Path
 import torch
 from safetensors.torch import save
 
-from model import PRESET_CUES, ModelConfig, SocialTransmotion
+from model import PRESET_CUES, ModelConfig, SocialTransmotion, renormalise_table_
 
 
 class ExportError(Exception):
@@ -125,8 +125,7 @@ def convert_state_dict(state: dict[str, torch.Tensor], cfg: ModelConfig) -> dict
         if not bool(torch.isfinite(value).all()):
             raise ExportError(f"tensor {name} holds NaN or infinite values")
         if name.endswith("_encoding.weight"):
-            with torch.no_grad():
-                torch.embedding_renorm_(value, torch.arange(value.shape[0]), 1.0, 2.0)
+            renormalise_table_(value)
         out[name] = value
     return out
 

@@ -348,7 +348,7 @@ def write_cases(path: Path, weights_name: str, cfg: ModelConfig, cases: list[Cas
 
 def _original_config(cfg: ModelConfig) -> dict:
     """An original-style training config (the released yaml's keys) for `cfg`."""
-    dataset = {"jta": "jta_all_visual_cues", "jrdb": "jrdb_2dbox"}[cfg.preset]
+    dataset = {"jta": "jta_all_visual_cues", "jrdb": "jrdb_2dbox", "traj": "jta_all_visual_cues"}[cfg.preset]
     return {
         "SEED": 0,
         "DEVICE": "cpu",

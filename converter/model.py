@@ -350,6 +350,12 @@ class SocialTransmotion(nn.Module):
         independently).
     Dropout (rate `dropout`) acts inside the encoder layers and, as in the
     original's encoding modules, on the embedded tokens.
+
+    The tables are nn.Embedding(max_norm=1) as in the original: a lookup
+    renormalises the rows it reads, in place, so the first forward of a fresh
+    checkpoint computes what the original computes.  Renormalisation is not
+    exactly idempotent, so later forwards may differ in the last bits; use
+    `freeze_tables` for bit-stable evaluation.
     """
 
     def __init__(self, cfg: ModelConfig) -> None:
@@ -481,17 +487,30 @@ class SocialTransmotion(nn.Module):
         return prediction, scenes
 
 
-def freeze_tables(model: SocialTransmotion) -> SocialTransmotion:
+def renormalise_table_(weight: Tensor) -> Tensor:
+    """In place, what nn.Embedding(max_norm=1) does to the rows it looks up, to every row.
+
+    torch.embedding_renorm_: a row of L2 norm > 1 is scaled by 1 / (norm + 1e-7).
+    """
+    with torch.no_grad():
+        torch.embedding_renorm_(weight, torch.arange(weight.shape[0], device=weight.device), EMBEDDING_MAX_NORM, 2.0)
+    return weight
+
+
+def freeze_tables(model: SocialTransmotion, renormalise: bool = False) -> SocialTransmotion:
     """Turn off lookup-time renormalisation: the tables are used exactly as stored.
 
-    For a model holding already renormalised tables (an exported weights
-    file).  `torch.embedding_renorm_` is not exactly idempotent (a renormalised
-    row may compute a norm a rounding above 1 and shrink by another ulp), so
-    without this a reference forward could differ in the last bit from the
-    engine, which reads the file's tables as they are.
+    `renormalise=True` first renormalises every row once, as the exporter
+    does.  Needed for bit-stable results: `torch.embedding_renorm_` is not
+    exactly idempotent (a renormalised row may compute a norm a rounding above
+    1 and shrink by another ulp), so a model with max_norm on changes its
+    tables by ulps at every forward, and would differ in the last bits from the
+    engine, which reads an exported file's tables as they are.
     """
     for module in model.modules():
         if isinstance(module, nn.Embedding):
+            if renormalise:
+                renormalise_table_(module.weight)
             module.max_norm = None
     return model
 
