@@ -1,6 +1,7 @@
 //! Multi-head self-attention (`torch.nn.MultiheadAttention`, no mask, no
 //! dropout) with the residual fused into the out-projection.
 
+use crate::exp::exp_nonpositive;
 use crate::gemm::{gemm_nn_strided, gemm_nt_strided};
 use crate::linear::{linear, linear_residual};
 use crate::reduce;
@@ -230,11 +231,13 @@ pub fn attention_residual(
 }
 
 /// `row[j] = exp(row[j] - max(row))`, returns `Σ row[j]` (≥ 1 unless NaN).
+/// Three simple passes over a cache-resident row: each vectorises on its own
+/// (one fused loop with lane accumulators did not).
 #[inline]
 fn exp_shifted_in_place(row: &mut [f32]) -> f32 {
     let m = reduce::max(row);
     for v in row.iter_mut() {
-        *v = (*v - m).exp();
+        *v = exp_nonpositive(*v - m);
     }
     reduce::sum(row)
 }

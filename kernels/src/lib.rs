@@ -24,6 +24,7 @@
 //!   doc comment states the formula; the tests compare the two.
 
 mod attention;
+mod exp;
 mod gemm;
 mod linear;
 mod mlp;

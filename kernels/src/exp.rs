@@ -1,0 +1,107 @@
+//! A vectorisable `exp` for the softmax.
+//!
+//! `f32::exp` is a libm call per element, which the compiler cannot
+//! vectorise. This is the Cephes `expf` scheme written with plain arithmetic
+//! and bit casts so a loop over it becomes SIMD code: `e^x = 2ⁿ · e^r`,
+//! `n = round(x / ln 2)`, `r = x - n ln 2` (ln 2 split in two for an exact
+//! reduction), `e^r` a polynomial on `|r| ≤ ln 2 / 2`. Relative error under
+//! 1 ulp (tested against f64 below), comparable to the SLEEF `expf` (1.0 ulp)
+//! that PyTorch's vectorised softmax uses.
+//!
+//! Only `x ≤ 0` is supported (the softmax passes `x - max`), which keeps
+//! `n ∈ [-127, 0]`. There is deliberately no final "if x is tiny then 0"
+//! select: LLVM may then drop the input clamp in the discarded lanes and
+//! compute with out-of-range exponents, which was measured to cost 4 ns per
+//! element instead of 1.6. Instead the clamp itself yields exact zeros.
+
+/// `-127 · ln 2`: below this the rounding gives `n = -127`, whose `2ⁿ`
+/// bit pattern (exponent field 0) is exactly `0.0`, so the result is 0.
+/// Results flushed this way are below `e^-87.68 ≈ 8.3e-39` (subnormal); a
+/// softmax sum is at least 1, so they are far below its last bit.
+const LO: f32 = -88.029_69;
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+const LN2_HI: f32 = 0.693_359_4;
+const LN2_LO: f32 = -2.121_944_4e-4;
+/// 1.5 · 2²³: adding it rounds to the nearest integer and leaves that
+/// integer in the low mantissa bits.
+const ROUND_MAGIC: f32 = 12_582_912.0;
+
+/// `e^x` for `x ≤ 0` (or NaN, which propagates); exactly 0 for
+/// `x ≤ -87.68`, `-inf` included.
+#[inline(always)]
+pub(crate) fn exp_nonpositive(x: f32) -> f32 {
+    debug_assert!(x <= 0.0 || x.is_nan(), "exp_nonpositive({x})");
+    // A comparison (not `f32::max`) so that NaN passes through.
+    let xc = if x < LO { LO } else { x };
+    let t = xc * LOG2E + ROUND_MAGIC;
+    let n = t.to_bits() as i32 - ROUND_MAGIC.to_bits() as i32; // round(xc / ln 2)
+    let fx = t - ROUND_MAGIC;
+    let r = (xc - fx * LN2_HI) - fx * LN2_LO;
+    let mut p = 1.987_569_1e-4f32;
+    p = p * r + 1.398_199_9e-3;
+    p = p * r + 8.333_452e-3;
+    p = p * r + 4.166_579_6e-2;
+    p = p * r + 1.666_666_5e-1;
+    p = p * r + 0.5;
+    let er = p * r * r + r + 1.0;
+    // 2ⁿ by building the exponent field; n = -127 gives the bits of 0.0.
+    let two_n = f32::from_bits(((n + 127) as u32) << 23);
+    er * two_n
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Relative error allowed against the f64 exponential: one f32 epsilon
+    /// (measured worst: about 8e-8, under 1 ulp).
+    const EXP_CLOSE: f64 = f32::EPSILON as f64;
+
+    #[test]
+    fn exp_matches_f64_over_the_softmax_range() {
+        let mut worst = (0.0f64, 0.0f32);
+        // Every 5e-5 from -87.3 (smallest normal result) to 0: 1.7 million points.
+        let mut i = 0;
+        loop {
+            let x = -(i as f32) * 5e-5;
+            if x < -87.3 {
+                break;
+            }
+            let want = (x as f64).exp();
+            let err = ((exp_nonpositive(x) as f64 - want) / want).abs();
+            if err > worst.0 {
+                worst = (err, x);
+            }
+            i += 1;
+        }
+        println!(
+            "fast exp worst relative error {:e} at x = {}",
+            worst.0, worst.1
+        );
+        assert!(
+            worst.0 <= EXP_CLOSE,
+            "exp worst relative error {:e} at x = {}",
+            worst.0,
+            worst.1
+        );
+    }
+
+    #[test]
+    fn exp_edges() {
+        assert_eq!(exp_nonpositive(0.0), 1.0);
+        assert_eq!(exp_nonpositive(-0.0), 1.0);
+        assert_eq!(exp_nonpositive(-87.7), 0.0);
+        assert_eq!(exp_nonpositive(-88.03), 0.0);
+        assert_eq!(exp_nonpositive(-1e30), 0.0);
+        assert_eq!(exp_nonpositive(f32::NEG_INFINITY), 0.0);
+        assert!(exp_nonpositive(f32::NAN).is_nan());
+        // Results are normal or exactly zero, except in the narrow band just
+        // above the flush point where the true value is subnormal.
+        let mut x = -87.0f32;
+        while x > -90.0 {
+            let y = exp_nonpositive(x);
+            assert!(y == 0.0 || y.is_normal() || x > -87.69, "exp({x}) = {y:e}");
+            x -= 1e-3;
+        }
+    }
+}
