@@ -43,16 +43,16 @@ impl Tracer for NoTrace {
 /// Per-run state for one model: the workspace, sized for `max_agents`.
 /// One session per thread; sessions of one model share its weights.
 pub struct Session<'m> {
-    model: &'m Model,
-    max_agents: usize,
-    inputs: NormInputs,
-    x: Vec<f32>,     // [S × D] one agent's CMT tokens
-    x_tmp: Vec<f32>, // [S × D]
-    h: Vec<f32>,     // [max_agents·T × D] CMT outputs, ST input
-    h_tmp: Vec<f32>, // [max_agents·T × D]
-    g: Vec<f32>,     // [T × D] the primary after the ST
-    pred: Vec<f32>,  // [T_pred × 2]
-    scratch: LayerScratch,
+    pub(crate) model: &'m Model,
+    pub(crate) max_agents: usize,
+    pub(crate) inputs: NormInputs,
+    pub(crate) x: Vec<f32>,     // [S × D] one agent's CMT tokens
+    pub(crate) x_tmp: Vec<f32>, // [S × D]
+    pub(crate) h: Vec<f32>,     // [max_agents·T × D] CMT outputs, ST input
+    pub(crate) h_tmp: Vec<f32>, // [max_agents·T × D]
+    pub(crate) g: Vec<f32>,     // [T × D] the primary after the ST
+    pub(crate) pred: Vec<f32>,  // [T_pred × 2]
+    pub(crate) scratch: LayerScratch,
 }
 
 impl<'m> Session<'m> {
