@@ -105,10 +105,16 @@ class Sample:
     def num_agents(self) -> int:
         return self.trajectory.shape[0]
 
-    def scene(self) -> dict:
-        """The dict that ``normalise.normalise_scene`` takes (primary = 0)."""
+    def scene(self, cues=None) -> dict:
+        """The dict that ``normalise.normalise_scene`` takes (primary = 0).
+
+        ``cues``: the model's cue keys (e.g. ``["trajectory", "box_2d"]``) to keep only
+        those the model has; None keeps every cue the sample holds.
+        """
         d = {"trajectory": self.trajectory, "trajectory_mask": self.trajectory_mask, "primary": 0}
-        d.update(self.cues)
+        for k, v in self.cues.items():
+            if cues is None or k.replace("_mask", "") in cues:
+                d[k] = v
         return d
 
 

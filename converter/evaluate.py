@@ -53,6 +53,12 @@ def load_model(path: str, device: str = "cpu"):
     return model, cfg
 
 
+def model_keys(cfg):
+    """The scene keys of the model's cues (``trajectory``, ``box_2d``, ...)."""
+    from model import CUE_KEYS
+    return [CUE_KEYS[c] for c in cfg.cues]
+
+
 def collate(items):
     """Pad a list of (inputs dict of [N, ...] arrays) to the batch's max N; returns (inputs, agent_mask)."""
     import torch
@@ -92,7 +98,7 @@ def predict_model(model, cfg, samples, batch_size: int = 64, device: str = "cpu"
         for idx in it:
             items, origins = [], []
             for i in idx:
-                inp, origin = normalise_scene(samples[i].scene(), cfg)
+                inp, origin = normalise_scene(samples[i].scene(model_keys(cfg)), cfg)
                 items.append(inp)
                 origins.append(origin)
             inputs, mask = collate(items)

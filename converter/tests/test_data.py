@@ -1,0 +1,142 @@
+"""ETH-UCY windowing (Social-GAN protocol), neighbour choice, masks, TrajNet++ ndjson, CV baseline."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+import data as D
+
+
+def write_txt(path, rows):
+    with open(path, "w") as f:
+        for fr, p, x, y in rows:
+            f.write(f"{fr}\t{p}\t{x}\t{y}\n")
+    return str(path)
+
+
+def line_rows(ped, frames, x0=0.0, y0=0.0, vx=0.4, vy=0.0):
+    return [(fr, ped, x0 + vx * k, y0 + vy * k) for k, fr in enumerate(frames)]
+
+
+def test_windows_primaries_and_gap(tmp_path):
+    # 22 annotated frames with a jump of ids between entries 10 and 11 (a gap in the recording):
+    # windows run over consecutive entries of the unique frame list, so the gap is crossed.
+    frames = [10 * i for i in range(11)] + [1000 + 10 * i for i in range(11)]
+    rows = line_rows(1, frames) + line_rows(2, frames, y0=1.0) + line_rows(3, frames[:20], y0=2.0)
+    s = D.load_eth_ucy(write_txt(tmp_path / "a.txt", rows))
+    # windows 0, 1, 2 (22 - 20 + 1); ped 3 is in all 20 frames of window 0 only
+    assert [x.source for x in s] == ["a.txt:0"] * 3 + ["a.txt:1"] * 2 + ["a.txt:2"] * 2
+    assert [x.ids[0] for x in s] == ["ped-1", "ped-2", "ped-3", "ped-1", "ped-2", "ped-1", "ped-2"]
+    first = s[0]
+    assert first.ids == ["ped-1", "ped-2", "ped-3"]
+    assert first.trajectory.shape == (3, 8, 2) and first.future.shape == (12, 2)
+    np.testing.assert_allclose(first.trajectory[0, :, 0], 0.4 * np.arange(8))
+    np.testing.assert_allclose(first.future[:, 0], 0.4 * np.arange(8, 20))
+    # window 1: ped 3 is observed (frames 1..8) although it is missing in the last future frame:
+    # it is a neighbour (fully observed), not a primary
+    w1 = s[3]
+    assert w1.ids == ["ped-1", "ped-2", "ped-3"] and w1.trajectory_mask.all()
+
+
+def test_needs_two_primaries(tmp_path):
+    frames = [10 * i for i in range(20)]
+    rows = line_rows(1, frames) + line_rows(2, frames[:19], y0=1.0)
+    assert D.load_eth_ucy(write_txt(tmp_path / "b.txt", rows)) == []
+    rows += line_rows(3, frames, y0=3.0)
+    s = D.load_eth_ucy(write_txt(tmp_path / "b.txt", rows))
+    assert [x.ids[0] for x in s] == ["ped-1", "ped-3"]
+    # ped 2 (observed in every observed frame) is every primary's neighbour, in id order
+    assert s[0].ids == ["ped-1", "ped-2", "ped-3"] and s[1].ids == ["ped-3", "ped-1", "ped-2"]
+
+
+def test_neighbours_from_observed_frames_only_and_masks(tmp_path):
+    frames = [10 * i for i in range(20)]
+    rows = line_rows(5, frames) + line_rows(7, frames, y0=1.0)
+    rows += line_rows(9, frames[8:], y0=5.0)          # only in future frames: never a neighbour
+    rows += line_rows(2, frames[2:5], y0=-1.0)         # observed frames 2..4 only
+    rows += [(frames[0], 11, 3.0, 3.0), (frames[7], 11, 3.5, 3.0)]   # first and last observed
+    s = D.load_eth_ucy(write_txt(tmp_path / "c.txt", rows))
+    assert [x.ids[0] for x in s] == ["ped-5", "ped-7"]
+    sc = s[0]
+    assert sc.ids == ["ped-5", "ped-2", "ped-7", "ped-11"]      # id order, ped 9 absent
+    np.testing.assert_array_equal(sc.trajectory_mask[1], [0, 0, 1, 1, 1, 0, 0, 0])
+    np.testing.assert_array_equal(sc.trajectory_mask[3], [1, 0, 0, 0, 0, 0, 0, 1])
+    assert (sc.trajectory[1][~sc.trajectory_mask[1]] == 0).all()
+    np.testing.assert_allclose(sc.trajectory[3, 7], [3.5, 3.0])
+    # the scene dict goes through the project's normalisation unchanged
+    from normalise import normalise_scene
+    from model import ModelConfig
+    inp, origin = normalise_scene(sc.scene(), ModelConfig(preset="traj", t_obs=8, t_pred=12))
+    np.testing.assert_allclose(origin, sc.trajectory[0, 7])
+    assert inp["trajectory"].shape == (4, 8, 2) and (inp["trajectory"][1, 0] == 0).all()
+
+
+def test_neighbour_cap_keeps_nearest(tmp_path):
+    frames = [10 * i for i in range(20)]
+    rows = line_rows(1, frames) + line_rows(2, frames, y0=0.5)
+    rows += line_rows(3, frames[:8], y0=9.0) + line_rows(4, frames[:8], y0=-2.0) + line_rows(5, frames[:8], y0=1.0)
+    s = D.windows_from_array(np.array(rows, dtype=float), max_agents=3)
+    assert s[0].ids == ["ped-1", "ped-2", "ped-5"]      # the two nearest of 2, 3, 4, 5, in id order
+
+
+def test_constant_velocity_by_hand(tmp_path):
+    frames = [10 * i for i in range(20)]
+    # ped 1 accelerates: x = 0.01 k^2; the last observed step is k = 6 -> 7
+    rows = [(fr, 1, 0.01 * k * k, 1.0) for k, fr in enumerate(frames)] + line_rows(2, frames, y0=4.0)
+    s = D.load_eth_ucy(write_txt(tmp_path / "d.txt", rows))
+    pred = D.constant_velocity(s[0])
+    v = 0.01 * 49 - 0.01 * 36
+    expect = np.array([[0.49 + v * (k + 1), 1.0] for k in range(12)])
+    np.testing.assert_allclose(pred, expect, atol=1e-12)
+    ade, fde = D.ade_fde(pred, s[0].future)
+    errs = [abs(0.01 * (8 + k) ** 2 - (0.49 + v * (k + 1))) for k in range(12)]
+    assert ade == pytest.approx(np.mean(errs)) and fde == pytest.approx(errs[-1])
+    # ped 2 moves at constant velocity: CV is exact
+    a2, f2 = D.ade_fde(D.constant_velocity(s[1]), s[1].future)
+    assert a2 == pytest.approx(0, abs=1e-12) and f2 == pytest.approx(0, abs=1e-12)
+
+
+def test_folder_sorted_and_non_integer_ids(tmp_path):
+    frames = [10 * i for i in range(20)]
+    write_txt(tmp_path / "b.txt", line_rows(1.5, frames) + line_rows(2, frames))
+    write_txt(tmp_path / "a.txt", line_rows(1, frames) + line_rows(2, frames))
+    s = D.load_eth_ucy(str(tmp_path))
+    assert [x.source for x in s] == ["a.txt:0", "a.txt:0", "b.txt:0", "b.txt:0"]
+    assert s[2].ids[0] == "ped-1.5"
+
+
+def test_ndjson_reader_cues_and_masks(tmp_path):
+    lines = [{"scene": {"id": 0, "p": 1, "s": 0, "e": 30}}]
+    for f in range(0, 25):
+        t = {"f": f, "p": 1, "x": 0.1 * f, "y": 0.0, "bb_left": 10.0 + f, "bb_top": 5.0, "bb_width": 2.0,
+             "bb_height": 4.0, "h": 1.8, "w": 0.5, "l": 0.4, "rot_z": 0.1}
+        for j in range(22):
+            t.update({f"x{j}": j, f"y{j}": f, f"z{j}": 1.0, f"xx{j}": 2.0 * j, f"yy{j}": f})
+        if f == 3:
+            t["bb_left"] = None
+            t["x5"] = None
+        lines.append({"track": t})
+        if f in (2, 4, 30):
+            lines.append({"track": {"f": f, "p": 8, "x": 1.0, "y": float(f)}})
+        if f == 12:   # future only: not a neighbour
+            lines.append({"track": {"f": f, "p": 9, "x": 1.0, "y": 1.0}})
+    p = tmp_path / "x.ndjson"
+    p.write_text("\n".join(json.dumps(l) for l in lines) + "\n")
+    s = D.load_ndjson(str(p), t_obs=9, t_pred=12)
+    assert len(s) == 1
+    sc = s[0]
+    assert sc.ids == ["1", "8"]
+    np.testing.assert_array_equal(sc.trajectory_mask[1], [0, 0, 1, 0, 1, 0, 0, 0, 0])
+    np.testing.assert_allclose(sc.future[:, 0], 0.1 * np.arange(9, 21))
+    assert sc.cues["box_2d"].shape == (2, 9, 4) and not sc.cues["box_2d_mask"][0, 3]
+    assert sc.cues["box_2d_mask"][0, 4] and not sc.cues["box_2d_mask"][1].any()
+    assert sc.cues["pose_3d"].shape == (2, 9, 22, 3) and not sc.cues["pose_3d_mask"][0, 3, 5]
+    assert sc.cues["pose_3d_mask"][0, 3, 4]
+    np.testing.assert_allclose(sc.cues["pose_2d"][0, 2, 7], [14.0, 2.0])
+    np.testing.assert_allclose(sc.cues["box_3d"][0, 0], [1.8, 0.5, 0.4, 0.1])
+    # a model with fewer cues gets only its own from scene(keys)
+    assert set(sc.scene(["trajectory", "box_2d"])) == {"trajectory", "trajectory_mask", "primary",
+                                                        "box_2d", "box_2d_mask"}

@@ -1,0 +1,428 @@
+"""Train the Social-Transmotion reference model (converter/model.py) on ETH-UCY or TrajNet++ data.
+
+    python converter/train.py --config converter/configs/eth-ucy.yaml --fold eth --out runs/eth [overrides]
+    torchrun --nproc_per_node 2 converter/train.py ...          # DistributedDataParallel
+
+What it does (model.md §8): Adam (lr 1e-4 by default), learning rate x0.1 after
+80% of the epochs, gradient clipping at norm 1, modality- and meta-masking (done
+by the model itself in train mode, at the rates of the model config), a random
+rotation of every training scene about the vertical axis through the origin of
+the normalised frame (the primary's last observed position), neighbour order
+shuffled (agent 0 stays the primary), loss = mean over the batch of the mean
+over predicted frames of the L2 distance (metres). Samples and normalisation
+are those of ``data.py`` / ``normalise.py``. Scenes of a batch are padded to the
+batch's largest agent count with a boolean agent mask; batches are formed from
+scenes of similar size (less padding).
+
+Each epoch: validation ADE/FDE on ``data.val`` (a fixed, evenly spaced subset
+of ``train.max_val_samples`` samples when that is > 0), ``best.pt`` (lowest val
+ADE) and ``last.pt`` in ``--out``; ``last.pt`` is also written every
+``train.ckpt_every_minutes`` and when ``train.time_budget_minutes`` runs out
+(the run then stops cleanly). ``--resume`` continues from ``OUT/last.pt``
+(model, optimizer, scheduler, epoch, position in the epoch, RNG states).
+
+Config: a YAML file (``converter/configs/eth-ucy.yaml``) with ``model``,
+``train`` and ``data`` sections; any key can be overridden with
+``--set section.key=value`` (YAML-parsed value), and the common ones have flags.
+Checkpoints: ``{'model', 'model_config', 'optimizer', 'scheduler', 'epoch',
+'step', 'best_val_ade', 'train_config', 'rng', ...}``; ``converter/export.py``
+turns one into a weights file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import math
+import os
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import data as D  # noqa: E402
+import evaluate as E  # noqa: E402
+
+DEFAULTS = {
+    "model": {"preset": "traj", "t_obs": 8, "t_pred": 12, "d_model": 128, "num_heads": 4,
+              "dim_feedforward": 1024, "num_layers_local": 6, "num_layers_global": 3,
+              "person_rows": 1000, "dropout": 0.1, "modality_mask_rate": 0.3, "meta_mask_rate": 0.1},
+    "train": {"epochs": 50, "batch_size": 32, "lr": 1e-4, "lr_decay_at": 0.8, "lr_decay": 0.1,
+              "grad_clip": 1.0, "rotate": True, "shuffle_neighbours": True,
+              "max_samples_per_epoch": 0, "window_stride": 1, "max_val_samples": 0,
+              "val_batch_size": 64, "seed": 0, "time_budget_minutes": 0.0,
+              "ckpt_every_minutes": 10.0, "threads": 1, "bf16": False, "bucket_batches": 32,
+              "device": "auto", "max_agents": 0, "freeze_person_rows": False},
+    "data": {"root": "/work/shared/data/eth-ucy", "fold": None, "train": None, "val": None, "test": None},
+}
+
+
+# ---------------------------------------------------------------- config
+
+def _merge(base, over):
+    out = copy.deepcopy(base)
+    for k, v in (over or {}).items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = _merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def build_config(argv=None):
+    import yaml
+    ap = argparse.ArgumentParser(description="Train Social-Transmotion")
+    ap.add_argument("--config", help="YAML config (model / train / data sections)")
+    ap.add_argument("--out", required=True, help="run folder (checkpoints, log)")
+    ap.add_argument("--fold", help="ETH-UCY held-out scene: data.{train,val,test} = ROOT/FOLD/{train,val,test}")
+    ap.add_argument("--train-data", help="train folder(s), comma separated")
+    ap.add_argument("--val-data")
+    ap.add_argument("--epochs", type=int)
+    ap.add_argument("--batch-size", type=int)
+    ap.add_argument("--lr", type=float)
+    ap.add_argument("--max-samples-per-epoch", type=int)
+    ap.add_argument("--window-stride", type=int, help="keep training windows whose index is a multiple of this")
+    ap.add_argument("--max-val-samples", type=int)
+    ap.add_argument("--time-budget-minutes", type=float)
+    ap.add_argument("--threads", type=int)
+    ap.add_argument("--seed", type=int)
+    ap.add_argument("--device", help="cpu, cuda or auto")
+    ap.add_argument("--bf16", action="store_true", help="bfloat16 autocast")
+    ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
+    args = ap.parse_args(argv)
+    cfg = copy.deepcopy(DEFAULTS)
+    if args.config:
+        with open(args.config) as f:
+            cfg = _merge(cfg, yaml.safe_load(f) or {})
+    flag_map = {"epochs": "train.epochs", "batch_size": "train.batch_size", "lr": "train.lr",
+                "max_samples_per_epoch": "train.max_samples_per_epoch", "window_stride": "train.window_stride",
+                "max_val_samples": "train.max_val_samples", "time_budget_minutes": "train.time_budget_minutes",
+                "threads": "train.threads", "seed": "train.seed", "device": "train.device",
+                "fold": "data.fold", "train_data": "data.train", "val_data": "data.val"}
+    for a, key in flag_map.items():
+        v = getattr(args, a)
+        if v is not None:
+            s, k = key.split(".")
+            cfg[s][k] = v
+    if args.bf16:
+        cfg["train"]["bf16"] = True
+    for item in args.set:
+        if "=" not in item or "." not in item.split("=", 1)[0]:
+            ap.error(f"--set wants SECTION.KEY=VALUE, got {item!r}")
+        key, val = item.split("=", 1)
+        s, k = key.split(".", 1)
+        cfg.setdefault(s, {})[k] = yaml.safe_load(val)
+    d = cfg["data"]
+    if d.get("fold"):
+        root = os.path.join(d["root"], d["fold"])
+        d["train"] = d.get("train") or os.path.join(root, "train")
+        d["val"] = d.get("val") or os.path.join(root, "val")
+        d["test"] = d.get("test") or os.path.join(root, "test")
+    if not d.get("train"):
+        ap.error("no training data: give --fold or --train-data (or data.train in the config)")
+    return args, cfg
+
+
+# ---------------------------------------------------------------- data
+
+def load_train_samples(paths, mcfg, window_stride=1):
+    out = []
+    for p in str(paths).split(","):
+        for s in D.load_samples(p.strip(), mcfg.t_obs, mcfg.t_pred, mcfg.person_rows):
+            if window_stride > 1:
+                w = int(s.source.rsplit(":", 1)[1]) if ":" in s.source else 0
+                if w % window_stride:
+                    continue
+            out.append(s)
+    return out
+
+
+def even_subset(samples, n):
+    if n <= 0 or n >= len(samples):
+        return list(samples)
+    idx = np.linspace(0, len(samples) - 1, n).round().astype(int)
+    return [samples[i] for i in idx]
+
+
+def shuffled_scene(sample, rng, keys=None):
+    """The sample's scene dict with the neighbours (agents 1..N-1) in a random order."""
+    sc = sample.scene(keys)
+    n = sample.num_agents
+    if n > 2:
+        perm = np.concatenate([[0], 1 + rng.permutation(n - 1)])
+        sc = {k: (v[perm] if isinstance(v, np.ndarray) and v.shape[:1] == (n,) else v) for k, v in sc.items()}
+    return sc
+
+
+def nearest_subset(sample, max_agents):
+    """The sample with only its ``max_agents - 1`` nearest neighbours (data.py's cap rule), or itself."""
+    n = sample.num_agents
+    if not max_agents or n <= max_agents:
+        return sample
+    m = sample.trajectory_mask
+    last = m.shape[1] - 1 - np.argmax(m[:, ::-1], axis=1)          # last observed frame per agent
+    pos = sample.trajectory[np.arange(n), last]
+    dist = np.hypot(*(pos[1:] - pos[0]).T)
+    keep = 1 + np.lexsort((np.arange(n - 1), dist))[:max_agents - 1]
+    keep = np.concatenate([[0], np.sort(keep)])
+    cues = {k: v[keep] for k, v in sample.cues.items()}
+    return D.Sample(sample.trajectory[keep], m[keep], sample.future, [sample.ids[i] for i in keep],
+                    sample.source, cues)
+
+
+def make_batch(samples, idx, mcfg, rng, shuffle, max_agents=0):
+    from normalise import normalise_scene
+    import torch
+    items, targets = [], []
+    for i in idx:
+        s = nearest_subset(samples[i], max_agents)
+        keys = E.model_keys(mcfg)
+        sc = shuffled_scene(s, rng, keys) if shuffle else s.scene(keys)
+        inp, origin = normalise_scene(sc, mcfg)
+        items.append(inp)
+        targets.append((s.future - np.asarray(origin, np.float64)).astype(np.float32))
+    inputs, mask = E.collate(items)
+    return inputs, mask, torch.from_numpy(np.stack(targets))
+
+
+def rotate_batch(inputs, target, gen):
+    """Rotate every scene of the batch by its own random angle about the (normalised) origin."""
+    import torch
+    B = target.shape[0]
+    ang = torch.rand(B, generator=gen, dtype=torch.float64) * (2 * math.pi)
+    c, s = torch.cos(ang).float(), torch.sin(ang).float()
+    rot = torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)   # [B,2,2]
+
+    def r(x):
+        shp = x.shape
+        y = x.reshape(B, -1, 2) @ rot.transpose(1, 2)
+        return y.reshape(shp)
+    inputs = dict(inputs)
+    inputs["trajectory"] = r(inputs["trajectory"])
+    return inputs, r(target)
+
+
+def l2_loss(pred, target):
+    import torch
+    return torch.linalg.vector_norm(pred.float() - target, dim=-1).mean()
+
+
+def epoch_batches(n_samples, subset_n, epoch, seed, rank, world, batch_size, bucket, sizes):
+    """This rank's batches (lists of sample indices) for an epoch; deterministic in (seed, epoch)."""
+    from torch.utils.data import DistributedSampler
+    rng = np.random.default_rng([seed, epoch])
+    pool = np.arange(n_samples)
+    if subset_n and subset_n < n_samples:
+        pool = np.sort(rng.choice(n_samples, subset_n, replace=False))
+    sampler = DistributedSampler(range(len(pool)), num_replicas=world, rank=rank, shuffle=True, seed=seed)
+    sampler.set_epoch(epoch)
+    mine = [int(pool[i]) for i in sampler]
+    batches = []
+    chunk = batch_size * max(1, bucket)
+    for c0 in range(0, len(mine), chunk):
+        part = sorted(mine[c0:c0 + chunk], key=lambda i: sizes[i])
+        batches += [part[i:i + batch_size] for i in range(0, len(part), batch_size)]
+    brng = np.random.default_rng([seed, epoch, 7])
+    order = brng.permutation(len(batches))
+    return [batches[i] for i in order]
+
+
+# ---------------------------------------------------------------- training
+
+def freeze_person_rows(model):
+    """Keep rows 1.. of the person table at their random init (row 0, the primary's, trains).
+
+    Every neighbour row then has the same distribution whether or not training
+    ever used it, so a model trained on scenes of at most ``train.max_agents``
+    agents sees nothing new in a larger scene; it also makes neighbour rows
+    interchangeable, as their (shuffled) order is meaningless.
+    """
+    w = model.double_id_encoder.person_encoding.weight
+    keep = torch_ones_like_rows(w)
+    w.register_hook(lambda g: g * keep)
+
+
+def torch_ones_like_rows(w):
+    import torch
+    keep = torch.zeros_like(w)
+    keep[0] = 1.0
+    return keep
+
+
+def main(argv=None):
+    import torch
+    import torch.distributed as dist
+    from model import ModelConfig, SocialTransmotion
+
+    args, cfg = build_config(argv)
+    tc, dc = cfg["train"], cfg["data"]
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+    dev_name = tc["device"]
+    if dev_name == "auto":
+        dev_name = "cuda" if torch.cuda.is_available() else "cpu"
+    if dev_name == "cuda":
+        device = torch.device("cuda", local_rank if world > 1 else 0)
+        torch.cuda.set_device(device)
+    else:
+        device = torch.device("cpu")
+    if tc.get("threads"):
+        torch.set_num_threads(int(tc["threads"]))
+    distributed = world > 1
+    if distributed:
+        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
+    main_proc = rank == 0
+    os.makedirs(args.out, exist_ok=True)
+
+    def log(msg):
+        if main_proc:
+            print(msg, flush=True)
+
+    mcfg = ModelConfig(**cfg["model"])
+    torch.manual_seed(int(tc["seed"]))
+    model = SocialTransmotion(mcfg).to(device)
+    n_params = sum(p.numel() for p in model.parameters())
+    if tc["freeze_person_rows"]:
+        freeze_person_rows(model)
+    opt = torch.optim.Adam(model.parameters(), lr=float(tc["lr"]))
+    epochs = int(tc["epochs"])
+    milestone = max(1, int(round(float(tc["lr_decay_at"]) * epochs)))
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[milestone], gamma=float(tc["lr_decay"]))
+
+    t_load = time.time()
+    train_s = load_train_samples(dc["train"], mcfg, int(tc["window_stride"]))
+    val_s = even_subset(D.load_samples(dc["val"], mcfg.t_obs, mcfg.t_pred, mcfg.person_rows), int(tc["max_val_samples"])) \
+        if dc.get("val") else []
+    cap = int(tc["max_agents"] or 0)
+    sizes = [min(s.num_agents, cap) if cap else s.num_agents for s in train_s]
+    log(f"train samples {len(train_s)} (mean agents {np.mean(sizes):.1f}), val samples {len(val_s)}, "
+        f"params {n_params}, device {device}, world {world}, loaded in {time.time() - t_load:.1f}s")
+
+    start_epoch, epoch_step, step, best = 0, 0, 0, float("inf")
+    np_rng = np.random.default_rng([int(tc["seed"]), rank])
+    gen = torch.Generator().manual_seed(int(tc["seed"]) * 1000 + rank)
+    last_path, best_path = os.path.join(args.out, "last.pt"), os.path.join(args.out, "best.pt")
+    elapsed_before = 0.0
+    if args.resume and os.path.exists(last_path):
+        ck = torch.load(last_path, map_location="cpu", weights_only=True)
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        start_epoch, epoch_step, step = ck["epoch"], ck.get("epoch_step", 0), ck["step"]
+        best = ck.get("best_val_ade", float("inf"))
+        elapsed_before = ck.get("elapsed_s", 0.0)
+        rng = ck.get("rng", {})
+        if f"numpy{rank}" in rng:
+            np_rng.bit_generator.state = rng[f"numpy{rank}"]
+        if f"torch_gen{rank}" in rng:
+            gen.set_state(rng[f"torch_gen{rank}"])
+        if "torch" in rng:
+            torch.set_rng_state(rng["torch"])
+        log(f"resumed from {last_path}: epoch {start_epoch} step-in-epoch {epoch_step} step {step} best {best:.4f}")
+    elif args.resume:
+        log(f"no {last_path}: starting fresh")
+
+    net = model
+    if distributed:
+        net = torch.nn.parallel.DistributedDataParallel(
+            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
+
+    def save(path, epoch, e_step, elapsed):
+        if not main_proc:
+            return
+        rng = {"torch": torch.get_rng_state(), f"numpy{rank}": np_rng.bit_generator.state,
+               f"torch_gen{rank}": gen.get_state()}
+        ck = {"model": model.state_dict(), "model_config": dataclasses.asdict(mcfg),
+              "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": epoch,
+              "epoch_step": e_step, "step": step, "best_val_ade": best, "train_config": cfg,
+              "rng": rng, "elapsed_s": elapsed}
+        tmp = path + ".tmp"
+        torch.save(ck, tmp)
+        os.replace(tmp, path)
+
+    use_bf16 = bool(tc["bf16"])
+    budget_s = float(tc["time_budget_minutes"] or 0) * 60.0
+    ckpt_every = float(tc["ckpt_every_minutes"] or 0) * 60.0
+    t_start = time.time()
+    last_ckpt = t_start
+    stopped = False
+    from tqdm import tqdm
+    for epoch in range(start_epoch, epochs):
+        batches = epoch_batches(len(train_s), int(tc["max_samples_per_epoch"]), epoch, int(tc["seed"]),
+                                rank, world, int(tc["batch_size"]), int(tc["bucket_batches"]), sizes)
+        skip = epoch_step if epoch == start_epoch else 0
+        net.train()
+        bar = tqdm(total=len(batches), initial=skip, desc=f"epoch {epoch + 1}/{epochs}", disable=not main_proc,
+                   file=sys.stderr, mininterval=1.0 if sys.stderr.isatty() else 60.0, dynamic_ncols=True)
+        loss_sum, n_seen, t_ep = 0.0, 0, time.time()
+        for bi in range(skip, len(batches)):
+            inputs, mask, target = make_batch(train_s, batches[bi], mcfg, np_rng, bool(tc["shuffle_neighbours"]),
+                                              int(tc["max_agents"] or 0))
+            if tc["rotate"]:
+                inputs, target = rotate_batch(inputs, target, gen)
+            inputs = {k: v.to(device) for k, v in inputs.items()}
+            mask, target = mask.to(device), target.to(device)
+            with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
+                pred = net(inputs, mask)
+            loss = l2_loss(pred, target)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), float(tc["grad_clip"]))
+            opt.step()
+            step += 1
+            loss_sum += float(loss.detach()) * len(batches[bi])
+            n_seen += len(batches[bi])
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss_sum / n_seen:.4f}", sps=f"{n_seen * world / (time.time() - t_ep):.1f}",
+                            refresh=False)
+            now = time.time()
+            stop = budget_s > 0 and (now - t_start) >= budget_s
+            if distributed:
+                flag = torch.tensor([1.0 if stop else 0.0])
+                dist.all_reduce(flag)
+                stop = flag.item() > 0
+            if stop:
+                save(last_path, epoch, bi + 1, elapsed_before + now - t_start)
+                log(f"time budget reached at epoch {epoch + 1} batch {bi + 1}/{len(batches)}: saved {last_path}")
+                stopped = True
+                break
+            if ckpt_every > 0 and now - last_ckpt >= ckpt_every:
+                save(last_path, epoch, bi + 1, elapsed_before + now - t_start)
+                last_ckpt = now
+        bar.close()
+        if stopped:
+            break
+        sched.step()
+        train_loss = loss_sum / max(n_seen, 1)
+        sps = n_seen * world / max(time.time() - t_ep, 1e-9)
+        msg = f"epoch {epoch + 1}/{epochs} step {step} train_loss {train_loss:.4f} samples/s {sps:.1f}"
+        if val_s and main_proc:
+            tv = time.time()
+            preds = E.predict_model(model, mcfg, val_s, int(tc["val_batch_size"]), str(device))
+            vade, vfde = E.metrics(preds, val_s)
+            msg += f" val_ade {vade:.4f} val_fde {vfde:.4f} ({time.time() - tv:.0f}s)"
+            if vade < best:
+                best = vade
+                save(best_path, epoch + 1, 0, elapsed_before + time.time() - t_start)
+                msg += " *best*"
+        elif main_proc and not val_s:
+            save(best_path, epoch + 1, 0, elapsed_before + time.time() - t_start)
+        msg += f" lr {opt.param_groups[0]['lr']:.2e} elapsed {elapsed_before + time.time() - t_start:.0f}s"
+        log(msg)
+        save(last_path, epoch + 1, 0, elapsed_before + time.time() - t_start)
+        last_ckpt = time.time()
+        if distributed:
+            dist.barrier()
+    if distributed:
+        dist.destroy_process_group()
+    log("stopped (time budget)" if stopped else "done")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
