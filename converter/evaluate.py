@@ -45,8 +45,10 @@ def load_model(path: str, device: str = "cpu"):
         state = {k[len("module."):] if k.startswith("module.") else k: v for k, v in ck["model"].items()}
     model = SocialTransmotion(cfg)
     missing, unexpected = model.load_state_dict(state, strict=False)
-    # an exported file drops the unused id_encoder table; anything else missing is an error
-    missing = [k for k in missing if not k.startswith("id_encoder.")]
+    # an exported file drops the unused id_encoder table and the layers of cues the
+    # preset does not have (never read); anything else missing is an error
+    used = set(cfg.used_tensor_names(list(model.state_dict())))
+    missing = [k for k in missing if k in used]
     if missing or unexpected:
         raise ValueError(f"{path}: state dict mismatch: missing {missing[:5]} unexpected {unexpected[:5]}")
     model.to(device).eval()

@@ -1,0 +1,79 @@
+"""evaluate.py: CV baseline by hand, output line, model evaluation independent of batching."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+import torch
+
+import data as D
+import evaluate as E
+from model import ModelConfig, SocialTransmotion
+
+LINE = re.compile(r"^ade=(\S+) fde=(\S+) samples=(\d+)$")
+
+
+def write(path, rows):
+    with open(path, "w") as f:
+        for r in rows:
+            f.write("\t".join(str(v) for v in r) + "\n")
+
+
+def test_cv_baseline_matches_hand_computation(tmp_path, capsys):
+    frames = [10 * i for i in range(21)]              # 21 frames: windows 0 and 1
+    rows = []
+    for k, fr in enumerate(frames):
+        rows.append((fr, 1, 0.5 * k, 0.0))                       # constant velocity: error 0
+        rows.append((fr, 2, 0.0, 0.02 * k * k))                  # accelerating along y
+    write(tmp_path / "s.txt", sorted(rows))
+    assert E.main(["--data", str(tmp_path), "--baseline", "cv"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    m = LINE.match(last)
+    assert m, last
+    # by hand: ped 2 in window w observes k = w..w+7, CV step v = 0.02((w+7)^2 - (w+6)^2)
+    ades, fdes = [], []
+    for w in (0, 1):
+        for ped in (1, 2):
+            if ped == 1:
+                ades.append(0.0), fdes.append(0.0)
+                continue
+            last_y, v = 0.02 * (w + 7) ** 2, 0.02 * ((w + 7) ** 2 - (w + 6) ** 2)
+            err = [abs(0.02 * (w + 8 + j) ** 2 - (last_y + v * (j + 1))) for j in range(12)]
+            ades.append(np.mean(err)), fdes.append(err[-1])
+    assert int(m.group(3)) == 4
+    assert float(m.group(1)) == pytest.approx(np.mean(ades), abs=1e-4)
+    assert float(m.group(2)) == pytest.approx(np.mean(fdes), abs=1e-4)
+
+
+def test_model_prediction_does_not_depend_on_batching(tmp_path):
+    rng = np.random.default_rng(0)
+    rows = []
+    for k in range(24):
+        for p in range(1, 9):
+            if p <= 3 or (rng.random() < 0.7 and (k + p) % 9 < 5):
+                rows.append((10 * k, p, p + 0.4 * k + rng.normal(0, 0.05), rng.normal(0, 0.05)))
+    write(tmp_path / "s.txt", rows)
+    samples = D.load_eth_ucy(str(tmp_path))
+    assert len({s.num_agents for s in samples}) > 1
+    torch.manual_seed(0)
+    cfg = ModelConfig(preset="traj", t_obs=8, t_pred=12, d_model=16, num_heads=2, dim_feedforward=32,
+                      num_layers_local=1, num_layers_global=1, person_rows=32)
+    model = SocialTransmotion(cfg).eval()
+    one = E.predict_model(model, cfg, samples, batch_size=1)
+    many = E.predict_model(model, cfg, samples, batch_size=7)
+    np.testing.assert_allclose(one, many, atol=1e-5)
+    # world frame: the prediction is relative to the primary's last observed position
+    assert np.abs(one[:, 0] - np.stack([s.trajectory[0, -1] for s in samples])).max() < 50
+
+
+def test_errors_are_one_line(tmp_path, capsys):
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    frames = [(10 * k, p, k * 0.1, p) for k in range(20) for p in (1, 2)]
+    write(tmp_path / "s.txt", frames)
+    with pytest.raises(Exception):
+        E.load_model(str(tmp_path / "bad.pt"))
+    assert E.main(["--data", str(tmp_path / "nowhere"), "--baseline", "cv"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("evaluate:")

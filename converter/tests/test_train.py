@@ -1,0 +1,141 @@
+"""Trainer: a step lowers the loss, checkpoints, resume, time budget, export, DDP on gloo."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+import data as D
+import evaluate as E
+import train as T
+from conftest import CONVERTER, REPO
+from model import ModelConfig, SocialTransmotion
+
+TINY_SET = ["--set", "model.d_model=16", "--set", "model.num_heads=2", "--set", "model.dim_feedforward=32",
+            "--set", "model.num_layers_local=1", "--set", "model.num_layers_global=1",
+            "--set", "model.person_rows=32", "--set", "train.val_batch_size=8"]
+
+
+def make_folder(path, files=1, peds=5, frames=30, seed=0):
+    """ETH-UCY-like files: pedestrians walking straight lines with a little noise."""
+    rng = np.random.default_rng(seed)
+    path.mkdir(parents=True, exist_ok=True)
+    for k in range(files):
+        with open(path / f"scene{k}.txt", "w") as f:
+            for i in range(frames):
+                for p in range(peds):
+                    if p == peds - 1 and i % 3 == 0:
+                        continue   # one pedestrian with missing frames
+                    v = np.array([0.3 + 0.05 * p, 0.1 * (p % 3) - 0.1])
+                    x, y = np.array([p * 1.0, -p * 0.5]) + v * i + rng.normal(0, 0.02, 2)
+                    f.write(f"{10 * i}\t{p + 1}\t{x:.3f}\t{y:.3f}\n")
+    return str(path)
+
+
+@pytest.fixture
+def tiny_data(tmp_path):
+    return make_folder(tmp_path / "train"), make_folder(tmp_path / "val", seed=1)
+
+
+def run_train(tmp_path, tiny_data, *extra):
+    tr, va = tiny_data
+    args = ["--out", str(tmp_path / "run"), "--train-data", tr, "--val-data", va, "--batch-size", "4",
+            "--max-samples-per-epoch", "12", "--threads", "1", *TINY_SET, *extra]
+    assert T.main(args) == 0
+    return tmp_path / "run"
+
+
+def test_step_reduces_loss_on_tiny_batch(tiny_data):
+    torch.manual_seed(0)
+    cfg = ModelConfig(preset="traj", t_obs=8, t_pred=12, d_model=16, num_heads=2, dim_feedforward=32,
+                      num_layers_local=1, num_layers_global=1, person_rows=32, dropout=0.0,
+                      modality_mask_rate=0.0, meta_mask_rate=0.0)
+    model = SocialTransmotion(cfg).train()
+    samples = D.load_eth_ucy(tiny_data[0])[:8]
+    inputs, mask, target = T.make_batch(samples, list(range(8)), cfg, np.random.default_rng(0), True)
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(2):
+        loss = T.l2_loss(model(inputs, mask), target)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        losses.append(float(loss.detach()))
+    assert losses[1] < losses[0]
+
+
+def test_rotation_and_shuffle_keep_the_scene():
+    rng = np.random.default_rng(3)
+    traj = rng.normal(size=(4, 8, 2))
+    mask = np.ones((4, 8), dtype=bool)
+    mask[2, :3] = False
+    s = D.Sample(traj, mask, rng.normal(size=(12, 2)), ["a", "b", "c", "d"])
+    sc = T.shuffled_scene(s, np.random.default_rng(0))
+    np.testing.assert_array_equal(sc["trajectory"][0], traj[0])          # primary stays first
+    assert sorted(map(tuple, sc["trajectory"][:, 0])) == sorted(map(tuple, traj[:, 0]))
+    inputs = {"trajectory": torch.from_numpy(traj[None].astype(np.float32))}
+    target = torch.from_numpy(s.future[None].astype(np.float32))
+    r_in, r_t = T.rotate_batch(inputs, target, torch.Generator().manual_seed(0))
+    # a rotation about the origin keeps distances to it (and zeros of missing frames)
+    np.testing.assert_allclose(r_in["trajectory"].norm(dim=-1), inputs["trajectory"].norm(dim=-1), rtol=1e-5)
+    np.testing.assert_allclose(r_t.norm(dim=-1), target.norm(dim=-1), rtol=1e-5)
+    # nearest_subset keeps the primary and the nearest neighbours (by last observed position)
+    sub = T.nearest_subset(s, 2)
+    d = np.hypot(*(traj[1:, -1] - traj[0, -1]).T)
+    assert sub.ids == ["a", "bcd"[int(np.argmin(d))]]
+
+
+def test_checkpoints_resume_and_export(tmp_path, tiny_data):
+    run = run_train(tmp_path, tiny_data, "--epochs", "2")
+    last = torch.load(run / "last.pt", weights_only=True)
+    for key in ("model", "model_config", "optimizer", "scheduler", "epoch", "step", "best_val_ade",
+                "train_config", "rng"):
+        assert key in last
+    assert last["epoch"] == 2 and (run / "best.pt").exists()
+    assert last["scheduler"]["last_epoch"] == 2 and last["optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-5)
+
+    # interrupted after epoch 1 (time budget inside epoch 2, first batch), then resumed: same weights
+    run2 = tmp_path / "run2"
+    tr, va = tiny_data
+    base = ["--out", str(run2), "--train-data", tr, "--val-data", va, "--batch-size", "4",
+            "--max-samples-per-epoch", "12", "--threads", "1", *TINY_SET, "--epochs", "2"]
+    assert T.main(base + ["--set", "train.time_budget_minutes=1e-9"]) == 0
+    mid = torch.load(run2 / "last.pt", weights_only=True)
+    assert (mid["epoch"], mid["epoch_step"]) == (0, 1)
+    assert T.main(base + ["--resume"]) == 0
+    resumed = torch.load(run2 / "last.pt", weights_only=True)
+    assert resumed["epoch"] == 2 and resumed["step"] == last["step"]
+    for k, v in last["model"].items():
+        torch.testing.assert_close(resumed["model"][k], v, rtol=0, atol=0, msg=k)
+
+    # the checkpoint evaluates, and exports with converter/export.py to a file that evaluates the same
+    model, cfg = E.load_model(str(run / "last.pt"))
+    samples = D.load_eth_ucy(va)
+    p_ck = E.predict_model(model, cfg, samples, batch_size=5)
+    out = tmp_path / "w.safetensors"
+    r = subprocess.run([sys.executable, str(CONVERTER / "export.py"), str(run / "last.pt"), str(out)],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    m2, cfg2 = E.load_model(str(out))
+    assert cfg2.d_model == 16 and cfg2.t_obs == 8 and cfg2.preset == "traj"
+    np.testing.assert_allclose(E.predict_model(m2, cfg2, samples, batch_size=1), p_ck, atol=1e-5)
+
+
+def test_ddp_two_cpu_processes_gloo(tmp_path, tiny_data):
+    tr, va = tiny_data
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           str(CONVERTER / "train.py"), "--out", str(tmp_path / "ddp"), "--train-data", tr, "--val-data", va,
+           "--batch-size", "2", "--max-samples-per-epoch", "8", "--epochs", "1", "--device", "cpu", *TINY_SET]
+    r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    assert "world 2" in r.stdout
+    ck = torch.load(tmp_path / "ddp" / "last.pt", weights_only=True)
+    assert ck["epoch"] == 1 and ck["step"] == 2          # 8 samples / (2 ranks x batch 2)
+    assert not any(k.startswith("module.") for k in ck["model"])
