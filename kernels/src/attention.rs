@@ -24,40 +24,104 @@ pub struct AttentionWeights<'a> {
     pub out_proj_bias: &'a [f32],
 }
 
-/// Where each part of the scratch lives, for these sizes:
+/// Scratch of [`attention_residual`], for these sizes:
 ///
 /// ```text
-/// q      [nq × d]          queries; each head's context overwrites its own
-///                          queries block by block once their scores exist
-/// kv     [s × 2d]          row j = [k_j | v_j]
-/// scores [min(QB, nq) × s] one query block of one head
+/// kv     [s × 2d]            row j = [k_j | v_j]
+/// block  attention_block_scratch_len(s, min(QB, nq), d)
 /// ```
-struct ScratchLayout {
-    q: usize,
-    kv: usize,
-    scores: usize,
-}
-
-impl ScratchLayout {
-    #[inline]
-    fn new(s: usize, nq: usize, d: usize) -> Self {
-        ScratchLayout {
-            q: nq * d,
-            kv: 2 * s * d,
-            scores: nq.min(ATTENTION_QUERY_BLOCK) * s,
-        }
-    }
-
-    #[inline]
-    fn total(&self) -> usize {
-        self.q + self.kv + self.scores
-    }
-}
-
-/// Number of f32 scratch elements [`attention_residual`] (and its naive twin)
-/// needs for these sizes. A buffer sized for larger `s` or `nq` also works.
+///
+/// and of [`attention_block_residual`]:
+///
+/// ```text
+/// q      [bq × d]   the block's queries; each head's context overwrites its queries
+/// scores [bq × s]   one head's scores for the block
+/// ```
 pub fn attention_scratch_len(s: usize, nq: usize, d: usize) -> usize {
-    ScratchLayout::new(s, nq, d).total()
+    2 * s * d + attention_block_scratch_len(s, nq.min(ATTENTION_QUERY_BLOCK), d)
+}
+
+/// Scratch elements [`attention_block_residual`] needs for a block of `bq` query rows.
+pub fn attention_block_scratch_len(s: usize, bq: usize, d: usize) -> usize {
+    bq * d + bq * s
+}
+
+/// Keys and values of every row: `kv[rows × 2d] = x[rows × d] · [Wk; Wv]ᵀ + [bk; bv]`
+/// (row `j` is `[k_j | v_j]`). Rows are independent, so the caller may
+/// compute them in blocks.
+pub fn attention_kv(kv: &mut [f32], x: &[f32], w: AttentionWeights<'_>, rows: usize, d: usize) {
+    check_weights(&w, d);
+    linear(
+        kv,
+        x,
+        &w.in_proj_weight[d * d..],
+        &w.in_proj_bias[d..],
+        rows,
+        d,
+        2 * d,
+    );
+}
+
+fn check_weights(w: &AttentionWeights<'_>, d: usize) {
+    assert!(
+        w.in_proj_weight.len() == 3 * d * d
+            && w.in_proj_bias.len() == 3 * d
+            && w.out_proj_weight.len() == d * d
+            && w.out_proj_bias.len() == d,
+        "attention: weights for d={d} must be in_proj_weight {}, in_proj_bias {}, out_proj_weight {}, \
+         out_proj_bias {}; got {}, {}, {}, {}",
+        3 * d * d,
+        3 * d,
+        d * d,
+        d,
+        w.in_proj_weight.len(),
+        w.in_proj_bias.len(),
+        w.out_proj_weight.len(),
+        w.out_proj_bias.len()
+    );
+}
+
+/// Self-attention where only the first `nq` rows of `x` are queries; keys
+/// and values come from all `s` rows:
+/// `out[nq×d] = x[..nq] + MHA(x)[..nq]`, with per head `h` (width
+/// `dh = d / heads`) `softmax(Q_h K_hᵀ / sqrt(dh)) V_h`, heads concatenated,
+/// then `out_proj`. `nq == s` is ordinary self-attention; `nq < s` is the
+/// exact pruning of a last layer.
+///
+/// Computed as [`attention_kv`] over all rows, then
+/// [`attention_block_residual`] per block of [`ATTENTION_QUERY_BLOCK`] query
+/// rows, so a caller splitting the same blocks over threads gets the same bits.
+#[allow(clippy::too_many_arguments)]
+pub fn attention_residual(
+    out: &mut [f32], // [nq × d]
+    x: &[f32],       // [s × d]
+    w: AttentionWeights<'_>,
+    s: usize,
+    nq: usize,
+    d: usize,
+    heads: usize,
+    scratch: &mut [f32], // >= attention_scratch_len(s, nq, d)
+) {
+    check_attention(out, x, &w, s, nq, d, heads, scratch);
+    if nq == 0 {
+        return;
+    }
+    let (kv, block_scratch) = scratch.split_at_mut(2 * s * d);
+    attention_kv(kv, x, w, s, d);
+    for start in (0..nq).step_by(ATTENTION_QUERY_BLOCK) {
+        let bq = ATTENTION_QUERY_BLOCK.min(nq - start);
+        attention_block_residual(
+            &mut out[start * d..(start + bq) * d],
+            &x[start * d..(start + bq) * d],
+            kv,
+            w,
+            s,
+            bq,
+            d,
+            heads,
+            block_scratch,
+        );
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -83,22 +147,7 @@ pub(crate) fn check_attention(
         out.len(),
         x.len()
     );
-    assert!(
-        w.in_proj_weight.len() == 3 * d * d
-            && w.in_proj_bias.len() == 3 * d
-            && w.out_proj_weight.len() == d * d
-            && w.out_proj_bias.len() == d,
-        "attention: weights for d={d} must be in_proj_weight {}, in_proj_bias {}, out_proj_weight {}, \
-         out_proj_bias {}; got {}, {}, {}, {}",
-        3 * d * d,
-        3 * d,
-        d * d,
-        d,
-        w.in_proj_weight.len(),
-        w.in_proj_bias.len(),
-        w.out_proj_weight.len(),
-        w.out_proj_bias.len()
-    );
+    check_weights(w, d);
     let need = attention_scratch_len(s, nq, d);
     assert!(
         scratch.len() >= need,
@@ -107,127 +156,105 @@ pub(crate) fn check_attention(
     );
 }
 
-/// Splits `scratch` into (q, kv, scores) per [`ScratchLayout`].
-#[inline]
-pub(crate) fn split_scratch(
-    scratch: &mut [f32],
-    s: usize,
-    nq: usize,
-    d: usize,
-) -> (&mut [f32], &mut [f32], &mut [f32]) {
-    let layout = ScratchLayout::new(s, nq, d);
-    let (q, rest) = scratch.split_at_mut(layout.q);
-    let (kv, rest) = rest.split_at_mut(layout.kv);
-    (q, kv, &mut rest[..layout.scores])
-}
-
-/// Self-attention where only the first `nq` rows of `x` are queries; keys
-/// and values come from all `s` rows:
-/// `out[nq×d] = x[..nq] + MHA(x)[..nq]`, with per head `h` (width
-/// `dh = d / heads`) `softmax(Q_h K_hᵀ / sqrt(dh)) V_h`, heads concatenated,
-/// then `out_proj`. `nq == s` is ordinary self-attention; `nq < s` is the
-/// exact pruning of a last layer.
+/// One block of `bq <= ATTENTION_QUERY_BLOCK` query rows against precomputed
+/// keys and values: `out[bq×d] = xq + MHA(xq; kv)`, the residual fused into
+/// the out-projection epilogue.
 ///
 /// Each softmax row subtracts its maximum; the exponentials are not divided
 /// by their sum before multiplying by `V_h`: the `dh`-wide context row is
 /// divided instead (`dh` divisions instead of `s`).
 #[allow(clippy::too_many_arguments)]
-pub fn attention_residual(
-    out: &mut [f32], // [nq × d]
-    x: &[f32],       // [s × d]
+pub fn attention_block_residual(
+    out: &mut [f32], // [bq × d]
+    xq: &[f32],      // [bq × d]
+    kv: &[f32],      // [s × 2d] from attention_kv
     w: AttentionWeights<'_>,
     s: usize,
-    nq: usize,
+    bq: usize,
     d: usize,
     heads: usize,
-    scratch: &mut [f32], // >= attention_scratch_len(s, nq, d)
+    scratch: &mut [f32], // >= attention_block_scratch_len(s, bq, d)
 ) {
-    check_attention(out, x, &w, s, nq, d, heads, scratch);
-    if nq == 0 {
+    assert!(
+        heads > 0 && d % heads == 0 && bq <= ATTENTION_QUERY_BLOCK,
+        "attention block: need heads dividing d and bq <= {ATTENTION_QUERY_BLOCK}; got heads={heads} d={d} bq={bq}"
+    );
+    assert!(
+        out.len() == bq * d && xq.len() == bq * d && kv.len() >= s * 2 * d,
+        "attention block: out {} / xq {} / kv {} elements for bq={bq} s={s} d={d}",
+        out.len(),
+        xq.len(),
+        kv.len()
+    );
+    assert!(
+        scratch.len() >= attention_block_scratch_len(s, bq, d),
+        "attention block: scratch has {} elements, needs {}",
+        scratch.len(),
+        attention_block_scratch_len(s, bq, d)
+    );
+    check_weights(&w, d);
+    if bq == 0 {
         return;
     }
-    let (q, kv, scores) = split_scratch(scratch, s, nq, d);
+    let (q, rest) = scratch.split_at_mut(bq * d);
+    let scores = &mut rest[..bq * s]; // [bq × s]
     let dh = d / heads;
     let scale = 1.0 / (dh as f32).sqrt();
 
-    // Q = x[..nq] · Wqᵀ + bq
+    // Q = xq · Wqᵀ + bq
     linear(
         q,
-        &x[..nq * d],
+        xq,
         &w.in_proj_weight[..d * d],
         &w.in_proj_bias[..d],
-        nq,
+        bq,
         d,
         d,
-    );
-    // [K | V] = x · [Wk; Wv]ᵀ + [bk; bv]
-    linear(
-        kv,
-        x,
-        &w.in_proj_weight[d * d..],
-        &w.in_proj_bias[d..],
-        s,
-        d,
-        2 * d,
     );
 
     let mut row_sums = [0.0f32; ATTENTION_QUERY_BLOCK];
-    for start in (0..nq).step_by(ATTENTION_QUERY_BLOCK) {
-        let bq = ATTENTION_QUERY_BLOCK.min(nq - start);
-        let scores = &mut scores[..bq * s]; // [bq × s]
-        for h in 0..heads {
-            let col = h * dh;
-            let block = start * d + col; // q[start, col]
-                                         // scores = Q_h[block] · K_hᵀ / sqrt(dh)
-            gemm_nt_strided(
-                scores,
-                s,
-                &q[block..],
-                d,
-                &kv[col..],
-                2 * d,
-                bq,
-                dh,
-                s,
-                scale,
-                false,
-            );
-            for (row, sum) in scores.chunks_exact_mut(s).zip(&mut row_sums) {
-                *sum = exp_shifted_in_place(row);
-            }
-            // ctx_h[block] = exp(scores) · V_h, written over Q_h[block]
-            gemm_nn_strided(
-                &mut q[block..],
-                d,
-                scores,
-                s,
-                &kv[d + col..],
-                2 * d,
-                bq,
-                s,
-                dh,
-                false,
-            );
-            for (i, &sum) in row_sums[..bq].iter().enumerate() {
-                let inv = 1.0 / sum;
-                for v in &mut q[block + i * d..block + i * d + dh] {
-                    *v *= inv;
-                }
+    for h in 0..heads {
+        let col = h * dh;
+        // scores = Q_h · K_hᵀ / sqrt(dh)
+        gemm_nt_strided(
+            scores,
+            s,
+            &q[col..],
+            d,
+            &kv[col..],
+            2 * d,
+            bq,
+            dh,
+            s,
+            scale,
+            false,
+        );
+        for (row, sum) in scores.chunks_exact_mut(s).zip(&mut row_sums) {
+            *sum = exp_shifted_in_place(row);
+        }
+        // ctx_h = exp(scores) · V_h, written over Q_h
+        gemm_nn_strided(
+            &mut q[col..],
+            d,
+            scores,
+            s,
+            &kv[d + col..],
+            2 * d,
+            bq,
+            s,
+            dh,
+            false,
+        );
+        for (i, &sum) in row_sums[..bq].iter().enumerate() {
+            let inv = 1.0 / sum;
+            for v in &mut q[col + i * d..col + i * d + dh] {
+                *v *= inv;
             }
         }
     }
 
-    // out = x[..nq] + ctx · Woᵀ + bo
-    linear_residual(
-        out,
-        q,
-        w.out_proj_weight,
-        w.out_proj_bias,
-        &x[..nq * d],
-        nq,
-        d,
-        d,
-    );
+    // out = xq + ctx · Woᵀ + bo
+    linear_residual(out, q, w.out_proj_weight, w.out_proj_bias, xq, bq, d, d);
 }
 
 /// `row[j] = exp(row[j] - max(row))`, returns `Σ row[j]` (≥ 1 unless NaN).

@@ -30,14 +30,17 @@ mod linear;
 mod mlp;
 pub mod naive;
 mod norm;
+mod pool;
 mod reduce;
 
 pub use attention::{
-    attention_residual, attention_scratch_len, AttentionWeights, ATTENTION_QUERY_BLOCK,
+    attention_block_residual, attention_block_scratch_len, attention_kv, attention_residual,
+    attention_scratch_len, AttentionWeights, ATTENTION_QUERY_BLOCK,
 };
 pub use linear::{linear, linear_relu, linear_residual};
 pub use mlp::mlp_residual;
 pub use norm::{add_layer_norm, layer_norm};
+pub use pool::{for_each_block, Pool};
 
 /// Makes faer's GEMM create this thread's packing buffer now, so that no
 /// later kernel call on this thread allocates. Cheap to call again. Call it

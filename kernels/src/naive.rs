@@ -4,7 +4,7 @@
 //! Dot products, means and softmax sums accumulate in f64, so a twin is
 //! closer to the exact value than either f32 implementation under test.
 
-use crate::attention::{check_attention, split_scratch};
+use crate::attention::check_attention;
 use crate::linear::check_linear;
 use crate::AttentionWeights;
 
@@ -126,7 +126,7 @@ pub fn add_layer_norm(
 /// `score_j = Σ_c q[i,c] k[j,c] / sqrt(dh)`,
 /// `p_j = exp(score_j - max score) / Σ_j' exp(score_j' - max score)`,
 /// `ctx[i,c] = Σ_j p_j v[j,c]`; then `out = x[..nq] + ctx·Woᵀ + bo`.
-/// One query at a time; same scratch layout as the fast kernel.
+/// One query at a time, in the fast kernel's scratch (kv, then a query row and its probabilities).
 #[allow(clippy::too_many_arguments)]
 pub fn attention_residual(
     out: &mut [f32], // [nq × d]
@@ -142,18 +142,12 @@ pub fn attention_residual(
     if nq == 0 {
         return;
     }
-    let (q, kv, scores) = split_scratch(scratch, s, nq, d);
+    // kv [s × 2d], then one query row [d] and its probabilities [s].
+    let (kv, rest) = scratch.split_at_mut(2 * s * d);
+    let (q, rest) = rest.split_at_mut(d);
+    let p = &mut rest[..s];
     let dh = d / heads;
     let scale = 1.0 / (dh as f64).sqrt();
-    linear(
-        q,
-        &x[..nq * d],
-        &w.in_proj_weight[..d * d],
-        &w.in_proj_bias[..d],
-        nq,
-        d,
-        d,
-    );
     linear(
         kv,
         x,
@@ -163,14 +157,23 @@ pub fn attention_residual(
         d,
         2 * d,
     );
-    let p = &mut scores[..s]; // [s]: one query's probabilities
     for i in 0..nq {
+        let xi = &x[i * d..(i + 1) * d];
+        linear(
+            q,
+            xi,
+            &w.in_proj_weight[..d * d],
+            &w.in_proj_bias[..d],
+            1,
+            d,
+            d,
+        );
         for h in 0..heads {
             let col = h * dh;
             for j in 0..s {
                 let mut acc = 0.0f64;
                 for c in col..col + dh {
-                    acc += q[i * d + c] as f64 * kv[j * 2 * d + c] as f64;
+                    acc += q[c] as f64 * kv[j * 2 * d + c] as f64;
                 }
                 p[j] = (acc * scale) as f32;
             }
@@ -184,26 +187,26 @@ pub fn attention_residual(
             for v in p.iter_mut() {
                 *v = (*v as f64 / sum) as f32;
             }
-            // q[i, head h] is not read again: the context replaces it.
+            // q[head h] is not read again: the context replaces it.
             for c in col..col + dh {
                 let mut acc = 0.0f64;
                 for j in 0..s {
                     acc += p[j] as f64 * kv[j * 2 * d + d + c] as f64;
                 }
-                q[i * d + c] = acc as f32;
+                q[c] = acc as f32;
             }
         }
+        linear_residual(
+            &mut out[i * d..(i + 1) * d],
+            q,
+            w.out_proj_weight,
+            w.out_proj_bias,
+            xi,
+            1,
+            d,
+            d,
+        );
     }
-    linear_residual(
-        out,
-        q,
-        w.out_proj_weight,
-        w.out_proj_bias,
-        &x[..nq * d],
-        nq,
-        d,
-        d,
-    );
 }
 
 /// `out = x + relu(x·w1ᵀ + b1)·w2ᵀ + b2`, `hidden[rows×f]` holding the ReLU.

@@ -1,0 +1,346 @@
+//! A persistent fork-join thread pool for one inference session, and block
+//! dispatch over disjoint output slices.
+//!
+//! The pool is made once (with the session) and its workers live until it is
+//! dropped: no thread is spawned per call. Work is split into **fixed blocks
+//! whose boundaries do not depend on the number of threads**; each block is
+//! computed by exactly one thread with the same code and shapes, so results
+//! are bit-identical whatever the thread count or the order blocks are taken.
+
+use std::marker::PhantomData;
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::thread::JoinHandle;
+
+/// How long an idle worker spins on the next job before it sleeps: covers the
+/// gaps between the phases of one prediction without a wake-up cost, and
+/// keeps an idle session from burning a core.
+const SPIN_ITERATIONS: u32 = 1 << 16;
+
+/// The job: a type-erased `&(dyn Fn(usize) + Sync)`, valid for one epoch.
+type Job = *const (dyn Fn(usize) + Sync + 'static);
+
+struct Shared {
+    epoch: AtomicU64,
+    job: Mutex<Option<SendJob>>,
+    wake: Condvar,
+    /// Workers still running the current job.
+    running: AtomicUsize,
+    panicked: AtomicBool,
+    shutdown: AtomicBool,
+}
+
+#[derive(Clone, Copy)]
+struct SendJob(Job);
+// SAFETY: the pointee is `Sync` (shared calls from several threads are fine)
+// and `Pool::broadcast` keeps it alive until every worker has finished with it.
+unsafe impl Send for SendJob {}
+
+/// A pool of `threads - 1` worker threads; the caller is thread 0.
+pub struct Pool {
+    shared: Arc<Shared>,
+    workers: Vec<JoinHandle<()>>,
+    threads: usize,
+}
+
+impl std::fmt::Debug for Pool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pool")
+            .field("threads", &self.threads)
+            .finish()
+    }
+}
+
+impl Pool {
+    /// A pool that runs work on `threads` threads in all (the caller and
+    /// `threads - 1` workers). Each worker warms up its GEMM buffers first.
+    pub fn new(threads: usize) -> std::io::Result<Pool> {
+        let threads = threads.max(1);
+        let shared = Arc::new(Shared {
+            epoch: AtomicU64::new(0),
+            job: Mutex::new(None),
+            wake: Condvar::new(),
+            running: AtomicUsize::new(0),
+            panicked: AtomicBool::new(false),
+            shutdown: AtomicBool::new(false),
+        });
+        let mut workers = Vec::with_capacity(threads - 1);
+        for tid in 1..threads {
+            let shared = Arc::clone(&shared);
+            let handle = std::thread::Builder::new()
+                .name(format!("transmotion-worker-{tid}"))
+                .spawn(move || worker(&shared, tid))?;
+            workers.push(handle);
+        }
+        Ok(Pool {
+            shared,
+            workers,
+            threads,
+        })
+    }
+
+    /// Number of threads work runs on, the caller included.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// Runs `f(tid)` for every `tid in 0..threads` (0 on the calling thread)
+    /// and returns when all have finished. Does not allocate.
+    pub fn broadcast(&self, f: &(dyn Fn(usize) + Sync)) {
+        if self.threads == 1 {
+            f(0);
+            return;
+        }
+        let s = &*self.shared;
+        // SAFETY: only the lifetime is erased. The pointer is published for
+        // this epoch only, and this function does not return until `running`
+        // is 0, i.e. until every worker is done calling it.
+        let job: Job = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), Job>(f) };
+        s.running.store(self.threads - 1, Ordering::SeqCst);
+        {
+            let mut slot = s.job.lock().unwrap_or_else(|e| e.into_inner());
+            *slot = Some(SendJob(job));
+            s.epoch.fetch_add(1, Ordering::SeqCst);
+        }
+        s.wake.notify_all();
+        let mine = catch_unwind(AssertUnwindSafe(|| f(0)));
+        while s.running.load(Ordering::Acquire) != 0 {
+            std::hint::spin_loop();
+        }
+        *s.job.lock().unwrap_or_else(|e| e.into_inner()) = None;
+        if let Err(payload) = mine {
+            std::panic::resume_unwind(payload);
+        }
+        if s.panicked.swap(false, Ordering::SeqCst) {
+            panic!("a transmotion worker thread panicked");
+        }
+    }
+}
+
+impl Drop for Pool {
+    fn drop(&mut self) {
+        let s = &*self.shared;
+        {
+            let _slot = s.job.lock().unwrap_or_else(|e| e.into_inner());
+            s.shutdown.store(true, Ordering::SeqCst);
+            s.epoch.fetch_add(1, Ordering::SeqCst);
+        }
+        s.wake.notify_all();
+        for w in self.workers.drain(..) {
+            let _ = w.join();
+        }
+    }
+}
+
+fn worker(s: &Shared, tid: usize) {
+    crate::warm_up_thread();
+    let mut seen = 0u64;
+    loop {
+        // Spin briefly, then sleep until the epoch moves.
+        let mut spins = 0;
+        while s.epoch.load(Ordering::Acquire) == seen && spins < SPIN_ITERATIONS {
+            std::hint::spin_loop();
+            spins += 1;
+        }
+        let job = {
+            let mut slot = s.job.lock().unwrap_or_else(|e| e.into_inner());
+            while s.epoch.load(Ordering::Acquire) == seen {
+                slot = s.wake.wait(slot).unwrap_or_else(|e| e.into_inner());
+            }
+            seen = s.epoch.load(Ordering::Acquire);
+            if s.shutdown.load(Ordering::SeqCst) {
+                return;
+            }
+            *slot
+        };
+        if let Some(SendJob(job)) = job {
+            // SAFETY: `broadcast` keeps the closure alive until `running` drops to 0.
+            let f = unsafe { &*job };
+            if catch_unwind(AssertUnwindSafe(|| f(tid))).is_err() {
+                s.panicked.store(true, Ordering::SeqCst);
+            }
+            s.running.fetch_sub(1, Ordering::Release);
+        }
+    }
+}
+
+/// A `&mut [T]` handed out in disjoint blocks to several threads.
+struct Blocks<'a, T> {
+    ptr: *mut T,
+    len: usize,
+    block: usize,
+    _slice: PhantomData<&'a mut [T]>,
+}
+// SAFETY: each block is handed to exactly one thread (see `for_each_block`),
+// so no element is reached from two threads; `T: Send` moves access.
+unsafe impl<T: Send> Sync for Blocks<'_, T> {}
+
+impl<'a, T> Blocks<'a, T> {
+    fn new(slice: &'a mut [T], block: usize) -> Self {
+        Blocks {
+            ptr: slice.as_mut_ptr(),
+            len: slice.len(),
+            block,
+            _slice: PhantomData,
+        }
+    }
+    /// SAFETY: the caller takes each block index at most once while `self` lives.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn get(&self, b: usize) -> &'a mut [T] {
+        let start = (b * self.block).min(self.len);
+        let end = ((b + 1) * self.block).min(self.len);
+        // SAFETY: `start..end` lies inside the slice and, by the caller's
+        // contract, no other live reference covers it.
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), end - start) }
+    }
+}
+
+/// Per-thread state handed out by thread id.
+struct PerThread<'a, S> {
+    ptr: *mut S,
+    len: usize,
+    _slice: PhantomData<&'a mut [S]>,
+}
+// SAFETY: thread `tid` only touches element `tid`, and thread ids are unique per broadcast.
+unsafe impl<S: Send> Sync for PerThread<'_, S> {}
+
+impl<S> PerThread<'_, S> {
+    /// SAFETY: at most one live reference per `tid` (one thread per `tid`).
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn get(&self, tid: usize) -> Option<&mut S> {
+        // SAFETY: in bounds when `tid < len`; uniqueness by the caller's contract.
+        (tid < self.len).then(|| unsafe { &mut *self.ptr.add(tid) })
+    }
+}
+
+/// Calls `f(state, b, outs_b)` once for every block `b in 0..n_blocks`, where
+/// `outs_b[k]` is block `b` of `outs[k].0` cut into blocks of `outs[k].1`
+/// elements (the last block may be shorter or empty), and `state` is the
+/// calling thread's element of `states`. With `pool` absent, one thread, or
+/// one block, runs sequentially on the caller with `states[0]`. Blocks are
+/// taken dynamically, but each is computed by one call with the same inputs,
+/// so the results do not depend on the thread count. Does not allocate.
+pub fn for_each_block<S: Send, const K: usize>(
+    pool: Option<&Pool>,
+    states: &mut [S],
+    n_blocks: usize,
+    outs: [(&mut [f32], usize); K],
+    f: impl Fn(&mut S, usize, [&mut [f32]; K]) + Sync,
+) {
+    assert!(!states.is_empty(), "for_each_block: no per-thread state");
+    let threads = pool
+        .map_or(1, Pool::threads)
+        .min(states.len())
+        .min(n_blocks.max(1));
+    let blocks = outs.map(|(slice, block)| Blocks::new(slice, block));
+    if threads <= 1 {
+        let state = &mut states[0];
+        for b in 0..n_blocks {
+            // SAFETY: sequential, each block index taken once.
+            f(
+                state,
+                b,
+                std::array::from_fn(|k| unsafe { blocks[k].get(b) }),
+            );
+        }
+        return;
+    }
+    let per_thread = PerThread {
+        ptr: states.as_mut_ptr(),
+        len: states.len(),
+        _slice: PhantomData,
+    };
+    let next = AtomicUsize::new(0);
+    let job = |tid: usize| {
+        if tid >= threads {
+            return;
+        }
+        // SAFETY: `tid` is unique to this thread within the broadcast.
+        let Some(state) = (unsafe { per_thread.get(tid) }) else {
+            return;
+        };
+        loop {
+            let b = next.fetch_add(1, Ordering::Relaxed);
+            if b >= n_blocks {
+                break;
+            }
+            // SAFETY: the atomic counter hands each block index out once.
+            f(
+                state,
+                b,
+                std::array::from_fn(|k| unsafe { blocks[k].get(b) }),
+            );
+        }
+    };
+    if let Some(pool) = pool {
+        pool.broadcast(&job);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn broadcast_runs_every_thread_once() {
+        for threads in 1..=3 {
+            let pool = Pool::new(threads).unwrap();
+            for _ in 0..1000 {
+                let hits = AtomicUsize::new(0);
+                let mask = AtomicUsize::new(0);
+                pool.broadcast(&|tid| {
+                    hits.fetch_add(1, Ordering::SeqCst);
+                    mask.fetch_or(1 << tid, Ordering::SeqCst);
+                });
+                assert_eq!(hits.load(Ordering::SeqCst), threads);
+                assert_eq!(mask.load(Ordering::SeqCst), (1 << threads) - 1);
+            }
+        }
+    }
+
+    #[test]
+    fn blocks_cover_the_output_once_with_any_thread_count() {
+        for threads in 1..=3 {
+            let pool = Pool::new(threads).unwrap();
+            let mut out = vec![0f32; 1000];
+            let mut other = vec![0f32; 250];
+            let mut states = vec![0usize; threads];
+            // 1000 elements in blocks of 64 (16 blocks, the last of 40) and 250 in blocks of 16.
+            for_each_block(
+                Some(&pool),
+                &mut states,
+                16,
+                [(&mut out[..], 64), (&mut other[..], 16)],
+                |count, b, [o, p]| {
+                    *count += 1;
+                    for v in o.iter_mut() {
+                        *v += b as f32 + 1.0;
+                    }
+                    for v in p.iter_mut() {
+                        *v += 1.0;
+                    }
+                },
+            );
+            for (i, v) in out.iter().enumerate() {
+                assert_eq!(*v, (i / 64) as f32 + 1.0);
+            }
+            assert!(other[..250].iter().all(|&v| v == 1.0));
+            assert_eq!(states.iter().sum::<usize>(), 16);
+        }
+    }
+
+    #[test]
+    fn a_panicking_job_propagates_and_the_pool_survives() {
+        let pool = Pool::new(2).unwrap();
+        let r = catch_unwind(AssertUnwindSafe(|| {
+            pool.broadcast(&|tid| assert!(tid != 1, "boom"))
+        }));
+        assert!(r.is_err());
+        let hits = AtomicUsize::new(0);
+        pool.broadcast(&|_| {
+            hits.fetch_add(1, Ordering::SeqCst);
+        });
+        assert_eq!(hits.load(Ordering::SeqCst), 2);
+    }
+}
