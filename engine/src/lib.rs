@@ -25,6 +25,7 @@
 //!
 //! The computation is `shared/docs/model.md`; each block lives in `blocks/`.
 
+pub mod attention;
 mod blocks;
 pub mod config;
 pub mod error;
@@ -35,6 +36,7 @@ pub mod scene;
 mod session;
 mod weights;
 
+pub use attention::AttentionMaps;
 pub use config::{Config, Cue};
 pub use error::{Error, Result};
 pub use model::Model;

@@ -10,7 +10,7 @@ use crate::weights::{Loader, Weights};
 
 #[derive(Debug, Clone)]
 pub(crate) struct Cmt {
-    stack: EncoderStack,
+    pub(crate) stack: EncoderStack,
     output_scale: f32,
     seq_len: usize,
     t: usize,

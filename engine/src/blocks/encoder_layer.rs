@@ -135,6 +135,13 @@ impl EncoderLayer {
     }
 }
 
+impl EncoderLayer {
+    /// The packed `[Wq; Wk; Wv]` `[3D × D]` and its bias `[3D]` (for attention maps).
+    pub(crate) fn in_proj<'w>(&self, w: &'w Weights) -> (&'w [f32], &'w [f32]) {
+        (w.get(self.in_proj_weight), w.get(self.in_proj_bias))
+    }
+}
+
 /// A stack of encoder layers (`{prefix}.layers.{i}`), the shared core of the CMT and the ST.
 #[derive(Debug, Clone)]
 pub(crate) struct EncoderStack {
@@ -156,6 +163,11 @@ impl EncoderStack {
             .map(|i| EncoderLayer::load(l, &format!("{prefix}.layers.{i}"), d, f, heads, eps))
             .collect::<Result<Vec<_>>>()?;
         Ok(EncoderStack { layers, d })
+    }
+
+    /// The layers in order (`crate::attention` reads their attention weights).
+    pub(crate) fn layers(&self) -> &[EncoderLayer] {
+        &self.layers
     }
 
     /// Runs every layer on `a[s × D]`, ping-ponging between `a` and `b`; the

@@ -11,7 +11,7 @@ use crate::weights::{Loader, Weights};
 
 #[derive(Debug, Clone)]
 pub(crate) struct St {
-    stack: EncoderStack,
+    pub(crate) stack: EncoderStack,
     output_scale: f32,
     t: usize,
     d: usize,

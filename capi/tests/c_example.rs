@@ -1,0 +1,274 @@
+//! Compiles `examples/c/predict.c` with the system C compiler against the
+//! built library (shared and static), runs it on fixture models, and checks
+//! that every number it prints is bit for bit what the Rust API gives for the
+//! same scene. Also checks that the header compiles as C++.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use transmotion::{AttentionMaps, Config, Cue, Model, Scene};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn library_dir() -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    exe.parent()
+        .and_then(|deps| deps.parent())
+        .unwrap()
+        .to_path_buf()
+}
+
+fn out_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("transmotion-capi-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn cc() -> String {
+    std::env::var("CC").unwrap_or_else(|_| "cc".into())
+}
+
+fn run(cmd: &mut Command) -> String {
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {cmd:?}: {e}"));
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed ({}):\nstdout:\n{}\nstderr:\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+/// Builds the example; `static_link` picks libtransmotion_capi.a over the .so.
+fn build_example(static_link: bool) -> PathBuf {
+    let lib = library_dir();
+    let exe = out_dir(if static_link { "static" } else { "shared" }).join("predict");
+    let mut cmd = Command::new(cc());
+    cmd.args([
+        "-std=c99",
+        "-O2",
+        "-Wall",
+        "-Wextra",
+        "-Werror",
+        "-pedantic",
+    ])
+    .arg("-I")
+    .arg(root().join("include"))
+    .arg(root().join("examples/c/predict.c"))
+    .arg("-o")
+    .arg(&exe);
+    if static_link {
+        cmd.arg(lib.join("libtransmotion_capi.a"))
+            .args(["-lpthread", "-ldl", "-lm"]);
+    } else {
+        cmd.arg("-L")
+            .arg(&lib)
+            .arg("-ltransmotion_capi")
+            .arg(format!("-Wl,-rpath,{}", lib.display()));
+    }
+    run(&mut cmd);
+    exe
+}
+
+/// The scene `predict.c` builds (same formulas; every value is exact in f32 and f64).
+fn example_scene(c: &Config) -> Scene {
+    let mut scene = Scene::for_config(c);
+    for a in 0..3usize {
+        let (af, id) = (a as f64, format!("ped-{a}"));
+        scene.add_agent(&id);
+        let pos = |t: usize| {
+            let t = t as f64;
+            [
+                1.0 + 0.5 * af + 0.375 * t,
+                2.0 - 0.75 * af + 0.125 * t * (af + 1.0),
+            ]
+        };
+        for t in 0..c.t_obs {
+            if !(a == 1 && t == 0) {
+                scene.set_position(a, t, pos(t)).unwrap();
+            }
+        }
+        if c.has_cue(Cue::Box3d) {
+            scene.declare_cue(Cue::Box3d);
+            for t in 0..c.t_obs {
+                scene
+                    .set_box_3d(a, t, [1.75, 0.625, 0.5, 0.125 * t as f64])
+                    .unwrap();
+            }
+        }
+        if c.has_cue(Cue::Box2d) {
+            scene.declare_cue(Cue::Box2d);
+            for t in 0..c.t_obs {
+                if a == 2 && t == 3 {
+                    continue;
+                }
+                let tf = t as f64;
+                let b = [
+                    300.0 + 4.0 * tf + 50.0 * af,
+                    200.0 + af,
+                    60.0 + 0.5 * tf,
+                    160.0 - 0.25 * tf,
+                ];
+                scene.set_box_2d(a, t, b).unwrap();
+            }
+        }
+        if a == 2 {
+            continue;
+        }
+        for cue in [Cue::Pose3d, Cue::Pose2d] {
+            if !c.has_cue(cue) {
+                continue;
+            }
+            scene.declare_cue(cue);
+            for t in 0..c.t_obs {
+                let p = pos(t);
+                for j in 0..c.joints {
+                    if a == 0 && t == 2 && j == 5 {
+                        continue;
+                    }
+                    let jf = j as f64;
+                    let v = [p[0] + 0.03125 * jf, p[1] - 0.0625 * jf, 0.078125 * jf];
+                    scene.set(cue, a, t, j, &v[..cue.channels()]).unwrap();
+                }
+            }
+        }
+    }
+    scene
+}
+
+/// `label: v v v ...` lines of the example's output, values parsed as f32
+/// (the example prints %.9g, which round-trips a float exactly).
+fn parse_output(text: &str) -> HashMap<String, Vec<f32>> {
+    text.lines()
+        .filter_map(|l| l.split_once(": "))
+        .filter(|(label, _)| {
+            label.starts_with("primary")
+                || label.starts_with("all")
+                || label.starts_with("attention")
+        })
+        .map(|(label, values)| {
+            let v = values
+                .split_whitespace()
+                .map(|x| {
+                    x.parse::<f32>()
+                        .unwrap_or_else(|_| panic!("`{x}` in `{label}`"))
+                })
+                .collect();
+            (label.to_string(), v)
+        })
+        .collect()
+}
+
+fn bits(v: &[f32]) -> Vec<u32> {
+    v.iter().map(|x| x.to_bits()).collect()
+}
+
+fn flatten(p: &[[f32; 2]]) -> Vec<f32> {
+    p.iter().flat_map(|p| *p).collect()
+}
+
+fn check_against_rust(exe: &Path, weights: &Path) {
+    let text = run(Command::new(exe).arg(weights));
+    let got = parse_output(&text);
+    let model = Model::load(weights).unwrap();
+    let c = model.config();
+    let scene = example_scene(c);
+    let mut session = model.session(3).unwrap();
+    let t_pred = c.t_pred;
+
+    let mut future = vec![[0f32; 2]; t_pred];
+    session.predict(&scene, &mut future).unwrap();
+    let want = flatten(&future);
+    assert_eq!(
+        bits(&got["primary 0"]),
+        bits(&want),
+        "{}: primary\n{text}",
+        weights.display()
+    );
+
+    let mut all = vec![[0f32; 2]; 3 * t_pred];
+    session.predict_all(&scene, &mut all).unwrap();
+    for a in 0..3 {
+        let want = flatten(&all[a * t_pred..(a + 1) * t_pred]);
+        assert_eq!(
+            bits(&got[&format!("all {a}")]),
+            bits(&want),
+            "all {a}\n{text}"
+        );
+    }
+
+    let mut maps = AttentionMaps::new(&model, 3).unwrap();
+    session
+        .predict_with_attention(&scene, 1, &mut future, &mut maps)
+        .unwrap();
+    assert_eq!(
+        bits(&got["attention 1"]),
+        bits(&flatten(&all[t_pred..2 * t_pred])),
+        "attention 1"
+    );
+    assert!(text.contains("empty trajectory: TM_ERR_SCENE"), "{text}");
+}
+
+fn fixture(name: &str) -> PathBuf {
+    root().join("tests/fixtures").join(name)
+}
+
+#[test]
+fn c_example_matches_rust_api_shared_library() {
+    let exe = build_example(false);
+    for w in ["jrdb-tiny", "jta-tiny", "traj-tiny", "jta-full"] {
+        check_against_rust(&exe, &fixture(&format!("{w}.weights.safetensors")));
+    }
+}
+
+#[test]
+fn c_example_matches_rust_api_static_library() {
+    let exe = build_example(true);
+    check_against_rust(&exe, &fixture("jta-tiny.weights.safetensors"));
+}
+
+#[test]
+fn c_example_reports_a_bad_weights_file() {
+    let exe = build_example(false);
+    let out = Command::new(&exe)
+        .arg(fixture("bad/truncated.weights.safetensors"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("tm_model_load") && err.contains("TM_ERR_WEIGHTS"),
+        "{err}"
+    );
+}
+
+#[test]
+fn header_compiles_as_cpp() {
+    let dir = out_dir("cpp");
+    let src = dir.join("use.cpp");
+    std::fs::write(
+        &src,
+        "#include \"transmotion.h\"\nint main() { tm_model* m = nullptr; return tm_model_load(nullptr, &m) == TM_ERR_NULL ? 0 : 1; }\n",
+    )
+    .unwrap();
+    let cxx = std::env::var("CXX").unwrap_or_else(|_| "c++".into());
+    let lib = library_dir();
+    let exe = dir.join("use");
+    run(Command::new(cxx)
+        .args(["-std=c++11", "-Wall", "-Wextra", "-Werror", "-pedantic"])
+        .arg("-I")
+        .arg(root().join("include"))
+        .arg(&src)
+        .arg("-o")
+        .arg(&exe)
+        .arg("-L")
+        .arg(&lib)
+        .arg("-ltransmotion_capi")
+        .arg(format!("-Wl,-rpath,{}", lib.display())));
+    run(&mut Command::new(&exe));
+}

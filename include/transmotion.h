@@ -1,0 +1,271 @@
+/*
+ * transmotion.h: C API of the transmotion engine, exact CPU inference for
+ * Social-Transmotion (pedestrian trajectory prediction).
+ *
+ * Library: libtransmotion_capi.so / libtransmotion_capi.a, built by
+ * `cargo build --release -p transmotion-capi` (see README.md, "C API").
+ * This header is hand-written; capi/tests/header.rs checks that every
+ * declaration here matches the library's definitions.
+ *
+ * CONVENTIONS
+ *
+ * - Every function that can fail returns a tm_status; TM_OK (0) is success.
+ *   On failure, tm_last_error() gives a one-line message saying what was
+ *   expected and what was found. Output parameters are written only on
+ *   success.
+ * - Every pointer parameter is checked: NULL gives TM_ERR_NULL (except where
+ *   a parameter is documented as "may be NULL").
+ * - The library never lets a Rust panic cross into C: an internal error
+ *   gives TM_ERR_PANIC (and is a bug worth reporting).
+ * - Arrays are row-major float (float32) with the sizes in the comments,
+ *   taken from the model (tm_model_info). Input arrays must hold at least
+ *   that many elements; output arrays are given with their length in
+ *   floats (`out_len`) and checked.
+ * - Positions are world coordinates (metres for the shipped models), as the
+ *   model was trained; predictions come back in the same frame.
+ *
+ * THREAD SAFETY
+ *
+ * - tm_model is immutable after tm_model_load: share one model between any
+ *   number of threads.
+ * - tm_session, tm_scene and tm_attention are per-thread objects: each may
+ *   be used by one thread at a time (moving one between threads is fine).
+ *   Give every thread its own session (a session is the workspace of one
+ *   prediction; tm_predict* never allocate memory).
+ * - tm_last_error() is per thread.
+ *
+ * LIFETIMES
+ *
+ * - tm_model_free may be called while sessions, scenes or attention maps of
+ *   that model still exist: a session keeps the model's weights alive until
+ *   tm_session_free. Every *_free accepts NULL and must be called once.
+ * - Strings returned by tm_version() and tm_status_name() are static.
+ * - The string returned by tm_last_error() stays valid until the next failing
+ *   call on the same thread.
+ * - Pointers returned by tm_attention_cmt / _st / _st_agents point into the
+ *   tm_attention and stay valid until the next tm_predict_with_attention with
+ *   it, or tm_attention_free.
+ * - Input arrays are copied during the call; the caller may reuse them as
+ *   soon as the call returns.
+ * - The weights file is memory-mapped: do not modify or truncate it while a
+ *   model is loaded (install new weights by renaming a new file over it).
+ */
+#ifndef TRANSMOTION_H
+#define TRANSMOTION_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+/* ------------------------------------------------------------------ types */
+
+typedef enum tm_status {
+    TM_OK = 0,
+    TM_ERR_NULL = 1,                /* a required pointer was NULL */
+    TM_ERR_INVALID_ARGUMENT = 2,    /* an index, size or string is out of range or malformed */
+    TM_ERR_IO = 3,                  /* the weights file cannot be opened or read */
+    TM_ERR_WEIGHTS = 4,             /* the file is not a valid transmotion weights file */
+    TM_ERR_UNSUPPORTED_VERSION = 5, /* the file's format version is newer than this library */
+    TM_ERR_SCENE = 6,               /* the scene does not fit the model (shape, cue, missing primary position) */
+    TM_ERR_TOO_MANY_AGENTS = 7,     /* more agents than the session / attention maps / model allow */
+    TM_ERR_NON_FINITE_OUTPUT = 8,   /* the prediction is NaN or infinite (inputs of absurd magnitude) */
+    TM_ERR_PANIC = 9                /* internal error caught at the boundary (a bug) */
+} tm_status;
+
+/* A cue: one kind of per-agent input. (1u << cue) is its bit in tm_model_info.cues. */
+typedef enum tm_cue {
+    TM_CUE_TRAJECTORY = 0, /* x, y per frame */
+    TM_CUE_BOX_3D = 1,     /* h, w, l, rot_z per frame */
+    TM_CUE_BOX_2D = 2,     /* left, top, width, height per frame (image pixels) */
+    TM_CUE_POSE_3D = 3,    /* x, y, z per joint per frame */
+    TM_CUE_POSE_2D = 4     /* u, v per joint per frame (image pixels) */
+} tm_cue;
+
+/* The model's shape. */
+typedef struct tm_model_info {
+    size_t t_obs;      /* observed frames per agent (9, or 8 for ETH-UCY models) */
+    size_t t_pred;     /* predicted frames (12) */
+    size_t joints;     /* joints per pose (22) */
+    uint32_t cues;     /* bit (1u << tm_cue) set for each cue the model has */
+    size_t seq_len;    /* S: CMT tokens per agent */
+    size_t d_model;    /* model width */
+    size_t num_heads;  /* attention heads */
+    size_t layers_cmt; /* cross-modality transformer layers */
+    size_t layers_st;  /* social transformer layers */
+    size_t max_agents; /* the most agents a scene may have (rows of the person table) */
+} tm_model_info;
+
+/* The shape of attention maps after a prediction. T = rows = t_obs + t_pred. */
+typedef struct tm_attention_shape {
+    size_t rows;       /* T: the primary's trajectory tokens (t_obs observed, then t_pred latent queries) */
+    size_t t_obs;      /* observed frames */
+    size_t seq_len;    /* S: columns of a CMT map */
+    size_t heads;      /* heads per layer */
+    size_t layers_cmt; /* CMT layers */
+    size_t layers_st;  /* ST layers */
+    size_t agents;     /* N of the last prediction (0: none yet) */
+    size_t primary;    /* scene index of the last prediction's primary agent */
+} tm_attention_shape;
+
+typedef struct tm_model tm_model;         /* loaded weights: immutable, shareable between threads */
+typedef struct tm_session tm_session;     /* per-thread workspace */
+typedef struct tm_scene tm_scene;         /* one scene's inputs */
+typedef struct tm_attention tm_attention; /* attention maps of one prediction */
+
+/* ---------------------------------------------------------------- library */
+
+/* The library version, e.g. "0.1.0". Static string. */
+const char* tm_version(void);
+
+/* The message of this thread's last failed call, "" if none. Valid until the
+ * next failing call on this thread. Never NULL. */
+const char* tm_last_error(void);
+
+/* A static name for a tm_status value, e.g. "TM_ERR_SCENE"
+ * ("TM_UNKNOWN_STATUS" for any other int). Never NULL. */
+const char* tm_status_name(int status);
+
+/* ------------------------------------------------------------------ model */
+
+/* Loads (memory-maps) and fully checks a weights file written by
+ * converter/export.py. `path`: NUL-terminated UTF-8. On success *out is a new
+ * model; free it with tm_model_free. */
+tm_status tm_model_load(const char* path, tm_model** out);
+
+/* Frees a model (NULL is ignored). Sessions made from it stay usable. */
+void tm_model_free(tm_model* model);
+
+/* The model's shape. */
+tm_status tm_model_info_get(const tm_model* model, tm_model_info* out);
+
+/* ---------------------------------------------------------------- session */
+
+/* A workspace for scenes of up to `max_agents` agents (1 ..= info.max_agents).
+ * Allocates everything a prediction needs now. Free with tm_session_free. */
+tm_status tm_session_new(const tm_model* model, size_t max_agents, tm_session** out);
+
+/* Frees a session (NULL is ignored). */
+void tm_session_free(tm_session* session);
+
+/* ------------------------------------------------------------------ scene */
+
+/* An empty scene shaped for `model` (its t_obs and joints). The scene does
+ * not keep the model alive; use it with models of the same shape. Free with
+ * tm_scene_free. */
+tm_status tm_scene_new(const tm_model* model, tm_scene** out);
+
+/* Frees a scene (NULL is ignored). */
+void tm_scene_free(tm_scene* scene);
+
+/* Removes every agent, keeping the memory: a scene refilled every frame
+ * allocates nothing once it has reached its largest size. */
+tm_status tm_scene_clear(tm_scene* scene);
+
+/* Adds an agent with every value missing. `id` (NUL-terminated UTF-8) may be
+ * NULL: the agent's index as a string. `out_index` may be NULL; otherwise it
+ * receives the agent's index (0, 1, 2, ... in the order added). */
+tm_status tm_scene_add_agent(tm_scene* scene, const char* id, size_t* out_index);
+
+/* Number of agents. */
+tm_status tm_scene_agents(const tm_scene* scene, size_t* out);
+
+/* Chooses the agent tm_predict predicts (default 0). */
+tm_status tm_scene_set_primary(tm_scene* scene, size_t agent);
+
+/* Per-cue setters for one agent, all frames at once, oldest frame first.
+ * `present` marks each point present (non-zero) or missing (0); it may be NULL,
+ * meaning every point is present. A missing point's values are ignored; a
+ * present one must be finite. Each cue of each agent may be set once per
+ * fill (a second call fails with TM_ERR_INVALID_ARGUMENT; tm_scene_clear and
+ * refill instead). A cue never set is "not available" for that agent. Setting
+ * a cue the model does not have fails with TM_ERR_SCENE. On failure the scene
+ * is unchanged. The primary agent's last observed position must be present. */
+
+/* xy[t_obs * 2], present[t_obs] */
+tm_status tm_scene_set_trajectory(tm_scene* scene, size_t agent, const float* xy,
+                                  const uint8_t* present);
+/* values[t_obs * 4] (h, w, l, rot_z), present[t_obs] */
+tm_status tm_scene_set_box_3d(tm_scene* scene, size_t agent, const float* values,
+                              const uint8_t* present);
+/* values[t_obs * 4] (left, top, width, height), present[t_obs] */
+tm_status tm_scene_set_box_2d(tm_scene* scene, size_t agent, const float* values,
+                              const uint8_t* present);
+/* values[t_obs * joints * 3] (frame-major, then joint: x, y, z), present[t_obs * joints] */
+tm_status tm_scene_set_pose_3d(tm_scene* scene, size_t agent, const float* values,
+                               const uint8_t* present);
+/* values[t_obs * joints * 2] (frame-major, then joint: u, v), present[t_obs * joints] */
+tm_status tm_scene_set_pose_2d(tm_scene* scene, size_t agent, const float* values,
+                               const uint8_t* present);
+
+/* ---------------------------------------------------------------- predict */
+
+/* Predicts the scene's primary agent: out[t_pred * 2] world positions (x, y per
+ * frame); out_len is the length of `out` in floats (>= t_pred * 2). */
+tm_status tm_predict(tm_session* session, const tm_scene* scene, float* out, size_t out_len);
+
+/* Predicts agent `agent` as the primary (the others keep their order). */
+tm_status tm_predict_agent(tm_session* session, const tm_scene* scene, size_t agent, float* out,
+                           size_t out_len);
+
+/* Predicts every agent in turn as the primary: out[agents * t_pred * 2],
+ * agent-major (out_len >= agents * t_pred * 2). */
+tm_status tm_predict_all(tm_session* session, const tm_scene* scene, float* out, size_t out_len);
+
+/* -------------------------------------------------------------- attention
+ *
+ * The primary agent's attention probabilities, softmax(Q K^T / sqrt(d_model /
+ * num_heads)), of every layer and head: for each of its T = t_obs + t_pred
+ * trajectory / latent-query tokens (rows),
+ * - CMT map [T x S]: over the S tokens of its own sequence, in CMT order
+ *   (trajectory T tokens, then 3D box t_obs, 2D box t_obs, 3D pose
+ *   t_obs*joints, 2D pose t_obs*joints, the cues the model has; a pose token
+ *   is t * joints + j); tm_attention_cue_tokens gives each cue's columns;
+ * - ST map [T x N*T]: over every agent's T tokens, scene order (agent a's
+ *   tokens are columns a*T .. a*T+T-1);
+ * - ST agents map [T x N]: the ST map summed over each agent's tokens.
+ * Each row sums to 1 (CMT and ST maps). The normal tm_predict path does not
+ * compute them and is not slowed by their existence. */
+
+/* Room for the maps of `model` on scenes of up to `max_agents` agents. */
+tm_status tm_attention_new(const tm_model* model, size_t max_agents, tm_attention** out);
+
+/* Frees attention maps (NULL is ignored). */
+void tm_attention_free(tm_attention* attention);
+
+/* tm_predict_agent (the same prediction, bit for bit) that also fills `attention`. */
+tm_status tm_predict_with_attention(tm_session* session, const tm_scene* scene, size_t agent,
+                                    float* out, size_t out_len, tm_attention* attention);
+
+/* The maps' shape (agents is 0 before the first successful prediction). */
+tm_status tm_attention_shape_get(const tm_attention* attention, tm_attention_shape* out);
+
+/* *out = the CMT map [T x S] of `layer`, `head` (borrowed; see LIFETIMES). */
+tm_status tm_attention_cmt(const tm_attention* attention, size_t layer, size_t head,
+                           const float** out);
+
+/* *out = the ST map [T x N*T] of `layer`, `head` (borrowed). */
+tm_status tm_attention_st(const tm_attention* attention, size_t layer, size_t head,
+                          const float** out);
+
+/* *out = the per-agent ST map [T x N] of `layer`, `head` (borrowed). */
+tm_status tm_attention_st_agents(const tm_attention* attention, size_t layer, size_t head,
+                                 const float** out);
+
+/* The columns [*start, *start + *count) of `cue` (a tm_cue value) in a CMT map. */
+tm_status tm_attention_cue_tokens(const tm_attention* attention, int cue, size_t* start,
+                                  size_t* count);
+
+/* Temporal attention of CMT layer `layer`: out[t], t < t_obs, is the attention
+ * on the primary's trajectory token t, averaged over heads and over the
+ * t_pred latent-query rows. out_len must be t_obs. */
+tm_status tm_attention_temporal(const tm_attention* attention, size_t layer, float* out,
+                                size_t out_len);
+
+#ifdef __cplusplus
+} /* extern "C" */
+#endif
+
+#endif /* TRANSMOTION_H */
