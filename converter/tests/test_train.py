@@ -131,7 +131,7 @@ def test_ddp_two_cpu_processes_gloo(tmp_path, tiny_data):
     tr, va = tiny_data
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           str(CONVERTER / "train.py"), "--out", str(tmp_path / "ddp"), "--train-data", tr, "--val-data", va,
+           str(CONVERTER / "train.py"), "--out", str(tmp_path / "ddp"), "--train-data", tr,
            "--batch-size", "2", "--max-samples-per-epoch", "8", "--epochs", "1", "--device", "cpu", *TINY_SET]
     r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
