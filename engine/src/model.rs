@@ -91,4 +91,14 @@ impl Model {
     pub fn session(&self, max_agents: usize) -> Result<crate::Session<'_>> {
         crate::Session::new(self, max_agents)
     }
+
+    /// A session computing on `threads` threads (persistent workers made
+    /// now); results are bit-identical to a one-thread session's.
+    pub fn session_with_threads(
+        &self,
+        max_agents: usize,
+        threads: usize,
+    ) -> Result<crate::Session<'_>> {
+        crate::Session::with_threads(self, max_agents, threads)
+    }
 }

@@ -1,12 +1,16 @@
 //! `Session`: the per-run workspace. Every buffer a prediction needs is
 //! allocated in `Session::new`; `predict*` never allocate.
 
-use crate::blocks::encoder_layer::LayerScratch;
+use crate::blocks::encoder_layer::{BlockScratch, ROW_BLOCK};
 use crate::config::Cue;
 use crate::error::{Error, Result};
 use crate::model::Model;
 use crate::normalise::NormInputs;
 use crate::scene::Scene;
+use transmotion_kernels::{self as k, Pool};
+
+/// Most threads a session may use.
+pub const MAX_THREADS: usize = 64;
 
 /// Where in the forward pass a traced tensor comes from (for golden tests and debugging).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -30,34 +34,59 @@ pub enum TracePoint {
 /// Receives intermediate tensors. The default prediction path uses [`NoTrace`],
 /// which compiles to nothing.
 pub trait Tracer {
+    /// False only for tracers that record nothing: lets the forward pass run
+    /// agents on worker threads, where a tracer (not `Sync`) cannot be called.
+    const ACTIVE: bool = true;
     fn record(&mut self, point: TracePoint, values: &[f32]);
 }
 
 /// A tracer that records nothing.
 pub struct NoTrace;
 impl Tracer for NoTrace {
+    const ACTIVE: bool = false;
     #[inline(always)]
     fn record(&mut self, _: TracePoint, _: &[f32]) {}
 }
 
-/// Per-run state for one model: the workspace, sized for `max_agents`.
-/// One session per thread; sessions of one model share its weights.
+/// One thread's buffers for running one agent's CMT on its own.
+pub(crate) struct AgentScratch {
+    pub(crate) x: Vec<f32>,     // [S × D] the agent's CMT tokens
+    pub(crate) x_tmp: Vec<f32>, // [S × D]
+    pub(crate) kv: Vec<f32>,    // [S × 2D]
+    pub(crate) block: BlockScratch,
+}
+
+/// Per-run state for one model: the workspace, sized for `max_agents`, and
+/// the session's threads. One session per thread of the caller; sessions of
+/// one model share its weights.
 pub struct Session<'m> {
     pub(crate) model: &'m Model,
     pub(crate) max_agents: usize,
+    pub(crate) pool: Option<Pool>,
     pub(crate) inputs: NormInputs,
-    pub(crate) x: Vec<f32>,     // [S × D] one agent's CMT tokens
-    pub(crate) x_tmp: Vec<f32>, // [S × D]
-    pub(crate) h: Vec<f32>,     // [max_agents·T × D] CMT outputs, ST input
-    pub(crate) h_tmp: Vec<f32>, // [max_agents·T × D]
-    pub(crate) g: Vec<f32>,     // [T × D] the primary after the ST
-    pub(crate) pred: Vec<f32>,  // [T_pred × 2]
-    pub(crate) scratch: LayerScratch,
+    pub(crate) agents: Vec<AgentScratch>, // one per thread: agent-parallel CMT
+    pub(crate) blocks: Vec<BlockScratch>, // one per thread: row-parallel layers (s up to max(S, N·T))
+    pub(crate) kv: Vec<f32>,              // [max(S, max_agents·T) × 2D]
+    pub(crate) h: Vec<f32>,               // [max_agents·T × D] CMT outputs, ST input
+    pub(crate) h_tmp: Vec<f32>,           // [max_agents·T × D]
+    pub(crate) g: Vec<f32>,               // [T × D] the primary after the ST
+    pub(crate) pred: Vec<f32>,            // [T_pred × 2]
 }
 
 impl<'m> Session<'m> {
-    /// Allocates the workspace for scenes of up to `max_agents` agents.
+    /// Allocates the workspace for scenes of up to `max_agents` agents, on one thread.
     pub fn new(model: &'m Model, max_agents: usize) -> Result<Session<'m>> {
+        Session::with_threads(model, max_agents, 1)
+    }
+
+    /// As [`Session::new`], computing on `threads` threads (the caller and
+    /// `threads - 1` persistent workers made now). Results are bit-identical
+    /// whatever the thread count.
+    pub fn with_threads(
+        model: &'m Model,
+        max_agents: usize,
+        threads: usize,
+    ) -> Result<Session<'m>> {
         let c = &model.config;
         if max_agents == 0 {
             return Err(Error::InvalidArgument(
@@ -71,20 +100,49 @@ impl<'m> Session<'m> {
                 limit: "rows of the model's person table",
             });
         }
-        let (s, t, d) = (c.seq_len(), c.t_total(), c.d_model);
+        if !(1..=MAX_THREADS).contains(&threads) {
+            return Err(Error::InvalidArgument(format!(
+                "threads must be 1..={MAX_THREADS}, got {threads}"
+            )));
+        }
+        let (s, t, d, f) = (c.seq_len(), c.t_total(), c.d_model, c.dim_feedforward);
         let rows = s.max(max_agents * t);
+        let pool =
+            if threads > 1 {
+                Some(Pool::new(threads).map_err(|e| {
+                    Error::InvalidArgument(format!("cannot start worker threads: {e}"))
+                })?)
+            } else {
+                None
+            };
+        k::warm_up_thread();
         Ok(Session {
             model,
             max_agents,
+            pool,
             inputs: NormInputs::new(c, max_agents),
-            x: vec![0.0; s * d],
-            x_tmp: vec![0.0; s * d],
+            agents: (0..threads)
+                .map(|_| AgentScratch {
+                    x: vec![0.0; s * d],
+                    x_tmp: vec![0.0; s * d],
+                    kv: vec![0.0; s * 2 * d],
+                    block: BlockScratch::new(s, d, f),
+                })
+                .collect(),
+            blocks: (0..threads)
+                .map(|_| BlockScratch::new(rows, d, f))
+                .collect(),
+            kv: vec![0.0; rows * 2 * d],
             h: vec![0.0; max_agents * t * d],
             h_tmp: vec![0.0; max_agents * t * d],
             g: vec![0.0; t * d],
             pred: vec![0.0; c.t_pred * 2],
-            scratch: LayerScratch::new(rows, d, c.dim_feedforward),
         })
+    }
+
+    /// Number of threads predictions run on.
+    pub fn threads(&self) -> usize {
+        self.pool.as_ref().map_or(1, Pool::threads)
     }
 
     pub fn model(&self) -> &'m Model {
@@ -200,12 +258,12 @@ impl<'m> Session<'m> {
     }
 
     /// [`Session::predict_agent`], handing every intermediate tensor to `tracer`.
-    pub fn predict_traced(
+    pub fn predict_traced<T: Tracer>(
         &mut self,
         scene: &Scene,
         agent: usize,
         out: &mut [[f32; 2]],
-        tracer: &mut impl Tracer,
+        tracer: &mut T,
     ) -> Result<()> {
         self.check_scene(scene, agent)?;
         let model = self.model;
@@ -225,22 +283,58 @@ impl<'m> Session<'m> {
             tracer.record(TracePoint::Normalised(cue), self.inputs.all(cue, n));
         }
 
-        for m in 0..n {
-            model.embeddings.forward(w, &mut self.x, &self.inputs, m);
-            tracer.record(TracePoint::Embed { agent: m }, &self.x);
-            let h = &mut self.h[m * t * d..(m + 1) * t * d];
-            model.cmt.forward(
-                w,
-                h,
-                &mut self.x,
-                &mut self.x_tmp,
-                &mut self.scratch,
-                |layer, rows| {
-                    if m == 0 {
-                        tracer.record(TracePoint::Cmt { layer }, rows);
-                    }
+        let pool = self.pool.as_ref();
+        let threads = self.threads();
+        let s_len = c.seq_len();
+        // Agents over threads when that balances well (each agent's CMT then
+        // runs on one thread); otherwise one agent at a time with its row
+        // blocks over threads. Both compute the same blocks: same bits.
+        let agent_parallel = !T::ACTIVE
+            && threads > 1
+            && n >= 2
+            && (n % threads == 0 || n >= 4 * threads || s_len <= ROW_BLOCK);
+        if agent_parallel {
+            let (inputs, embeddings, cmt) = (&self.inputs, &model.embeddings, &model.cmt);
+            k::for_each_block(
+                pool,
+                &mut self.agents,
+                n,
+                [(&mut self.h[..n * t * d], t * d)],
+                |a, m, [h]| {
+                    embeddings.forward(w, &mut a.x, inputs, m);
+                    cmt.forward(
+                        w,
+                        h,
+                        &mut a.x,
+                        &mut a.x_tmp,
+                        &mut a.kv,
+                        None,
+                        std::slice::from_mut(&mut a.block),
+                        |_, _| {},
+                    );
                 },
             );
+        } else {
+            let a = &mut self.agents[0];
+            for m in 0..n {
+                model.embeddings.forward(w, &mut a.x, &self.inputs, m);
+                tracer.record(TracePoint::Embed { agent: m }, &a.x);
+                let h = &mut self.h[m * t * d..(m + 1) * t * d];
+                model.cmt.forward(
+                    w,
+                    h,
+                    &mut a.x,
+                    &mut a.x_tmp,
+                    &mut self.kv,
+                    pool,
+                    &mut self.blocks,
+                    |layer, rows| {
+                        if m == 0 {
+                            tracer.record(TracePoint::Cmt { layer }, rows);
+                        }
+                    },
+                );
+            }
         }
         tracer.record(TracePoint::CmtOut, &self.h[..n * t * d]);
 
@@ -250,7 +344,9 @@ impl<'m> Session<'m> {
             &mut self.h,
             &mut self.h_tmp,
             n,
-            &mut self.scratch,
+            &mut self.kv,
+            pool,
+            &mut self.blocks,
             |layer, rows| tracer.record(TracePoint::St { layer }, rows),
         );
         tracer.record(TracePoint::StOut, &self.g);

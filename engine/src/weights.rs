@@ -101,16 +101,21 @@ impl Loader {
             path: path.to_path_buf(),
             source,
         };
-        let file = File::open(path).map_err(io)?;
-        let meta = file.metadata().map_err(io)?;
+        // Checked before opening: opening a FIFO for reading would block.
+        let meta = std::fs::metadata(path).map_err(io)?;
         if meta.is_dir() {
             return Err(io(std::io::Error::other("is a directory")));
         }
+        if !meta.is_file() {
+            // A FIFO or device would block or never end; only regular files are weights.
+            return Err(io(std::io::Error::other("not a regular file")));
+        }
+        if meta.len() == 0 {
+            return Err(Error::Format("the file is empty (0 bytes)".into()));
+        }
+        let file = File::open(path).map_err(io)?;
         let storage = match mode {
             LoadMode::Map => {
-                if meta.len() == 0 {
-                    return Err(Error::Format("the file is empty (0 bytes)".into()));
-                }
                 // SAFETY: the mapping is read-only and the engine never writes
                 // through it. The remaining hazard, another process modifying
                 // the file while it is mapped, is documented on `Storage::Mapped`
@@ -130,7 +135,7 @@ impl Loader {
             }
         };
         let (header_len, metadata) = SafeTensors::read_metadata(storage.bytes())
-            .map_err(|e| Error::Format(describe_safetensors_error(&e)))?;
+            .map_err(|e| Error::Format(describe_safetensors_error(&e, storage.bytes())))?;
         let data_start = 8 + header_len;
         let md = metadata.metadata().clone().unwrap_or_default();
         let infos = collect_infos(&metadata);
@@ -238,24 +243,119 @@ fn check_finite(name: &str, values: &[f32]) -> Result<()> {
     }
 }
 
-fn describe_safetensors_error(e: &safetensors::SafeTensorError) -> String {
+/// One line saying what is wrong with the file. safetensors does not say
+/// which tensor has an inconsistent size, so for those errors the header is
+/// read again here to name it.
+fn describe_safetensors_error(e: &safetensors::SafeTensorError, bytes: &[u8]) -> String {
     use safetensors::SafeTensorError as E;
     match e {
         E::HeaderTooSmall => "shorter than the 8-byte header length".into(),
-        E::HeaderTooLarge => "header length is absurdly large".into(),
-        E::InvalidHeaderLength => "header length runs past the end of the file".into(),
+        E::HeaderTooLarge => format!(
+            "header length {} is absurdly large (the limit is 100 MB)",
+            header_len_field(bytes).unwrap_or(0)
+        ),
+        E::InvalidHeaderLength => format!(
+            "header length {} runs past the end of the {}-byte file",
+            header_len_field(bytes).unwrap_or(0),
+            bytes.len()
+        ),
         E::InvalidHeader(_) => "header is not UTF-8".into(),
         E::InvalidHeaderDeserialization(err) => {
             format!("header is not a valid JSON tensor table ({err})")
         }
         E::MetadataIncompleteBuffer => {
-            "data section size disagrees with the tensor offsets (truncated or padded file)".into()
+            let (n, data) = header_len_field(bytes)
+                .map(|n| (n, bytes.len() as u64 - 8 - n))
+                .unwrap_or((0, 0));
+            let end = find_tensor_problem(bytes)
+                .and_then(|p| p.data_end)
+                .map(|e| format!("the tensor offsets end at byte {e} of the data section"))
+                .unwrap_or_else(|| "the tensor offsets disagree with it".into());
+            format!(
+                "the data section holds {data} bytes after the {n}-byte header but {end}                  (truncated or padded file)"
+            )
         }
-        E::InvalidOffset(name) => {
-            format!("tensor `{name}` has overlapping or out-of-order offsets")
+        E::InvalidOffset(_) | E::TensorInvalidInfo | E::ValidationOverflow | E::MisalignedSlice => {
+            match find_tensor_problem(bytes).and_then(|p| p.problem) {
+                Some(problem) => problem,
+                None => format!("invalid tensor table ({e})"),
+            }
         }
-        E::TensorInvalidInfo => "a tensor's byte size disagrees with its dtype and shape".into(),
-        E::ValidationOverflow => "a tensor's size overflows".into(),
         other => format!("{other}"),
     }
+}
+
+fn header_len_field(bytes: &[u8]) -> Option<u64> {
+    Some(u64::from_le_bytes(bytes.get(..8)?.try_into().ok()?))
+}
+
+struct TableProblem {
+    /// The first tensor whose entry is inconsistent, and how.
+    problem: Option<String>,
+    /// Where the last tensor's data ends (relative to the data section).
+    data_end: Option<usize>,
+}
+
+/// Re-checks the tensor table as safetensors does (sorted by offsets, each
+/// tensor starting where the previous ends, sizes matching dtype × shape),
+/// naming the first tensor that breaks a rule.
+fn find_tensor_problem(bytes: &[u8]) -> Option<TableProblem> {
+    use safetensors::tensor::TensorInfo;
+    let n = usize::try_from(header_len_field(bytes)?).ok()?;
+    let header = std::str::from_utf8(bytes.get(8..8usize.checked_add(n)?)?).ok()?;
+    let table: serde_json::Map<String, serde_json::Value> = serde_json::from_str(header).ok()?;
+    let mut infos: Vec<(String, TensorInfo)> = table
+        .into_iter()
+        .filter(|(name, _)| name != "__metadata__")
+        .filter_map(|(name, v)| Some((name, serde_json::from_value(v).ok()?)))
+        .collect();
+    infos.sort_by_key(|(_, info)| info.data_offsets);
+    let mut start = 0;
+    for (name, info) in &infos {
+        let (b, e) = info.data_offsets;
+        let problem = if b != start {
+            Some(format!(
+                "tensor `{name}` data_offsets [{b}, {e}] start at {b}, but the previous tensor                  ends at {start} (overlapping, out-of-order or gapped offsets)"
+            ))
+        } else if e < b {
+            Some(format!(
+                "tensor `{name}` data_offsets [{b}, {e}] end before they begin"
+            ))
+        } else {
+            let bits = info
+                .shape
+                .iter()
+                .try_fold(1usize, |a, &d| a.checked_mul(d))
+                .and_then(|elements| elements.checked_mul(info.dtype.bitsize()));
+            match bits {
+                None => Some(format!(
+                    "tensor `{name}` shape {:?} overflows the address space",
+                    info.shape
+                )),
+                Some(bits) if bits % 8 != 0 => Some(format!(
+                    "tensor `{name}` {:?} {:?} does not fill a whole number of bytes",
+                    info.dtype, info.shape
+                )),
+                Some(bits) if e - b != bits / 8 => Some(format!(
+                    "tensor `{name}` data_offsets [{b}, {e}] hold {} bytes, but {:?} {:?} needs {}",
+                    e - b,
+                    info.dtype,
+                    info.shape,
+                    bits / 8
+                )),
+                Some(_) => None,
+            }
+        };
+        if problem.is_some() {
+            return Some(TableProblem {
+                problem,
+                data_end: None,
+            });
+        }
+        start = e;
+    }
+    Some(TableProblem {
+        problem: None,
+        data_end: Some(start),
+    })
 }

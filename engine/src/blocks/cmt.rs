@@ -3,10 +3,11 @@
 //! `h = CMT(x) * output_scale + x`; only the first T tokens (trajectory and
 //! latent queries) go on, so the last layer computes only those rows.
 
-use super::encoder_layer::{EncoderStack, LayerScratch};
+use super::encoder_layer::{BlockScratch, EncoderStack};
 use crate::config::Config;
 use crate::error::Result;
 use crate::weights::{Loader, Weights};
+use transmotion_kernels::Pool;
 
 #[derive(Debug, Clone)]
 pub(crate) struct Cmt {
@@ -38,21 +39,24 @@ impl Cmt {
 
     /// `h[T × D] = CMT(x)[..T] * output_scale + x[..T]` for one agent.
     /// `x[S × D]` (the agent's embedded tokens) and `tmp[S × D]` are used as
-    /// ping-pong buffers and overwritten.
+    /// ping-pong buffers and overwritten; `kv` holds `[S × 2D]`.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
         &self,
         w: &Weights,
         h: &mut [f32],
         x: &mut [f32],
         tmp: &mut [f32],
-        scratch: &mut LayerScratch,
+        kv: &mut [f32],
+        pool: Option<&Pool>,
+        blocks: &mut [BlockScratch],
         on_layer: impl FnMut(usize, &[f32]),
     ) {
         let td = self.t * self.d;
         h[..td].copy_from_slice(&x[..td]);
         let out = self
             .stack
-            .forward(w, x, tmp, self.seq_len, self.t, scratch, on_layer);
+            .forward(w, x, tmp, self.seq_len, self.t, kv, pool, blocks, on_layer);
         outer_residual(&mut h[..td], out, self.output_scale);
     }
 }

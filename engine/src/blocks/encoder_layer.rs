@@ -4,11 +4,13 @@
 use super::{Linear, Norm};
 use crate::error::Result;
 use crate::weights::{Loader, TensorRef, Weights};
-use transmotion_kernels as k;
+use transmotion_kernels::{self as k, Pool};
 
-/// Rows of the feed-forward hidden activation computed at once; bounds the
-/// hidden scratch to `[MLP_ROW_BLOCK × F]` whatever the sequence length.
-pub(crate) const MLP_ROW_BLOCK: usize = 256;
+/// Rows per work block. Every layer is computed in blocks of this many rows
+/// (K/V projection, then each query block through attention, norm and
+/// feed-forward), whatever the thread count, so results are bit-identical
+/// with 1 or 2 threads. At most `ATTENTION_QUERY_BLOCK`.
+pub(crate) const ROW_BLOCK: usize = 32;
 
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct EncoderLayer {
@@ -26,24 +28,30 @@ pub(crate) struct EncoderLayer {
     eps: f32,
 }
 
-/// Scratch one layer needs; sized once by the session for the longest sequence.
-pub(crate) struct LayerScratch {
-    pub mid: Vec<f32>,    // [rows × D]: after the attention sub-block
-    pub hidden: Vec<f32>, // [MLP_ROW_BLOCK × F]
-    pub attn: Vec<f32>,   // attention_scratch_len(rows, rows, D)
+/// One thread's scratch for one row block; sized once by the session for the
+/// longest sequence the thread will see.
+pub(crate) struct BlockScratch {
+    attn: Vec<f32>,   // attention_block_scratch_len(s_max, ROW_BLOCK, D)
+    mid: Vec<f32>,    // [ROW_BLOCK × D] after the attention sub-block
+    hidden: Vec<f32>, // [ROW_BLOCK × F]
 }
 
-impl LayerScratch {
-    pub(crate) fn new(rows: usize, d: usize, f: usize) -> Self {
-        LayerScratch {
-            mid: vec![0.0; rows * d],
-            hidden: vec![0.0; MLP_ROW_BLOCK.min(rows.max(1)) * f],
-            attn: vec![0.0; k::attention_scratch_len(rows, rows, d)],
+impl BlockScratch {
+    pub(crate) fn new(s_max: usize, d: usize, f: usize) -> Self {
+        BlockScratch {
+            attn: vec![0.0; k::attention_block_scratch_len(s_max, ROW_BLOCK, d)],
+            mid: vec![0.0; ROW_BLOCK * d],
+            hidden: vec![0.0; ROW_BLOCK * f],
         }
     }
 }
 
 impl EncoderLayer {
+    /// The packed `[Wq; Wk; Wv]` `[3D × D]` and its bias `[3D]` (for attention maps).
+    pub(crate) fn in_proj<'w>(&self, w: &'w Weights) -> (&'w [f32], &'w [f32]) {
+        (w.get(self.in_proj_weight), w.get(self.in_proj_bias))
+    }
+
     pub(crate) fn load(
         l: &mut Loader,
         prefix: &str,
@@ -70,7 +78,9 @@ impl EncoderLayer {
 
     /// `out[nq × D]` = the layer applied to `x[s × D]`, for the first `nq` rows
     /// only (keys and values still come from all `s` rows: the exact pruning
-    /// of a last layer when `nq < s`).
+    /// of a last layer when `nq < s`). `kv` holds `[s × 2D]`; row blocks are
+    /// spread over `pool` (or run on the caller), one `blocks` entry per thread.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
         &self,
         w: &Weights,
@@ -78,67 +88,61 @@ impl EncoderLayer {
         x: &[f32],
         s: usize,
         nq: usize,
-        scratch: &mut LayerScratch,
+        kv: &mut [f32],
+        pool: Option<&Pool>,
+        blocks: &mut [BlockScratch],
     ) {
-        let (d, f) = (self.d, self.f);
-        let mid = &mut scratch.mid[..nq * d];
-        k::attention_residual(
-            mid,
-            &x[..s * d],
-            k::AttentionWeights {
-                in_proj_weight: w.get(self.in_proj_weight),
-                in_proj_bias: w.get(self.in_proj_bias),
-                out_proj_weight: w.get(self.out_proj_weight),
-                out_proj_bias: w.get(self.out_proj_bias),
+        let (d, f, heads, eps) = (self.d, self.f, self.heads, self.eps);
+        let attn = k::AttentionWeights {
+            in_proj_weight: w.get(self.in_proj_weight),
+            in_proj_bias: w.get(self.in_proj_bias),
+            out_proj_weight: w.get(self.out_proj_weight),
+            out_proj_bias: w.get(self.out_proj_bias),
+        };
+        let kv = &mut kv[..s * 2 * d];
+        // Keys and values of every row.
+        k::for_each_block(
+            pool,
+            blocks,
+            s.div_ceil(ROW_BLOCK),
+            [(&mut *kv, ROW_BLOCK * 2 * d)],
+            |_, b, [kv_b]| {
+                let (r0, rows) = (b * ROW_BLOCK, kv_b.len() / (2 * d));
+                k::attention_kv(kv_b, &x[r0 * d..(r0 + rows) * d], attn, rows, d);
             },
-            s,
-            nq,
-            d,
-            self.heads,
-            &mut scratch.attn,
         );
-        k::layer_norm(
-            mid,
-            w.get(self.norm1.weight),
-            w.get(self.norm1.bias),
-            nq,
-            d,
-            self.eps,
+        // Each query block through attention, norm1, feed-forward, norm2.
+        let kv = &*kv;
+        let (g1, b1) = (w.get(self.norm1.weight), w.get(self.norm1.bias));
+        let (g2, b2) = (w.get(self.norm2.weight), w.get(self.norm2.bias));
+        let (w1, bias1) = (w.get(self.linear1.weight), w.get(self.linear1.bias));
+        let (w2, bias2) = (w.get(self.linear2.weight), w.get(self.linear2.bias));
+        k::for_each_block(
+            pool,
+            blocks,
+            nq.div_ceil(ROW_BLOCK),
+            [(&mut out[..nq * d], ROW_BLOCK * d)],
+            |scr, b, [out_b]| {
+                let (r0, rows) = (b * ROW_BLOCK, out_b.len() / d);
+                let xq = &x[r0 * d..(r0 + rows) * d];
+                let mid = &mut scr.mid[..rows * d];
+                k::attention_block_residual(mid, xq, kv, attn, s, rows, d, heads, &mut scr.attn);
+                k::layer_norm(mid, g1, b1, rows, d, eps);
+                k::mlp_residual(
+                    out_b,
+                    mid,
+                    w1,
+                    bias1,
+                    w2,
+                    bias2,
+                    rows,
+                    d,
+                    f,
+                    &mut scr.hidden[..rows * f],
+                );
+                k::layer_norm(out_b, g2, b2, rows, d, eps);
+            },
         );
-        let out = &mut out[..nq * d];
-        let block_cap = scratch.hidden.len() / f;
-        let mut r0 = 0;
-        while r0 < nq {
-            let rows = block_cap.min(nq - r0);
-            k::mlp_residual(
-                &mut out[r0 * d..(r0 + rows) * d],
-                &mid[r0 * d..(r0 + rows) * d],
-                w.get(self.linear1.weight),
-                w.get(self.linear1.bias),
-                w.get(self.linear2.weight),
-                w.get(self.linear2.bias),
-                rows,
-                d,
-                f,
-                &mut scratch.hidden[..rows * f],
-            );
-            r0 += rows;
-        }
-        k::layer_norm(
-            out,
-            w.get(self.norm2.weight),
-            w.get(self.norm2.bias),
-            nq,
-            d,
-            self.eps,
-        );
-    }
-}
-
-impl EncoderLayer {
-    /// The packed `[Wq; Wk; Wv]` `[3D × D]` and its bias `[3D]` (for attention maps).
-    pub(crate) fn in_proj<'w>(&self, w: &'w Weights) -> (&'w [f32], &'w [f32]) {
-        (w.get(self.in_proj_weight), w.get(self.in_proj_bias))
     }
 }
 
@@ -173,6 +177,7 @@ impl EncoderStack {
     /// Runs every layer on `a[s × D]`, ping-ponging between `a` and `b`; the
     /// last layer computes only the first `keep` rows. `on_layer(i, rows)` sees
     /// each layer's output. Returns the final `[keep × D]` rows.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward<'a>(
         &self,
         w: &Weights,
@@ -180,14 +185,16 @@ impl EncoderStack {
         b: &'a mut [f32],
         s: usize,
         keep: usize,
-        scratch: &mut LayerScratch,
+        kv: &mut [f32],
+        pool: Option<&Pool>,
+        blocks: &mut [BlockScratch],
         mut on_layer: impl FnMut(usize, &[f32]),
     ) -> &'a [f32] {
         let last = self.layers.len() - 1;
         let (mut cur, mut next) = (a, b);
         for (i, layer) in self.layers.iter().enumerate() {
             let rows = if i == last { keep } else { s };
-            layer.forward(w, next, cur, s, rows, scratch);
+            layer.forward(w, next, cur, s, rows, kv, pool, blocks);
             on_layer(i, &next[..rows * self.d]);
             std::mem::swap(&mut cur, &mut next);
         }

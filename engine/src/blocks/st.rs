@@ -4,10 +4,11 @@
 //! reach the head, so the last layer computes only those.
 
 use super::cmt::outer_residual;
-use super::encoder_layer::{EncoderStack, LayerScratch};
+use super::encoder_layer::{BlockScratch, EncoderStack};
 use crate::config::Config;
 use crate::error::Result;
 use crate::weights::{Loader, Weights};
+use transmotion_kernels::Pool;
 
 #[derive(Debug, Clone)]
 pub(crate) struct St {
@@ -36,7 +37,8 @@ impl St {
     }
 
     /// `g[T × D]` for the primary agent from `h[N·T × D]`; `h` and `tmp`
-    /// (both at least `N·T × D`) are overwritten.
+    /// (both at least `N·T × D`) are overwritten; `kv` holds `[N·T × 2D]`.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
         &self,
         w: &Weights,
@@ -44,21 +46,18 @@ impl St {
         h: &mut [f32],
         tmp: &mut [f32],
         agents: usize,
-        scratch: &mut LayerScratch,
+        kv: &mut [f32],
+        pool: Option<&Pool>,
+        blocks: &mut [BlockScratch],
         on_layer: impl FnMut(usize, &[f32]),
     ) {
         let td = self.t * self.d;
         g[..td].copy_from_slice(&h[..td]);
         let rows = agents * self.t;
-        let out = self.stack.forward(
-            w,
-            &mut h[..rows * self.d],
-            &mut tmp[..rows * self.d],
-            rows,
-            self.t,
-            scratch,
-            on_layer,
-        );
+        let (h, tmp) = (&mut h[..rows * self.d], &mut tmp[..rows * self.d]);
+        let out = self
+            .stack
+            .forward(w, h, tmp, rows, self.t, kv, pool, blocks, on_layer);
         outer_residual(&mut g[..td], out, self.output_scale);
     }
 }

@@ -32,7 +32,7 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
         }
     };
     let scene = synthetic_scene(c, n, &cues)?;
-    let mut session = model.session(n)?;
+    let mut session = model.session_with_threads(n, o.threads)?;
     let mut future = vec![[0f32; 2]; c.t_pred];
     let warmup = (o.iters / 10).clamp(3, 50);
     for _ in 0..warmup {
@@ -51,7 +51,7 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
         "{} agents · cues {} · {} threads · {} iterations after {} warm-up",
         n,
         cue_names.join(","),
-        o.threads,
+        session.threads(),
         o.iters,
         warmup
     );

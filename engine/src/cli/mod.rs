@@ -5,6 +5,7 @@
 
 mod bench;
 mod inspect;
+mod plot;
 mod predict;
 
 use std::path::{Path, PathBuf};
@@ -15,6 +16,8 @@ const USAGE: &str = "usage:
   transmotion predict [--weights FILE] --input SCENE.json|SCENES.jsonl [--output FILE] [--all] [--threads N]
   transmotion inspect [--weights FILE]
   transmotion bench   [--weights FILE] --agents N [--threads N] [--iters K] [--cues LIST]
+  transmotion plot    [--weights FILE] --input SCENE.json [--truth FUTURE.json] [--output scene.svg] [--all] [--attention]
+predict --attention FILE also writes the primary's attention maps (every agent's with --all) as JSON.
 Without --weights, $TRANSMOTION_WEIGHTS or the shipped weights/default.safetensors is used.";
 
 /// An error for the user: the message, and whether to append the usage.
@@ -45,6 +48,7 @@ pub fn main() -> ExitCode {
         Some("predict") => Options::parse(&args[1..]).and_then(|o| predict::run(&o)),
         Some("inspect") => Options::parse(&args[1..]).and_then(|o| inspect::run(&o)),
         Some("bench") => Options::parse(&args[1..]).and_then(|o| bench::run(&o)),
+        Some("plot") => plot::parse(&args[1..]).and_then(|(o, attention)| plot::run(&o, attention)),
         Some("-h" | "--help" | "help") => {
             println!("{USAGE}");
             Ok(())
@@ -79,6 +83,8 @@ pub(crate) struct Options {
     pub agents: Option<usize>,
     pub iters: usize,
     pub cues: Option<String>,
+    pub attention: Option<PathBuf>,
+    pub truth: Option<PathBuf>,
 }
 
 impl Options {
@@ -104,14 +110,16 @@ impl Options {
                 "--agents" => o.agents = Some(positive(&value("--agents")?, "--agents")?),
                 "--iters" => o.iters = positive(&value("--iters")?, "--iters")?,
                 "--cues" => o.cues = Some(value("--cues")?),
+                "--attention" => o.attention = Some(value("--attention")?.into()),
+                "--truth" => o.truth = Some(value("--truth")?.into()),
                 other => return Err(usage_error(format!("unknown option `{other}`"))),
             }
         }
-        if o.threads > 2 {
-            // The persistent pool (1 or 2 threads) is sized for the target's two cores.
+        if o.threads > transmotion::MAX_THREADS {
             return Err(usage_error(format!(
-                "--threads {} is not supported (1 or 2)",
-                o.threads
+                "--threads {} is more than {}",
+                o.threads,
+                transmotion::MAX_THREADS
             )));
         }
         Ok(o)

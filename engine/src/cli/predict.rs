@@ -13,7 +13,10 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
     let text = std::fs::read_to_string(input)
         .map_err(|e| format!("cannot read {}: {e}", input.display()))?;
     let jsonl = input.extension().is_some_and(|e| e == "jsonl");
-    let mut predictor = Predictor::new(&model, o.all);
+    if jsonl && o.attention.is_some() {
+        return Err(usage_error("--attention needs a single-scene .json input"));
+    }
+    let mut predictor = Predictor::new(&model, o.all, o.threads);
     let mut out = String::new();
     if jsonl {
         let mut failed = None;
@@ -45,6 +48,11 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
             .run(&text)
             .map_err(|e| format!("{}: {e}", input.display()))?;
         out.push('\n');
+        if let Some(path) = &o.attention {
+            let maps = super::plot::attention_json(&model, &text, o.all)
+                .map_err(|e| format!("{}: {e}", input.display()))?;
+            write_output(Some(path), &maps)?;
+        }
         write_output(o.output.as_deref(), &out)?;
     }
     Ok(())
@@ -54,16 +62,18 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
 struct Predictor<'m> {
     model: &'m Model,
     all: bool,
+    threads: usize,
     scene: Scene,
     session: Option<transmotion::Session<'m>>,
     future: Vec<[f32; 2]>,
 }
 
 impl<'m> Predictor<'m> {
-    fn new(model: &'m Model, all: bool) -> Self {
+    fn new(model: &'m Model, all: bool, threads: usize) -> Self {
         Predictor {
             model,
             all,
+            threads,
             scene: Scene::for_config(model.config()),
             session: None,
             future: Vec::new(),
@@ -76,7 +86,7 @@ impl<'m> Predictor<'m> {
         json::parse_scene(text, config, &mut self.scene)?;
         let n = self.scene.agents();
         if self.session.as_ref().is_none_or(|s| s.max_agents() < n) {
-            self.session = Some(self.model.session(n)?);
+            self.session = Some(self.model.session_with_threads(n, self.threads)?);
         }
         let session = self.session.as_mut().expect("session was just made");
         let t_pred = config.t_pred;
