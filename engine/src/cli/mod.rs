@@ -4,6 +4,7 @@
 //! written whole (to a temporary file renamed into place) or not at all.
 
 mod bench;
+mod eval;
 mod inspect;
 mod plot;
 mod predict;
@@ -16,6 +17,7 @@ const USAGE: &str = "usage:
   transmotion predict [--weights FILE] --input SCENE.json|SCENES.jsonl [--output FILE] [--all] [--threads N]
   transmotion inspect [--weights FILE]
   transmotion bench   [--weights FILE] --agents N [--threads N] [--iters K] [--cues LIST]
+  transmotion eval    [--weights FILE] --data DIR|FILE.txt [--baseline cv] [--threads N]
   transmotion plot    [--weights FILE] --input SCENE.json [--truth FUTURE.json] [--output scene.svg] [--all] [--attention]
 predict --attention FILE also writes the primary's attention maps (every agent's with --all) as JSON.
 Without --weights, $TRANSMOTION_WEIGHTS or the shipped weights/default.safetensors is used.";
@@ -48,6 +50,7 @@ pub fn main() -> ExitCode {
         Some("predict") => Options::parse(&args[1..]).and_then(|o| predict::run(&o)),
         Some("inspect") => Options::parse(&args[1..]).and_then(|o| inspect::run(&o)),
         Some("bench") => Options::parse(&args[1..]).and_then(|o| bench::run(&o)),
+        Some("eval") => Options::parse(&args[1..]).and_then(|o| eval::run(&o)),
         Some("plot") => plot::parse(&args[1..]).and_then(|(o, attention)| plot::run(&o, attention)),
         Some("-h" | "--help" | "help") => {
             println!("{USAGE}");
@@ -85,6 +88,8 @@ pub(crate) struct Options {
     pub cues: Option<String>,
     pub attention: Option<PathBuf>,
     pub truth: Option<PathBuf>,
+    pub data: Option<PathBuf>,
+    pub baseline: Option<String>,
 }
 
 impl Options {
@@ -112,6 +117,8 @@ impl Options {
                 "--cues" => o.cues = Some(value("--cues")?),
                 "--attention" => o.attention = Some(value("--attention")?.into()),
                 "--truth" => o.truth = Some(value("--truth")?.into()),
+                "--data" => o.data = Some(value("--data")?.into()),
+                "--baseline" => o.baseline = Some(value("--baseline")?),
                 other => return Err(usage_error(format!("unknown option `{other}`"))),
             }
         }
