@@ -1,0 +1,81 @@
+//! Shared by the benches: the synthetic scene, the FLOP count, the session
+//! for a thread count. (Included with `mod common;`; not a bench target.)
+
+#![allow(dead_code)]
+
+use transmotion::{Config, Cue, Model, Scene, Session};
+
+/// A session for `n` agents on `threads` threads, or None where the engine
+/// cannot yet run that thread count.
+pub fn session(model: &Model, n: usize, threads: usize) -> Option<Session<'_>> {
+    match threads {
+        1 => Some(model.session(n).expect("session")),
+        // ---- WIRE THE 2-THREAD SESSION HERE -------------------------------------
+        // When the engine has its persistent pool, replace `None` by e.g.
+        //     Some(model.session_with_threads(n, threads).expect("session"))
+        // -------------------------------------------------------------------------
+        _ => None,
+    }
+}
+
+/// N agents walking in parallel lines with every cue of the model present:
+/// exactly `transmotion bench`'s synthetic scene (engine/src/cli/bench.rs),
+/// which benches/compare.py also rebuilds for PyTorch and ONNX Runtime.
+pub fn synthetic_scene(c: &Config, n: usize) -> Scene {
+    let mut scene = Scene::for_config(c);
+    for a in 0..n {
+        let agent = scene.add_agent(&format!("agent-{a}"));
+        let (x0, y0) = (a as f64 * 0.7, (a % 5) as f64 * 1.1);
+        for t in 0..c.t_obs {
+            let (x, y) = (x0 + 0.4 * t as f64, y0 + 0.05 * t as f64);
+            scene.set_position(agent, t, [x, y]).unwrap();
+            for &cue in &c.cues {
+                match cue {
+                    Cue::Trajectory => {}
+                    Cue::Box3d => scene
+                        .set_box_3d(agent, t, [1.7, 0.6, 0.5, 0.1 * t as f64])
+                        .unwrap(),
+                    Cue::Box2d => scene
+                        .set_box_2d(agent, t, [300.0 + 10.0 * t as f64, 200.0, 60.0, 160.0])
+                        .unwrap(),
+                    Cue::Pose3d | Cue::Pose2d => {
+                        for j in 0..c.joints {
+                            let v = [x + 0.01 * j as f64, y - 0.02 * j as f64, 0.08 * j as f64];
+                            scene.set(cue, agent, t, j, &v[..cue.channels()]).unwrap();
+                        }
+                    }
+                }
+            }
+        }
+    }
+    scene
+}
+
+/// FLOPs of one prediction (2 x multiply-adds of every GEMM), exactly as the
+/// engine computes it, last-layer pruning included. Mirrors `flops()` in
+/// benches/compare.py; the formula is in BENCHMARKS.md.
+pub fn flops(c: &Config, n: usize) -> u64 {
+    let (d, f) = (c.d_model as u64, c.dim_feedforward as u64);
+    let (s, t, tp) = (c.seq_len() as u64, c.t_total() as u64, c.t_pred as u64);
+    let n = n as u64;
+    // Embeddings: one linear per cue, tokens x channels -> D.
+    let embed: u64 = c
+        .cues
+        .iter()
+        .map(|&cue| 2 * c.tokens_of(cue) as u64 * cue.channels() as u64 * d)
+        .sum();
+    // One encoder layer with `q` query rows over `r` key/value rows.
+    let layer = |r: u64, q: u64| {
+        2 * r * d * 2 * d      // K, V projections (all rows)
+            + 2 * q * d * d    // Q projection
+            + 2 * q * r * d    // Q K^T (all heads)
+            + 2 * q * r * d    // P V
+            + 2 * q * d * d    // out-proj
+            + 2 * q * d * f * 2 // FF1 + FF2
+    };
+    let (lc, ls) = (c.num_layers_local as u64, c.num_layers_global as u64);
+    let cmt = n * ((lc - 1) * layer(s, s) + layer(s, t));
+    let st = (ls - 1) * layer(n * t, n * t) + layer(n * t, t);
+    let head = 2 * tp * d * 2;
+    n * embed + cmt + st + head
+}

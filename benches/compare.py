@@ -1,0 +1,651 @@
+#!/usr/bin/env python3
+"""Side-by-side latency of Social-Transmotion: PyTorch eager, ONNX Runtime and
+the transmotion engine, in one run on one machine (issue 5). Writes BENCHMARKS.md.
+
+    .venv/bin/python benches/compare.py                 # everything (about 10 minutes)
+    .venv/bin/python benches/compare.py --quick         # fewer workloads / iterations (a smoke test)
+
+What it does, in order:
+
+1. builds the engine (`cargo build --release -p transmotion`, and the two plain
+   bench programs `engine_times` and `peak`);
+2. measures the machine's fp32 GEMM peak on 1 and 2 threads (`benches/peak.rs`:
+   a 1536^3 GEMM through the engine's faer GEMM, and a register-only FMA loop;
+   plus `torch.mm` of the same size), at the start and at the end of the run;
+3. for every workload (real-width fixture models, batch of one scene, every cue
+   of the model, the synthetic scene of `transmotion bench`): checks that all
+   three agree on the prediction (engine through the Rust API and through
+   `transmotion predict` on the scene as JSON), max abs diff in metres,
+   failing loudly above 1e-3 m;
+4. times the forward pass of each implementation on 1 and 2 threads, in
+   interleaved chunks (PyTorch, ORT, engine, rotating) so that a burst of load
+   from other users of the machine hits all three alike, pooling each one's
+   chunks into one median and p99;
+5. writes BENCHMARKS.md (tables, FLOPs, GFLOPS, % of peak, jitter, goals).
+
+The three:
+
+* PyTorch eager: the reference `converter/model.py` `SocialTransmotion` (eval,
+  frozen tables) under `torch.inference_mode()`, `torch.set_num_threads(t)`,
+  inputs prepared once; only `model(inputs, agent_mask)` is timed.
+* ONNX Runtime: `torch.onnx.export` (TorchScript exporter, opset 17, static
+  shapes, one export per workload) of a thin wrapper of the reference that
+  takes the normalised cue tensors of one unpadded scene (no masks: the same
+  modules and operations as the reference's forward for a scene without
+  padding); `ORT_ENABLE_ALL`, `intra_op_num_threads = t`,
+  `inter_op_num_threads = 1`, sequential execution.
+* engine: `Session::predict` through the Rust API (`benches/engine_times.rs`,
+  a session per thread count), which includes the scene normalisation; every
+  call's time is printed and pooled here.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "converter"))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from model import CUE_KEYS, SocialTransmotion, load_weights_file  # noqa: E402
+from normalise import denormalise, normalise_scene  # noqa: E402
+
+#: (preset, agent counts) of issue 5.
+WORKLOADS = [("jrdb", [1, 4, 16, 64]), ("jta", [1, 4, 16]), ("traj", [1, 8, 32])]
+QUICK_WORKLOADS = [("jrdb", [1, 16]), ("jta", [1]), ("traj", [8])]
+THREADS = [1, 2]
+TOLERANCE_M = 1e-3
+PRESET_LABEL = {"jrdb": "jrdb (traj + 2D box, S=30)", "jta": "jta (all cues, S=435)",
+                "traj": "traj only 8+12 (S=20)"}
+
+
+def weights_path(preset: str) -> Path:
+    return ROOT / "tests" / "fixtures" / f"{preset}-full.weights.safetensors"
+
+
+# ---------------------------------------------------------------- FLOPs
+
+def flops(cfg, n: int) -> int:
+    """FLOPs of one prediction as the engine computes it (2 x multiply-adds of
+    every GEMM; softmax, layer norm, bias/residual adds, ReLU, table adds and
+    the normalisation excluded). Mirrors `flops` in benches/common/mod.rs.
+
+    Embeddings: per agent, per cue, tokens x channels x D.
+    Encoder layer with q query rows over r key/value rows:
+        K,V 2*r*D*2D + Q 2*q*D*D + QK^T 2*q*r*D + PV 2*q*r*D + out 2*q*D*D + FF 2*q*D*F*2.
+    CMT: per agent (L_cmt - 1) layers (r = q = S) + last layer (r = S, q = T).
+    ST:  (L_st - 1) layers (r = q = N*T) + last layer (r = N*T, q = T).
+    Head: fc_out_traj on the T_pred query rows, 2*T_pred*D*2.
+    """
+    d, f = cfg.d_model, cfg.dim_feedforward
+    s, t = cfg.seq_len, cfg.t_total
+    channels = {"traj": 2, "box_3d": 4, "box_2d": 4, "pose_3d": 3, "pose_2d": 2}
+    embed = sum(2 * cfg.cue_tokens(c) * channels[c] * d for c in cfg.cues)
+
+    def layer(r: int, q: int) -> int:
+        return 2 * r * d * 2 * d + 2 * q * d * d + 2 * q * r * d * 2 + 2 * q * d * d + 2 * q * d * f * 2
+
+    cmt = n * ((cfg.num_layers_local - 1) * layer(s, s) + layer(s, t))
+    st = (cfg.num_layers_global - 1) * layer(n * t, n * t) + layer(n * t, t)
+    head = 2 * cfg.t_pred * d * 2
+    return n * embed + cmt + st + head
+
+
+# ---------------------------------------------------------------- the scene
+
+def synthetic_scene(cfg, n: int) -> dict:
+    """`transmotion bench`'s synthetic scene (engine/src/cli/bench.rs and
+    benches/common/mod.rs) as a normalise.py scene dict (float64)."""
+    t_obs, joints = cfg.t_obs, cfg.joints
+    scene = {"trajectory": np.zeros((n, t_obs, 2))}
+    for cue in cfg.cues[1:]:
+        shape = {"box_3d": (n, t_obs, 4), "box_2d": (n, t_obs, 4),
+                 "pose_3d": (n, t_obs, joints, 3), "pose_2d": (n, t_obs, joints, 2)}[cue]
+        scene[CUE_KEYS[cue]] = np.zeros(shape)
+    for a in range(n):
+        x0, y0 = a * 0.7, (a % 5) * 1.1
+        for t in range(t_obs):
+            x, y = x0 + 0.4 * t, y0 + 0.05 * t
+            scene["trajectory"][a, t] = (x, y)
+            if "box_3d" in scene:
+                scene["box_3d"][a, t] = (1.7, 0.6, 0.5, 0.1 * t)
+            if "box_2d" in scene:
+                scene["box_2d"][a, t] = (300.0 + 10.0 * t, 200.0, 60.0, 160.0)
+            for key, ch in (("pose_3d", 3), ("pose_2d", 2)):
+                if key in scene:
+                    for j in range(joints):
+                        scene[key][a, t, j] = (x + 0.01 * j, y - 0.02 * j, 0.08 * j)[:ch]
+    scene["primary"] = 0
+    return scene
+
+
+def scene_json(scene: dict, cfg) -> dict:
+    """The same scene in the scene JSON of `transmotion predict`."""
+    n = scene["trajectory"].shape[0]
+    agents = []
+    for a in range(n):
+        agent = {"id": f"agent-{a}"}
+        for cue in cfg.cues:
+            key = CUE_KEYS[cue]
+            agent[key] = scene[key][a].tolist()
+        agents.append(agent)
+    return {"agents": agents, "primary": 0}
+
+
+# ---------------------------------------------------------------- ONNX
+
+class OnePlainScene(torch.nn.Module):
+    """The reference forward for one unpadded scene, taking only the normalised
+    cue tensors [1, N, ...] in model cue order: the same modules and ops as
+    `SocialTransmotion.forward` with an all-True agent mask, without the masks
+    (which for an unpadded scene exclude nothing)."""
+
+    def __init__(self, model: SocialTransmotion) -> None:
+        super().__init__()
+        self.m = model
+
+    def forward(self, *cues):
+        m, c = self.m, self.m.cfg
+        tokens = m._embed(dict(zip(c.cues, cues)))  # [1, N, S, D]
+        n, t, d = tokens.shape[1], c.t_total, c.d_model
+        x = tokens[0].transpose(0, 1)  # [S, N, D]
+        h = (m.local_former(x) * c.output_scale + x)[:t]  # [T, N, D]
+        s_in = h.transpose(0, 1).reshape(1, n * t, d).transpose(0, 1)  # [N*T, 1, D]
+        g = m.global_former(s_in) * c.output_scale + s_in
+        return m.fc_out_traj(g[:t])[c.t_obs:].transpose(0, 1)  # [1, t_pred, 2]
+
+
+def export_onnx(model: SocialTransmotion, cue_arrays: list[np.ndarray], path: Path) -> None:
+    wrapper = OnePlainScene(model).eval()
+    args = tuple(torch.from_numpy(a) for a in cue_arrays)
+    names = [CUE_KEYS[c] for c in model.cfg.cues]
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(wrapper, args, str(path), dynamo=False, opset_version=17,
+                          input_names=names, output_names=["prediction"], do_constant_folding=True)
+
+
+def ort_session(path: Path, threads: int):
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    so.intra_op_num_threads = threads
+    so.inter_op_num_threads = 1
+    so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+
+
+# ---------------------------------------------------------------- machine load
+
+def cpu_busy_s() -> float:
+    """Busy CPU seconds of the whole machine since boot (/proc/stat)."""
+    with open("/proc/stat") as f:
+        v = [int(x) for x in f.readline().split()[1:]]
+    user, nice, system, idle, iowait, irq, softirq, steal = (v + [0] * 8)[:8]
+    return (user + nice + system + irq + softirq + steal) / os.sysconf("SC_CLK_TCK")
+
+
+def own_cpu_s() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
+class LoadMeter:
+    """CPU used by *other* processes (in cores) over a stretch of wall time."""
+
+    def __init__(self) -> None:
+        self.wall, self.busy, self.own = time.perf_counter(), cpu_busy_s(), own_cpu_s()
+
+    def others_cores(self) -> float:
+        wall = time.perf_counter() - self.wall
+        others = (cpu_busy_s() - self.busy) - (own_cpu_s() - self.own)
+        return max(0.0, others / wall) if wall > 0 else 0.0
+
+
+# ---------------------------------------------------------------- timing
+
+@dataclass
+class Times:
+    us: list[float] = field(default_factory=list)
+    cpu_s: float = 0.0
+    wall_s: float = 0.0
+    threads_effective: int = 0
+
+    def median(self) -> float:
+        return float(np.median(self.us))
+
+    def p99(self) -> float:
+        s = sorted(self.us)
+        return s[round((len(s) - 1) * 0.99)]
+
+    def cores(self) -> float:
+        return self.cpu_s / self.wall_s if self.wall_s else float("nan")
+
+
+def time_calls(fn, iters: int, out: Times) -> None:
+    c0, w0 = time.process_time(), time.perf_counter()
+    for _ in range(iters):
+        t0 = time.perf_counter_ns()
+        fn()
+        out.us.append((time.perf_counter_ns() - t0) / 1e3)
+    out.cpu_s += time.process_time() - c0
+    out.wall_s += time.perf_counter() - w0
+
+
+def run_engine(exe: Path, weights: Path, n: int, threads: int, iters: int, warmup: int) -> dict:
+    r0, w0 = os.times(), time.perf_counter()
+    proc = subprocess.run([str(exe), "--weights", str(weights), "--agents", str(n), "--threads", str(threads),
+                           "--iters", str(iters), "--warmup", str(warmup)],
+                          capture_output=True, text=True, check=False)
+    r1, wall = os.times(), time.perf_counter() - w0
+    if proc.returncode != 0:
+        raise SystemExit(f"engine_times failed ({proc.returncode}):\n{proc.stderr}")
+    out = dict(line.split("=", 1) for line in proc.stdout.splitlines() if "=" in line)
+    pred = np.array([[float(v) for v in p.split(",")] for p in out["prediction"].split(";")], dtype=np.float32)
+    times = [float(v) for v in out["times_us"].split(",")] if out.get("times_us") else []
+    cpu = (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system)
+    return {"pred": pred, "times": times, "threads_effective": int(out["threads_effective"]),
+            "cpu_s": cpu, "wall_s": wall}
+
+
+# ---------------------------------------------------------------- build, machine, peak
+
+def sh(cmd: list[str], **kw) -> str:
+    return subprocess.run(cmd, capture_output=True, text=True, check=True, cwd=ROOT, **kw).stdout
+
+
+def build() -> dict[str, Path]:
+    print("building: cargo build --release -p transmotion; cargo bench --no-run --bench engine_times --bench peak",
+          flush=True)
+    subprocess.run(["cargo", "build", "--release", "-p", "transmotion"], cwd=ROOT, check=True)
+    out = subprocess.run(["cargo", "bench", "--no-run", "--bench", "engine_times", "--bench", "peak",
+                          "--message-format=json"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
+    exes = {}
+    for line in out.splitlines():
+        msg = json.loads(line)
+        if msg.get("reason") == "compiler-artifact" and msg.get("executable") and "bench" in msg["target"]["kind"]:
+            exes[msg["target"]["name"]] = Path(msg["executable"])
+    exes["transmotion"] = ROOT / "target" / "release" / "transmotion"
+    return exes
+
+
+def machine() -> dict[str, str]:
+    info = {}
+    lscpu = sh(["lscpu"])
+    for key in ("Model name", "CPU(s)", "Thread(s) per core", "Core(s) per socket", "Socket(s)", "CPU family",
+                "Model", "Hypervisor vendor", "L1d cache", "L2 cache", "L3 cache", "CPU max MHz", "BogoMIPS"):
+        m = re.search(rf"^{re.escape(key)}:\s*(.+)$", lscpu, re.M)
+        if m:
+            info[key] = m.group(1).strip()
+    flags = re.search(r"^Flags:\s*(.+)$", lscpu, re.M)
+    flags = set(flags.group(1).split()) if flags else set()
+    info["SIMD flags"] = ", ".join(f"{f} {'yes' if f in flags else 'no'}"
+                                   for f in ("avx512f", "avx512bw", "avx512vl", "avx2", "fma"))
+    with open("/proc/meminfo") as f:
+        kb = int(re.search(r"MemTotal:\s+(\d+)", f.read()).group(1))
+    info["Memory"] = f"{kb / 2**20:.1f} GiB"
+    info["OS"] = f"{platform.system()} {platform.release()}"
+    return info
+
+
+def versions() -> dict[str, str]:
+    import onnx
+    import onnxruntime
+
+    lock = (ROOT / "Cargo.lock").read_text()
+    faer = re.search(r'name = "faer"\nversion = "([^"]+)"', lock)
+    commit = sh(["git", "rev-parse", "--short", "HEAD"]).strip()
+    dirty = " (with uncommitted changes)" if sh(["git", "status", "--porcelain", "--untracked-files=no"]).strip() else ""
+    return {
+        "engine": f"transmotion at commit {commit}{dirty}",
+        "rustc": sh(["rustc", "--version"]).strip(),
+        "faer": faer.group(1) if faer else "?",
+        "Python": platform.python_version(),
+        "torch": f"{torch.__version__} (intra-op backend: {torch.__config__.parallel_info().splitlines()[0]})",
+        "onnxruntime": onnxruntime.__version__,
+        "onnx": onnx.__version__,
+        "numpy": np.__version__,
+    }
+
+
+def torch_gemm_gflops(threads: int, n: int = 1536, reps: int = 6) -> float:
+    torch.set_num_threads(threads)
+    a, b = torch.rand(n, n), torch.rand(n, n)
+    with torch.inference_mode():
+        torch.mm(a, b)
+        best = math.inf
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            torch.mm(a, b)
+            best = min(best, time.perf_counter() - t0)
+    return 2 * n ** 3 / best / 1e9
+
+
+def peak(exes: dict[str, Path]) -> dict[str, float]:
+    out = subprocess.run([str(exes["peak"])], capture_output=True, text=True, check=True).stdout
+    vals = {k: float(v) for k, v in re.findall(r"(\w+_gflops)=([\d.]+)", out.splitlines()[-1])}
+    vals["torch_1t_gflops"] = torch_gemm_gflops(1)
+    vals["torch_2t_gflops"] = torch_gemm_gflops(2)
+    return vals
+
+
+# ---------------------------------------------------------------- one workload
+
+@dataclass
+class Row:
+    preset: str
+    n: int
+    threads: int
+    flops: int
+    iters: dict[str, int]
+    torch: Times
+    ort: Times
+    engine: Times
+    others_cores: float
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    ap.add_argument("--seconds", type=float, default=3.0,
+                    help="time budget per implementation per workload and thread count (default 3)")
+    ap.add_argument("--min-iters", type=int, default=15)
+    ap.add_argument("--max-iters", type=int, default=400)
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved chunks per implementation (default 3)")
+    ap.add_argument("--quick", action="store_true", help="a few workloads, 1 s budget: a smoke test")
+    ap.add_argument("--no-build", action="store_true", help="use the binaries already built")
+    ap.add_argument("--label", default="", help="a line put at the top of BENCHMARKS.md")
+    args = ap.parse_args()
+    if args.quick:
+        args.seconds, args.min_iters = 1.0, 8
+    workloads = QUICK_WORKLOADS if args.quick else WORKLOADS
+    command = "python benches/compare.py " + " ".join(sys.argv[1:])
+    torch.set_num_interop_threads(1)
+
+    exes = build() if not args.no_build else {
+        "engine_times": max((ROOT / "target/release/deps").glob("engine_times-*[!.d]"), key=os.path.getmtime),
+        "peak": max((ROOT / "target/release/deps").glob("peak-*[!.d]"), key=os.path.getmtime),
+        "transmotion": ROOT / "target/release/transmotion"}
+    started = datetime.datetime.now(datetime.timezone.utc)
+    run_meter = LoadMeter()
+    mach, vers = machine(), versions()
+    print("peak (start) ...", flush=True)
+    peak_start = peak(exes)
+    print("  ", peak_start, flush=True)
+
+    tmp = Path(tempfile.mkdtemp(prefix="transmotion-compare-"))
+    prepared = []
+    checks = []
+    print("exporting and checking numerics ...", flush=True)
+    for preset, counts in workloads:
+        model, cfg = load_weights_file(str(weights_path(preset)))
+        for n in counts:
+            scene = synthetic_scene(cfg, n)
+            inputs, origin = normalise_scene(scene, cfg)
+            arrays = [np.ascontiguousarray(inputs[CUE_KEYS[c]][None]) for c in cfg.cues]
+            t_inputs = {CUE_KEYS[c]: torch.from_numpy(a) for c, a in zip(cfg.cues, arrays)}
+            mask = torch.ones(1, n, dtype=torch.bool)
+            onnx_path = tmp / f"{preset}-n{n}.onnx"
+            export_onnx(model, arrays, onnx_path)
+            feeds = {CUE_KEYS[c]: a for c, a in zip(cfg.cues, arrays)}
+            with torch.inference_mode():
+                p_torch = denormalise(model(t_inputs, mask)[0].numpy(), origin)
+            sessions = {t: ort_session(onnx_path, t) for t in THREADS}
+            p_ort = denormalise(sessions[1].run(None, feeds)[0][0], origin)
+            p_api = run_engine(exes["engine_times"], weights_path(preset), n, 1, 0, 0)["pred"]
+            scene_path = tmp / f"{preset}-n{n}.json"
+            scene_path.write_text(json.dumps(scene_json(scene, cfg)))
+            cli = json.loads(sh([str(exes["transmotion"]), "predict", "--weights", str(weights_path(preset)),
+                                 "--input", str(scene_path)]))
+            p_cli = np.array(cli["predictions"][0]["trajectory"], dtype=np.float32)
+            diffs = {"engine (API) vs PyTorch": float(np.abs(p_api - p_torch).max()),
+                     "engine (CLI predict) vs PyTorch": float(np.abs(p_cli - p_torch).max()),
+                     "ONNX Runtime vs PyTorch": float(np.abs(p_ort - p_torch).max()),
+                     "engine (API) vs ONNX Runtime": float(np.abs(p_api - p_ort).max())}
+            checks.append((preset, n, diffs))
+            print(f"  {preset} N={n}: " + ", ".join(f"{k} {v:.2e}" for k, v in diffs.items()), flush=True)
+            bad = {k: v for k, v in diffs.items() if not v <= TOLERANCE_M}
+            if bad:
+                print(f"NUMERICAL MISMATCH on {preset} N={n}: {bad} (tolerance {TOLERANCE_M} m)", file=sys.stderr)
+                return 1
+            prepared.append((preset, n, cfg, model, t_inputs, mask, sessions, feeds))
+
+    rows: list[Row] = []
+    for preset, n, cfg, model, t_inputs, mask, sessions, feeds in prepared:
+        for threads in THREADS:
+            meter = LoadMeter()
+            torch.set_num_threads(threads)
+
+            def torch_call():
+                with torch.inference_mode():
+                    model(t_inputs, mask)
+
+            sess = sessions[threads]
+
+            def ort_call():
+                sess.run(None, feeds)
+
+            # Warm-up, and a per-call estimate for the iteration count.
+            est = {}
+            for name, fn in (("torch", torch_call), ("ort", ort_call)):
+                fn()
+                t0 = time.perf_counter()
+                k = 0
+                while k < 3 or (time.perf_counter() - t0 < 0.3 and k < 50):
+                    fn()
+                    k += 1
+                est[name] = (time.perf_counter() - t0) / k
+            eng_probe = run_engine(exes["engine_times"], weights_path(preset), n, threads, 5, 3)
+            est["engine"] = float(np.median(eng_probe["times"])) / 1e6
+            iters = {k: int(min(args.max_iters, max(args.min_iters, args.seconds / v))) for k, v in est.items()}
+            times = {k: Times() for k in est}
+            times["engine"].threads_effective = eng_probe["threads_effective"]
+            order = ["torch", "ort", "engine"]
+            for r in range(args.rounds):
+                for name in order[r % 3:] + order[:r % 3]:
+                    chunk = iters[name] // args.rounds + (1 if r < iters[name] % args.rounds else 0)
+                    if chunk == 0:
+                        continue
+                    time.sleep(0.1)  # let the previous one's spinning worker threads go idle
+                    if name == "torch":
+                        time_calls(torch_call, chunk, times["torch"])
+                    elif name == "ort":
+                        time_calls(ort_call, chunk, times["ort"])
+                    else:
+                        warm = max(1, min(10, int(0.2 / max(est["engine"], 1e-6))))
+                        e = run_engine(exes["engine_times"], weights_path(preset), n, threads, chunk, warm)
+                        times["engine"].us += e["times"]
+                        times["engine"].cpu_s += e["cpu_s"]
+                        times["engine"].wall_s += e["wall_s"]
+            row = Row(preset, n, threads, flops(cfg, n), iters, times["torch"], times["ort"], times["engine"],
+                      meter.others_cores())
+            rows.append(row)
+            print(f"  {preset:4} N={n:<3} t={threads}: torch {row.torch.median():10.1f} us  ort {row.ort.median():10.1f}"
+                  f" us  engine {row.engine.median():10.1f} us (ran {row.engine.threads_effective} thread(s))"
+                  f"  iters {iters}  others {row.others_cores:.2f} cores", flush=True)
+
+    print("peak (end) ...", flush=True)
+    peak_end = peak(exes)
+    print("  ", peak_end, flush=True)
+    finished = datetime.datetime.now(datetime.timezone.utc)
+    report = render(args, command, started, finished, mach, vers, peak_start, peak_end, checks, rows,
+                    run_meter.others_cores())
+    Path(args.out).write_text(report)
+    print(f"wrote {args.out}")
+    return 0
+
+
+# ---------------------------------------------------------------- the report
+
+def measured_peak(ps: dict, pe: dict, threads: int) -> float:
+    """The best fp32 GEMM rate measured on `threads` threads (faer or torch, start or end of the run)."""
+    keys = [f"gemm_{threads}t_gflops", f"torch_{threads}t_gflops"]
+    return max(p[k] for p in (ps, pe) for k in keys)
+
+
+def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, others_run) -> str:
+    peak1, peak2 = measured_peak(ps, pe, 1), measured_peak(ps, pe, 2)
+    peaks = {1: peak1, 2: peak2}
+    wired = all(r.engine.threads_effective == r.threads for r in rows)
+    L = []
+    L.append("# Benchmarks: transmotion vs PyTorch eager vs ONNX Runtime\n")
+    if args.label:
+        L.append(f"> {args.label}\n")
+    L.append(f"One run of `{command}` ({started:%Y-%m-%d %H:%M} to {finished:%H:%M} UTC), all numbers from that "
+             "run on this machine. Generated by `benches/compare.py`; do not edit by hand.\n")
+    L.append("**Read with care: the machine is shared.** It has 2 cores, and other engineers' builds and tests ran "
+             f"during the measurement: other processes used {others_run:.2f} cores on average over the whole run "
+             "(per row in the last column of the tables). Absolute times and GFLOPS are therefore pessimistic and "
+             "noisy; the ratios between the three implementations are more meaningful, because their chunks were "
+             "interleaved in time, but compare only within this one run.\n")
+    if not wired:
+        L.append("**The engine has no 2-thread session yet** (the persistent pool is not merged): every engine "
+                 "number in the `t=2` rows ran on **1 thread**, while PyTorch and ONNX Runtime used 2. Those rows "
+                 "are marked `(1t)`.\n")
+    L.append("## Reproduce\n")
+    L.append("```sh\nbash converter/setup_venv.sh            # .venv with torch, onnx, onnxruntime (pinned)\n"
+             ".venv/bin/python benches/compare.py       # builds, checks, measures, writes BENCHMARKS.md\n"
+             "cargo bench --bench workloads             # criterion: every workload through the Rust API\n"
+             "cargo bench --bench kernels               # criterion: fused kernels vs unfused baselines\n```\n")
+    L.append("## Machine\n")
+    L.append("| | |\n|---|---|")
+    for k, v in mach.items():
+        L.append(f"| {k} | {v} |")
+    L.append("")
+    L.append("Note: issue 5 assumed a Xeon with about 155 GFLOPS per core; this machine is an AMD EPYC VM (lscpu "
+             "above), whose AVX-512 runs on 256-bit FMA units: its per-core fp32 peak is far lower, as measured "
+             "below.\n")
+    L.append("## Software\n")
+    L.append("| | |\n|---|---|")
+    for k, v in vers.items():
+        L.append(f"| {k} | {v} |")
+    L.append("")
+    L.append("## Measured peak (fp32)\n")
+    L.append("`benches/peak.rs` (a 1536³ GEMM through the engine's own faer GEMM, sequential, best of 8; a "
+             "register-only FMA loop, 12 independent accumulators) and `torch.mm` 1536³ (best of 6), each on 1 "
+             "thread and on 2 threads, at the start and at the end of the run. For 2 threads, `peak.rs` runs two "
+             "independent problems at once, one per core.\n")
+    L.append("| GFLOPS | 1 thread (start) | 1 thread (end) | 2 threads (start) | 2 threads (end) |")
+    L.append("|---|---|---|---|---|")
+    for name, key in (("GEMM, faer (engine's GEMM)", "gemm"), ("GEMM, torch.mm", "torch"), ("FMA loop", "fma")):
+        L.append(f"| {name} | {ps[f'{key}_1t_gflops']:.1f} | {pe[f'{key}_1t_gflops']:.1f} | "
+                 f"{ps[f'{key}_2t_gflops']:.1f} | {pe[f'{key}_2t_gflops']:.1f} |")
+    L.append("")
+    L.append(f"**Measured peak used below: {peak1:.1f} GFLOPS on 1 thread, {peak2:.1f} GFLOPS on 2 threads** "
+             "(the best GEMM rate of the table for that thread count). Under the shared load these are below the "
+             "machine's undisturbed peak, so \"% of peak\" is relative to what the machine delivered during this "
+             "run.\n")
+    L.append("## Numerical agreement (same scene, world coordinates, max abs diff in metres)\n")
+    L.append(f"Tolerance {TOLERANCE_M} m; the script aborts above it.\n")
+    names = list(checks[0][2])
+    L.append("| workload | " + " | ".join(names) + " |")
+    L.append("|---|" + "---|" * len(names))
+    for preset, n, diffs in checks:
+        L.append(f"| {preset} N={n} | " + " | ".join(f"{diffs[k]:.1e}" for k in names) + " |")
+    L.append("")
+    L.append("## FLOPs\n")
+    L.append("2 × multiply-adds of every GEMM of the computation the engine does (model.md, with the exact "
+             "last-layer pruning). D = 128, F = 1024, S tokens per agent, T = T_obs + T_pred, N agents, "
+             "L_cmt = 6, L_st = 3:\n")
+    L.append("```text\nlayer(r, q) = 2·r·D·2D          K, V projections of all r rows\n"
+             "            + 2·q·D·D           Q projection of the q query rows\n"
+             "            + 2·q·r·D + 2·q·r·D Q·Kᵀ and P·V (all heads)\n"
+             "            + 2·q·D·D           out-projection\n"
+             "            + 2·q·D·F·2         FF1 and FF2\n"
+             "embed       = Σ_cues 2·tokens·channels·D   (per agent)\n"
+             "FLOPs = N·embed + N·((L_cmt−1)·layer(S, S) + layer(S, T))\n"
+             "      + (L_st−1)·layer(N·T, N·T) + layer(N·T, T) + 2·T_pred·D·2\n```\n")
+    L.append("Excluded: softmax (max, exp, sum, divide), layer norm, bias / residual / table adds, ReLU, "
+             "the 1/sqrt(d_h) scaling and the scene normalisation. PyTorch and ONNX Runtime do more work than "
+             "this (no last-layer pruning); GFLOPS are given for the engine only.\n")
+    L.append("## Results\n")
+    L.append("Median and p99 of single predictions (batch of one scene, every cue of the model), in µs. "
+             "Speed-up = other's median / engine's median (> 1: the engine is faster). GFLOPS = FLOPs / engine "
+             "median; % peak against the measured peak of that thread count; limit ratio = engine median / "
+             "(FLOPs / peak) (goal ≤ 1.25). Jitter = engine p99 / median. Cores = CPU time / wall time of each "
+             "implementation's chunks (the engine's includes its process start and warm-up). Iterations per "
+             "implementation in `iters` (torch/ort/engine); with few iterations p99 is close to the maximum.\n")
+    for preset in dict.fromkeys(r.preset for r in rows):
+        L.append(f"### {PRESET_LABEL[preset]}\n")
+        L.append("| N | t | MFLOP | PyTorch med / p99 | ORT med / p99 | engine med / p99 | vs PyTorch | vs ORT | "
+                 "GFLOPS | % peak | limit ratio | jitter | cores torch/ort/engine | iters | others' load |")
+        L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+        for r in (r for r in rows if r.preset == preset):
+            e, tt, o = r.engine, r.torch, r.ort
+            tag = "" if e.threads_effective == r.threads else " (1t)"
+            gf = r.flops / e.median() / 1e3
+            pk = peaks[r.threads]
+            limit = e.median() / (r.flops / pk / 1e3)
+            L.append(f"| {r.n} | {r.threads} | {r.flops / 1e6:.1f} | {tt.median():.0f} / {tt.p99():.0f} | "
+                     f"{o.median():.0f} / {o.p99():.0f} | {e.median():.0f} / {e.p99():.0f}{tag} | "
+                     f"{tt.median() / e.median():.2f}x | {o.median() / e.median():.2f}x | {gf:.1f} | "
+                     f"{100 * gf / pk:.0f}% | {limit:.2f} | {e.p99() / e.median():.2f} | "
+                     f"{tt.cores():.1f}/{o.cores():.1f}/{e.cores():.1f} | "
+                     f"{r.iters['torch']}/{r.iters['ort']}/{r.iters['engine']} | {r.others_cores:.2f} cores |")
+        L.append("")
+    L.append("## Goals (issue 5), from this run\n")
+    L.extend(goals(rows, peaks, wired))
+    L.append("")
+    return "\n".join(L)
+
+
+def goals(rows: list[Row], peaks: dict, wired: bool) -> list[str]:
+    by = {(r.preset, r.n, r.threads): r for r in rows}
+    out = []
+
+    def speedup(r):
+        return r.ort.median() / r.engine.median()
+
+    def verdict(ok):
+        return "**met**" if ok else "**not met**"
+
+    g1 = [by[k] for k in (("jrdb", 1, 1), ("jta", 1, 1)) if k in by]
+    if g1:
+        parts = [f"{r.preset} {speedup(r):.2f}x" for r in g1]
+        ok = all(speedup(r) >= 1.7 for r in g1)
+        worst = min(speedup(r) for r in g1)
+        out.append(f"- **N = 1, 1 thread, ≥ 1.7x faster than ORT**: {', '.join(parts)}: {verdict(ok)}"
+                   + ("" if ok else f" (worst {worst:.2f}x, {1.7 / worst:.2f}x short)") + ".")
+    g2 = [by[k] for k in (("jrdb", 16, 2), ("jta", 16, 2)) if k in by]
+    if g2:
+        parts = [f"{r.preset} {speedup(r):.2f}x" for r in g2]
+        ok = all(speedup(r) >= 2.0 for r in g2)
+        worst = min(speedup(r) for r in g2)
+        note = "" if wired else " (engine on 1 thread: no 2-thread session yet; ORT on 2)"
+        out.append(f"- **N = 16, 2 threads, ≥ 2x faster than ORT**: {', '.join(parts)}{note}: {verdict(ok)}"
+                   + ("" if ok else f" (worst {worst:.2f}x, {2.0 / worst:.2f}x short)") + ".")
+    limits = [(r.engine.median() / (r.flops / peaks[r.threads] / 1e3), r) for r in rows]
+    bad = sorted((x for x in limits if x[0] > 1.25), key=lambda x: -x[0])
+    worst, wr = max(limits, key=lambda x: x[0])
+    out.append(f"- **Every workload within 1.25x of FLOPs / measured peak**: {len(limits) - len(bad)} of "
+               f"{len(limits)} within; {verdict(not bad)}. Worst: {wr.preset} N={wr.n} t={wr.threads} at "
+               f"{worst:.2f}x" + (f" ({worst / 1.25:.2f}x over the goal)" if bad else "") + ". Misses: "
+               + (", ".join(f"{r.preset} N={r.n} t={r.threads} {x:.2f}x" for x, r in bad) if bad else "none") + ".")
+    jit = [(r.engine.p99() / r.engine.median(), r) for r in rows if r.threads == 1]
+    badj = [x for x in jit if x[0] > 1.15]
+    wj, wjr = max(jit, key=lambda x: x[0])
+    out.append(f"- **p99 within 1.15x of the median on 1 thread**: {len(jit) - len(badj)} of {len(jit)} within; "
+               f"{verdict(not badj)}. Worst: {wjr.preset} N={wjr.n} at {wj:.2f}. Misses: "
+               + (", ".join(f"{r.preset} N={r.n} {x:.2f}" for x, r in badj) if badj else "none")
+               + ". On a shared machine, p99 mostly measures the other users' load (see the last column).")
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())
