@@ -19,6 +19,9 @@ intermediates and predictions, and padded batches of scenes of different N.
   renormalises at lookup, in place).  No weights file: the Rust test runs
   export.py on the checkpoint.
 * `bad/`: deliberately broken weights files the engine must refuse.
+* `attention.cases.safetensors`: a few scenes on the jta-tiny, jrdb-tiny and
+  jrdb-full weights with the reference's per-head attention probabilities of
+  the primary's queries in every CMT and ST layer (`write_attention_fixture`).
 
 Weights are PyTorch's default init under fixed seeds, so every weight matters.
 The tiny/full references run on the exported file's tensors with lookup-time
@@ -460,6 +463,83 @@ def write_bad_weights(good: Path, bad: Path) -> None:
     save("no_metadata.weights.safetensors", tensors, None)
 
 
+#: Attention-map cases (tests/attention.rs): (weights fixture, case). Each
+#: case's primary is not agent 0, so the model-order / scene-order mapping is
+#: exercised.
+ATTENTION_CASES = [
+    ("jta-tiny", Case("jta_tiny_n3", 3, ALL_JTA, "3 agents, every cue, primary 1, missing values",
+                      primary=1, traj_missing=[(0, 2)], box_missing={"box_2d": [(2, 4)]},
+                      joint_missing={"pose_3d": [(1, 3, 7)]}, cue_absent={"pose_2d": [2]})),
+    ("jrdb-tiny", Case("jrdb_tiny_n5", 5, ("traj", "box_2d"), "5 agents, T + 2D BB, primary 2",
+                       primary=2, traj_missing=[(4, 0)])),
+    ("jrdb-full", Case("jrdb_full_n4", 4, ("traj", "box_2d"), "4 agents, real widths, primary 3", primary=3)),
+]
+
+
+def attention_maps(model: SocialTransmotion, inputs: dict[str, torch.Tensor], n: int
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The primary's attention probabilities of one scene (batch of 1, model order).
+
+    Each encoder layer's input is captured with a forward pre-hook; after the
+    forward, the layer's own `self_attn` is re-run on it with
+    `need_weights=True, average_attn_weights=False`, PyTorch's per-head
+    softmax(Q K^T / sqrt(dh)).  Returns the normalised prediction [t_pred, 2],
+    the CMT maps [L_cmt, H, T, S] (the primary's first T query rows over its S
+    tokens) and the ST maps [L_st, H, T, N*T] (the primary's T rows over every
+    agent's tokens, agent-major in model order: primary first).
+    """
+    t = model.cfg.t_total
+    captured: dict[str, list[torch.Tensor]] = {"cmt": [], "st": []}
+    handles = []
+    for key, stack in (("cmt", model.local_former), ("st", model.global_former)):
+        for layer in stack.layers:
+            handles.append(layer.register_forward_pre_hook(
+                lambda _m, args, _kw, key=key: captured[key].append(args[0].detach().clone()), with_kwargs=True))
+    try:
+        with torch.no_grad():
+            pred = model(inputs, torch.ones(1, n, dtype=torch.bool))
+            maps = {}
+            for key, stack in (("cmt", model.local_former), ("st", model.global_former)):
+                rows = []
+                for layer, x in zip(stack.layers, captured[key]):
+                    _, w = layer.self_attn(x, x, x, need_weights=True, average_attn_weights=False)
+                    rows.append(w[0, :, :t, :])  # batch item 0: the primary's sequence (CMT) / the scene (ST)
+                maps[key] = torch.stack(rows).numpy()
+    finally:
+        for h in handles:
+            h.remove()
+    return pred[0].numpy(), maps["cmt"], maps["st"]
+
+
+def write_attention_fixture(out: Path) -> Path:
+    """`attention.cases.safetensors`: for each of ATTENTION_CASES, the scene (as
+    in the model fixtures' case files), the reference's prediction and its
+    attention maps (`attention_maps`).  Reads the weights fixtures in `out`."""
+    tensors: dict[str, np.ndarray] = {}
+    listed = []
+    for weights_name, case in ATTENTION_CASES:
+        model, cfg = load_weights_file(str(out / f"{weights_name}.weights.safetensors"))
+        rng = np.random.default_rng(_seed("attention", weights_name, case.name))
+        scene = make_scene(case, cfg, rng)
+        for key, value in scene.items():
+            tensors[f"{case.name}.scene.{key}"] = value.astype(np.uint8) if key.endswith("_mask") else value
+        inputs, origin = normalise_scene({**scene, "primary": case.primary}, cfg)
+        batch, _ = _batch([inputs])
+        pred, cmt, st = attention_maps(model, batch, case.agents)
+        tensors[f"{case.name}.prediction"] = denormalise(pred, origin)
+        tensors[f"{case.name}.cmt_attention"] = cmt
+        tensors[f"{case.name}.st_attention"] = st
+        listed.append({"name": case.name, "weights": f"{weights_name}.weights.safetensors", "agents": case.agents,
+                       "primary": case.primary, "cues": list(case.cues), "description": case.description})
+    meta = {"cases": json.dumps(listed, sort_keys=True), "generator": GENERATOR,
+            "layout": "cmt_attention [L_cmt, H, T, S]: the primary's T rows over its S CMT tokens; "
+                      "st_attention [L_st, H, T, N*T]: the primary's T rows over all tokens, model order "
+                      "(primary first, then the others in scene order)"}
+    path = out / "attention.cases.safetensors"
+    path.write_bytes(safetensors_bytes({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in tensors.items()}, meta))
+    return path
+
+
 MODELS = [
     ("jta-tiny", "jta", TINY, 9),
     ("jrdb-tiny", "jrdb", TINY, 9),
@@ -481,6 +561,7 @@ def generate(out: Path) -> list[Path]:
             write_bad_weights(weights, out / "bad")
     for name, preset in ORIGINALS:
         write_orig_fixture(out, name, preset)
+    write_attention_fixture(out)
     return sorted(p for p in out.rglob("*") if p.is_file())
 
 
