@@ -285,10 +285,10 @@ pub fn compare(what: &str, got: &[f32], want: &[f32], tol: Tolerance) -> Result<
     for (i, (&g, &w)) in got.iter().zip(want).enumerate() {
         let diff = (g - w).abs();
         let excess = diff - (tol.abs + tol.rel * w.abs());
-        if !(excess <= 0.0) {
+        if excess.is_nan() || excess > 0.0 {
             bad += 1;
         }
-        if !(diff <= worst.1) {
+        if diff.is_nan() || diff > worst.1 {
             worst = (i, diff, excess);
         }
     }
