@@ -226,11 +226,24 @@ impl Config {
                 format!("{num_heads} does not divide d_model {d_model}"),
             ));
         }
+        // Used in float32 arithmetic: must stay finite (and eps positive) as float32.
+        let float32 = |key: &str| -> Result<f32> {
+            let v = float(key)?;
+            if v.abs() > f32::MAX as f64 {
+                return Err(Error::metadata(key, format!("{v:e} overflows float32")));
+            }
+            Ok(v as f32)
+        };
+        // Applied in float64; bounded like the others so a scaled cue fits float32.
         let cue_scale = float("cue_scale")?;
-        let output_scale = float("output_scale")? as f32;
-        let layer_norm_eps = float("layer_norm_eps")? as f32;
-        if !(layer_norm_eps > 0.0) {
-            return Err(Error::metadata("layer_norm_eps", "must be positive"));
+        float32("cue_scale")?;
+        let output_scale = float32("output_scale")?;
+        let layer_norm_eps = float32("layer_norm_eps")?;
+        if layer_norm_eps <= 0.0 {
+            return Err(Error::metadata(
+                "layer_norm_eps",
+                format!("must be positive, found `{}`", get("layer_norm_eps")?),
+            ));
         }
         let config = Config {
             preset: get("preset")?.to_string(),

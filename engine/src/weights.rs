@@ -90,7 +90,7 @@ pub struct TensorInfo {
 pub(crate) struct Loader {
     weights: Weights,
     data_start: usize,
-    infos: HashMap<String, (Dtype, Vec<usize>, (usize, usize))>,
+    infos: HashMap<String, TensorEntry>,
     claimed: HashSet<String>,
     pub(crate) table: Vec<TensorInfo>,
 }
@@ -225,7 +225,10 @@ impl Loader {
     }
 }
 
-fn collect_infos(metadata: &Metadata) -> HashMap<String, (Dtype, Vec<usize>, (usize, usize))> {
+/// A tensor's dtype, shape and data offsets as the header gives them.
+type TensorEntry = (Dtype, Vec<usize>, (usize, usize));
+
+fn collect_infos(metadata: &Metadata) -> HashMap<String, TensorEntry> {
     metadata
         .tensors()
         .into_iter()
@@ -272,7 +275,8 @@ fn describe_safetensors_error(e: &safetensors::SafeTensorError, bytes: &[u8]) ->
                 .map(|e| format!("the tensor offsets end at byte {e} of the data section"))
                 .unwrap_or_else(|| "the tensor offsets disagree with it".into());
             format!(
-                "the data section holds {data} bytes after the {n}-byte header but {end}                  (truncated or padded file)"
+                "the data section holds {data} bytes after the {n}-byte header but {end} \
+                 (truncated or padded file)"
             )
         }
         E::InvalidOffset(_) | E::TensorInvalidInfo | E::ValidationOverflow | E::MisalignedSlice => {
@@ -315,7 +319,8 @@ fn find_tensor_problem(bytes: &[u8]) -> Option<TableProblem> {
         let (b, e) = info.data_offsets;
         let problem = if b != start {
             Some(format!(
-                "tensor `{name}` data_offsets [{b}, {e}] start at {b}, but the previous tensor                  ends at {start} (overlapping, out-of-order or gapped offsets)"
+                "tensor `{name}` data_offsets [{b}, {e}] start at {b}, but the previous tensor \
+                 ends at {start} (overlapping, out-of-order or gapped offsets)"
             ))
         } else if e < b {
             Some(format!(
