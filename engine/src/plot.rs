@@ -92,7 +92,9 @@ impl Plot {
 }
 
 const WIDTH: f64 = 960.0;
-const PLOT: (f64, f64, f64, f64) = (20.0, 40.0, 660.0, 620.0); // x, y, width, height of the map
+// The map's left, top and width; its height follows the scene's aspect within these bounds.
+const MAP: (f64, f64, f64) = (20.0, 40.0, 660.0);
+const MAP_HEIGHT: (f64, f64) = (320.0, 620.0);
 const LEGEND_X: f64 = 700.0;
 const PRIMARY: &str = "#d62728";
 const TRUTH: &str = "#2ca02c";
@@ -106,6 +108,7 @@ struct Svg<'a> {
     min: [f64; 2],
     scale: f64, // pixels per metre
     offset: [f64; 2],
+    area: (f64, f64, f64, f64), // x, y, width, height of the map
     height: f64,
 }
 
@@ -151,7 +154,8 @@ impl<'a> Svg<'a> {
             lo[k] -= 0.08 * span[k];
             span[k] *= 1.16;
         }
-        let (px, py, pw, ph) = PLOT;
+        let (px, py, pw) = MAP;
+        let ph = (span[1] * pw / span[0]).clamp(MAP_HEIGHT.0, MAP_HEIGHT.1);
         let scale = (pw / span[0]).min(ph / span[1]);
         // Centre the (equal-aspect) map in the plot area.
         let offset = [
@@ -165,6 +169,7 @@ impl<'a> Svg<'a> {
             min: [lo[0], lo[1] + span[1]], // top-left corner in world coordinates
             scale,
             offset,
+            area: (px, py, pw, ph),
             height: py + ph + 40.0 + strip,
         }
     }
@@ -208,15 +213,15 @@ impl<'a> Svg<'a> {
     }
 
     fn grid(&mut self) {
-        let (px, py, pw, ph) = PLOT;
+        let (px, py, pw, ph) = self.area;
         let _ = writeln!(
             self.out,
             r##"<rect x="{px}" y="{py}" width="{pw}" height="{ph}" fill="#fafafa" stroke="#cccccc"/>"##
         );
         let step = nice_step(pw / self.scale / 8.0);
-        let x_lo = self.min[0] + (PLOT.0 - self.offset[0]) / self.scale;
+        let x_lo = self.min[0] + (px - self.offset[0]) / self.scale;
         let x_hi = x_lo + pw / self.scale;
-        let y_hi = self.min[1] - (PLOT.1 - self.offset[1]) / self.scale;
+        let y_hi = self.min[1] - (py - self.offset[1]) / self.scale;
         let y_lo = y_hi - ph / self.scale;
         let mut g = String::from("<g class=\"grid\" stroke=\"#e6e6e6\" stroke-width=\"1\">\n");
         let mut x = (x_lo / step).ceil() * step;
@@ -348,7 +353,7 @@ impl<'a> Svg<'a> {
     }
 
     fn scale_bar(&mut self) {
-        let (px, py, _, ph) = PLOT;
+        let (px, py, _, ph) = self.area;
         let metres = nice_step(160.0 / self.scale);
         let len = metres * self.scale;
         let (x0, y0) = (px + 16.0, py + ph - 18.0);
@@ -387,7 +392,7 @@ impl<'a> Svg<'a> {
             rows.push(("ground truth".into(), TRUTH, "", 2.5));
         }
         if self.plot.agents.len() > 1 {
-            rows.push(("other agents: observed".into(), OTHERS[1], "", 1.5));
+            rows.push(("other agents (one colour each)".into(), OTHERS[1], "", 1.5));
             if self
                 .plot
                 .agents
@@ -399,7 +404,7 @@ impl<'a> Svg<'a> {
             }
         }
         let mut s = String::from("<g class=\"legend\">\n");
-        let y0 = PLOT.1 + 10.0;
+        let y0 = self.area.1 + 10.0;
         let _ = writeln!(
             s,
             r#"<text x="{LEGEND_X}" y="{y0}" font-weight="bold">Legend</text>"#
@@ -449,8 +454,9 @@ impl<'a> Svg<'a> {
             return;
         };
         let n = values.len().max(1);
-        let max = values.iter().copied().fold(0f32, f32::max);
-        let (px, py, pw, ph) = PLOT;
+        let max = values.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+        let min = values.iter().copied().fold(f32::INFINITY, f32::min);
+        let (px, py, pw, ph) = self.area;
         let y = py + ph + 46.0;
         let cell = (pw / n as f64).min(60.0);
         let mut s = String::from("<g class=\"attention-strip\">\n");
@@ -461,14 +467,23 @@ impl<'a> Svg<'a> {
             esc(&self.plot.temporal_label)
         );
         for (t, &v) in values.iter().enumerate() {
-            let level = if max > 0.0 { v / max } else { 0.0 };
+            let level = if max > min {
+                (v - min) / (max - min)
+            } else {
+                1.0
+            };
             let x = px + t as f64 * cell;
+            let ink = if level > 0.55 { "white" } else { "black" };
             let _ = writeln!(
                 s,
                 r##"<rect class="attention" x="{x:.1}" y="{y:.1}" width="{:.1}" height="28" fill="{}" stroke="white"><title>frame {t}: {v:.5}</title></rect>
+<text x="{:.1}" y="{:.1}" text-anchor="middle" font-size="10" fill="{ink}">{}</text>
 <text x="{:.1}" y="{:.1}" text-anchor="middle" font-size="11">{}</text>"##,
                 cell,
                 heat(level),
+                x + cell / 2.0,
+                y + 18.0,
+                percent(v),
                 x + cell / 2.0,
                 y + 44.0,
                 frame_label(t, values.len())
@@ -476,9 +491,11 @@ impl<'a> Svg<'a> {
         }
         let _ = writeln!(
             s,
-            r##"<text x="{:.1}" y="{:.1}" font-size="11" fill="#555555">darker = more attention (scaled to the strip's maximum, {max:.4})</text>"##,
+            r##"<text x="{:.1}" y="{:.1}" font-size="11" fill="#555555">colour: light = the strip's least ({}), dark = most ({})</text>"##,
             px + n as f64 * cell + 12.0,
-            y + 18.0
+            y + 18.0,
+            percent(min),
+            percent(max)
         );
         s.push_str("</g>\n");
         self.out.push_str(&s);
@@ -492,6 +509,19 @@ fn frame_label(t: usize, n: usize) -> String {
     } else {
         format!("t-{}", n - 1 - t)
     }
+}
+
+/// An attention probability as a percentage with 3 significant digits.
+fn percent(p: f32) -> String {
+    let v = p as f64 * 100.0;
+    let decimals = if v >= 10.0 {
+        1
+    } else if v >= 1.0 {
+        2
+    } else {
+        3
+    };
+    format!("{v:.decimals$}%")
 }
 
 /// White to dark red.
