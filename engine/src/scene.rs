@@ -81,8 +81,11 @@ impl Scene {
     pub fn primary(&self) -> usize {
         self.primary
     }
-    /// Agent `i`'s id.
+    /// Agent `i`'s id (`""` if there is no agent `i`).
     pub fn id(&self, i: usize) -> &str {
+        if i >= self.agents {
+            return "";
+        }
         let start = if i == 0 { 0 } else { self.id_ends[i - 1] };
         &self.ids[start..self.id_ends[i]]
     }
@@ -248,7 +251,9 @@ impl Scene {
 
     /// Whether `agent`'s last observed position is present (needed to be a primary).
     pub fn has_last_position(&self, agent: usize) -> bool {
-        agent < self.agents && self.trajectory_mask[agent * self.t_obs + self.t_obs - 1]
+        self.t_obs > 0
+            && agent < self.agents
+            && self.trajectory_mask[agent * self.t_obs + self.t_obs - 1]
     }
 }
 
