@@ -1,0 +1,24 @@
+//! Raw bytes as scene JSON, parsed for and predicted by the three tiny models
+//! (jrdb: traj + box_2d, jta: every cue, traj: 8 frames). See fuzz/src/lib.rs.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+use std::sync::OnceLock;
+use transmotion::Model;
+
+static MODELS: OnceLock<Vec<Model>> = OnceLock::new();
+
+fuzz_target!(|data: &[u8]| {
+    let models = MODELS.get_or_init(|| {
+        ["jrdb-tiny", "jta-tiny", "traj-tiny"]
+            .iter()
+            .map(|name| {
+                let path = format!(
+                    "{}/../tests/fixtures/{name}.weights.safetensors",
+                    env!("CARGO_MANIFEST_DIR")
+                );
+                Model::load(&path).expect("tiny fixture")
+            })
+            .collect()
+    });
+    transmotion_fuzz::scene_bytes(models, data);
+});
