@@ -223,6 +223,7 @@ class LoadMeter:
 @dataclass
 class Times:
     us: list[float] = field(default_factory=list)
+    cpu_us: list[float] = field(default_factory=list)  # calling thread's on-CPU time per call
     cpu_s: float = 0.0
     wall_s: float = 0.0
     threads_effective: int = 0
@@ -234,6 +235,13 @@ class Times:
         s = sorted(self.us)
         return s[round((len(s) - 1) * 0.99)]
 
+    def cpu_median(self) -> float:
+        return float(np.median(self.cpu_us)) if self.cpu_us else float("nan")
+
+    def cpu_p99(self) -> float:
+        s = sorted(self.cpu_us)
+        return s[round((len(s) - 1) * 0.99)] if s else float("nan")
+
     def cores(self) -> float:
         return self.cpu_s / self.wall_s if self.wall_s else float("nan")
 
@@ -241,9 +249,12 @@ class Times:
 def time_calls(fn, iters: int, out: Times) -> None:
     c0, w0 = time.process_time(), time.perf_counter()
     for _ in range(iters):
+        c = time.thread_time_ns()
         t0 = time.perf_counter_ns()
         fn()
-        out.us.append((time.perf_counter_ns() - t0) / 1e3)
+        t1 = time.perf_counter_ns()
+        out.cpu_us.append((time.thread_time_ns() - c) / 1e3)
+        out.us.append((t1 - t0) / 1e3)
     out.cpu_s += time.process_time() - c0
     out.wall_s += time.perf_counter() - w0
 
@@ -259,8 +270,9 @@ def run_engine(exe: Path, weights: Path, n: int, threads: int, iters: int, warmu
     out = dict(line.split("=", 1) for line in proc.stdout.splitlines() if "=" in line)
     pred = np.array([[float(v) for v in p.split(",")] for p in out["prediction"].split(";")], dtype=np.float32)
     times = [float(v) for v in out["times_us"].split(",")] if out.get("times_us") else []
+    cpu_us = [float(v) for v in out["cpu_us"].split(",")] if out.get("cpu_us") else []
     cpu = (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system)
-    return {"pred": pred, "times": times, "threads_effective": int(out["threads_effective"]),
+    return {"pred": pred, "times": times, "cpu_us": cpu_us, "threads_effective": int(out["threads_effective"]),
             "cpu_s": cpu, "wall_s": wall}
 
 
@@ -283,6 +295,15 @@ def build() -> dict[str, Path]:
             exes[msg["target"]["name"]] = Path(msg["executable"])
     exes["transmotion"] = ROOT / "target" / "release" / "transmotion"
     return exes
+
+
+def newest_bench(name: str) -> Path:
+    """The most recently built bench executable `name` (for --no-build)."""
+    found = [p for p in (ROOT / "target" / "release" / "deps").glob(f"{name}-*")
+             if p.suffix == "" and os.access(p, os.X_OK)]
+    if not found:
+        raise SystemExit(f"no built {name} bench: run without --no-build")
+    return max(found, key=os.path.getmtime)
 
 
 def machine() -> dict[str, str]:
@@ -324,24 +345,26 @@ def versions() -> dict[str, str]:
     }
 
 
-def torch_gemm_gflops(threads: int, n: int = 1536, reps: int = 6) -> float:
+def torch_gemm_gflops(threads: int, n: int = 1536, reps: int = 6) -> tuple[float, float]:
+    """(best wall-clock, best on-CPU of the calling thread) GFLOPS of torch.mm."""
     torch.set_num_threads(threads)
     a, b = torch.rand(n, n), torch.rand(n, n)
     with torch.inference_mode():
         torch.mm(a, b)
-        best = math.inf
+        best, best_cpu = math.inf, math.inf
         for _ in range(reps):
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             torch.mm(a, b)
             best = min(best, time.perf_counter() - t0)
-    return 2 * n ** 3 / best / 1e9
+            best_cpu = min(best_cpu, time.thread_time() - c0)
+    return 2 * n ** 3 / best / 1e9, 2 * n ** 3 / best_cpu / 1e9
 
 
 def peak(exes: dict[str, Path]) -> dict[str, float]:
     out = subprocess.run([str(exes["peak"])], capture_output=True, text=True, check=True).stdout
     vals = {k: float(v) for k, v in re.findall(r"(\w+_gflops)=([\d.]+)", out.splitlines()[-1])}
-    vals["torch_1t_gflops"] = torch_gemm_gflops(1)
-    vals["torch_2t_gflops"] = torch_gemm_gflops(2)
+    vals["torch_1t_gflops"], vals["torch_1t_cpu_gflops"] = torch_gemm_gflops(1)
+    vals["torch_2t_gflops"], _ = torch_gemm_gflops(2)
     return vals
 
 
@@ -379,8 +402,7 @@ def main() -> int:
     torch.set_num_interop_threads(1)
 
     exes = build() if not args.no_build else {
-        "engine_times": max((ROOT / "target/release/deps").glob("engine_times-*[!.d]"), key=os.path.getmtime),
-        "peak": max((ROOT / "target/release/deps").glob("peak-*[!.d]"), key=os.path.getmtime),
+        "engine_times": newest_bench("engine_times"), "peak": newest_bench("peak"),
         "transmotion": ROOT / "target/release/transmotion"}
     started = datetime.datetime.now(datetime.timezone.utc)
     run_meter = LoadMeter()
@@ -471,6 +493,7 @@ def main() -> int:
                         warm = max(1, min(10, int(0.2 / max(est["engine"], 1e-6))))
                         e = run_engine(exes["engine_times"], weights_path(preset), n, threads, chunk, warm)
                         times["engine"].us += e["times"]
+                        times["engine"].cpu_us += e["cpu_us"]
                         times["engine"].cpu_s += e["cpu_s"]
                         times["engine"].wall_s += e["wall_s"]
             row = Row(preset, n, threads, flops(cfg, n), iters, times["torch"], times["ort"], times["engine"],
@@ -499,9 +522,15 @@ def measured_peak(ps: dict, pe: dict, threads: int) -> float:
     return max(p[k] for p in (ps, pe) for k in keys)
 
 
+def cpu_peak(ps: dict, pe: dict) -> float:
+    """The best 1-thread GEMM rate over on-CPU time (faer or torch, start or end)."""
+    return max(p.get(k, 0.0) for p in (ps, pe) for k in ("gemm_1t_cpu_gflops", "torch_1t_cpu_gflops"))
+
+
 def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, others_run) -> str:
     peak1, peak2 = measured_peak(ps, pe, 1), measured_peak(ps, pe, 2)
     peaks = {1: peak1, 2: peak2}
+    peak_cpu = cpu_peak(ps, pe)
     wired = all(r.engine.threads_effective == r.threads for r in rows)
     L = []
     L.append("# Benchmarks: transmotion vs PyTorch eager vs ONNX Runtime\n")
@@ -546,11 +575,17 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
     for name, key in (("GEMM, faer (engine's GEMM)", "gemm"), ("GEMM, torch.mm", "torch"), ("FMA loop", "fma")):
         L.append(f"| {name} | {ps[f'{key}_1t_gflops']:.1f} | {pe[f'{key}_1t_gflops']:.1f} | "
                  f"{ps[f'{key}_2t_gflops']:.1f} | {pe[f'{key}_2t_gflops']:.1f} |")
+    for name, key in (("GEMM on-CPU time, faer", "gemm"), ("GEMM on-CPU time, torch.mm", "torch")):
+        L.append(f"| {name} | {ps[f'{key}_1t_cpu_gflops']:.1f} | {pe[f'{key}_1t_cpu_gflops']:.1f} | — | — |")
     L.append("")
     L.append(f"**Measured peak used below: {peak1:.1f} GFLOPS on 1 thread, {peak2:.1f} GFLOPS on 2 threads** "
-             "(the best GEMM rate of the table for that thread count). Under the shared load these are below the "
-             "machine's undisturbed peak, so \"% of peak\" is relative to what the machine delivered during this "
-             "run.\n")
+             "(the best wall-clock GEMM rate of the table for that thread count). Under the shared load these are "
+             "below the machine's undisturbed peak, so \"% of peak\" is relative to what the machine delivered "
+             "during this run.\n")
+    L.append(f"**On-CPU peak: {peak_cpu:.1f} GFLOPS on 1 thread**: the same GEMMs over the calling thread's "
+             "on-CPU time (`CLOCK_THREAD_CPUTIME_ID`), which leaves out the time the thread waited for a core "
+             "that another process held. It is the best estimate here of an undisturbed core, and the reference "
+             "of the on-CPU table below.\n")
     L.append("## Numerical agreement (same scene, world coordinates, max abs diff in metres)\n")
     L.append(f"Tolerance {TOLERANCE_M} m; the script aborts above it.\n")
     names = list(checks[0][2])
@@ -599,13 +634,33 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
                      f"{tt.cores():.1f}/{o.cores():.1f}/{e.cores():.1f} | "
                      f"{r.iters['torch']}/{r.iters['ort']}/{r.iters['engine']} | {r.others_cores:.2f} cores |")
         L.append("")
+    L.append("### 1 thread, on-CPU time\n")
+    L.append("The same 1-thread runs, each call timed by the calling thread's on-CPU time instead of the wall "
+             "clock (PyTorch and ONNX Runtime on 1 intra-op thread run in the calling thread). This takes out "
+             "the waiting for a core that the other users of this machine hold (time-slicing), not the cache "
+             "and memory-bandwidth interference; it is the closest this shared machine gets to an undisturbed "
+             "measurement. % peak and limit ratio against the on-CPU peak "
+             f"({peak_cpu:.1f} GFLOPS).\n")
+    L.append("| workload | MFLOP | PyTorch med | ORT med | engine med / p99 | vs PyTorch | vs ORT | GFLOPS | "
+             "% peak | limit ratio | jitter |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in (r for r in rows if r.threads == 1):
+        e, tt, o = r.engine, r.torch, r.ort
+        gf = r.flops / e.cpu_median() / 1e3
+        L.append(f"| {r.preset} N={r.n} | {r.flops / 1e6:.1f} | {tt.cpu_median():.0f} | {o.cpu_median():.0f} | "
+                 f"{e.cpu_median():.0f} / {e.cpu_p99():.0f} | {tt.cpu_median() / e.cpu_median():.2f}x | "
+                 f"{o.cpu_median() / e.cpu_median():.2f}x | {gf:.1f} | {100 * gf / peak_cpu:.0f}% | "
+                 f"{peak_cpu / gf:.2f} | {e.cpu_p99() / e.cpu_median():.2f} |")
+    L.append("")
     L.append("## Goals (issue 5), from this run\n")
-    L.extend(goals(rows, peaks, wired))
+    L.append("Wall-clock medians, as the issue states the goals; each with the on-CPU figure (1 thread) where "
+             "it applies.\n")
+    L.extend(goals(rows, peaks, wired, peak_cpu))
     L.append("")
     return "\n".join(L)
 
 
-def goals(rows: list[Row], peaks: dict, wired: bool) -> list[str]:
+def goals(rows: list[Row], peaks: dict, wired: bool, peak_cpu: float) -> list[str]:
     by = {(r.preset, r.n, r.threads): r for r in rows}
     out = []
 
@@ -621,7 +676,8 @@ def goals(rows: list[Row], peaks: dict, wired: bool) -> list[str]:
         ok = all(speedup(r) >= 1.7 for r in g1)
         worst = min(speedup(r) for r in g1)
         out.append(f"- **N = 1, 1 thread, ≥ 1.7x faster than ORT**: {', '.join(parts)}: {verdict(ok)}"
-                   + ("" if ok else f" (worst {worst:.2f}x, {1.7 / worst:.2f}x short)") + ".")
+                   + ("" if ok else f" (worst {worst:.2f}x, {1.7 / worst:.2f}x short)") + ". On-CPU: "
+                   + ", ".join(f"{r.preset} {r.ort.cpu_median() / r.engine.cpu_median():.2f}x" for r in g1) + ".")
     g2 = [by[k] for k in (("jrdb", 16, 2), ("jta", 16, 2)) if k in by]
     if g2:
         parts = [f"{r.preset} {speedup(r):.2f}x" for r in g2]
@@ -637,6 +693,13 @@ def goals(rows: list[Row], peaks: dict, wired: bool) -> list[str]:
                f"{len(limits)} within; {verdict(not bad)}. Worst: {wr.preset} N={wr.n} t={wr.threads} at "
                f"{worst:.2f}x" + (f" ({worst / 1.25:.2f}x over the goal)" if bad else "") + ". Misses: "
                + (", ".join(f"{r.preset} N={r.n} t={r.threads} {x:.2f}x" for x, r in bad) if bad else "none") + ".")
+    cpu_lim = [(peak_cpu * r.engine.cpu_median() / (r.flops / 1e3), r) for r in rows if r.threads == 1]
+    if cpu_lim:
+        cw, cwr = max(cpu_lim, key=lambda x: x[0])
+        cb, cbr = min(cpu_lim, key=lambda x: x[0])
+        n_ok = sum(x <= 1.25 for x, _ in cpu_lim)
+        out.append(f"  On-CPU, 1 thread (against {peak_cpu:.1f} GFLOPS): {n_ok} of {len(cpu_lim)} within 1.25x; "
+                   f"best {cbr.preset} N={cbr.n} {cb:.2f}x, worst {cwr.preset} N={cwr.n} {cw:.2f}x.")
     jit = [(r.engine.p99() / r.engine.median(), r) for r in rows if r.threads == 1]
     badj = [x for x in jit if x[0] > 1.15]
     wj, wjr = max(jit, key=lambda x: x[0])
@@ -644,6 +707,11 @@ def goals(rows: list[Row], peaks: dict, wired: bool) -> list[str]:
                f"{verdict(not badj)}. Worst: {wjr.preset} N={wjr.n} at {wj:.2f}. Misses: "
                + (", ".join(f"{r.preset} N={r.n} {x:.2f}" for x, r in badj) if badj else "none")
                + ". On a shared machine, p99 mostly measures the other users' load (see the last column).")
+    cj = [(r.engine.cpu_p99() / r.engine.cpu_median(), r) for r in rows if r.threads == 1 and r.engine.cpu_us]
+    if cj:
+        cw, cwr = max(cj, key=lambda x: x[0])
+        out.append(f"  On-CPU: {sum(x <= 1.15 for x, _ in cj)} of {len(cj)} within 1.15; worst {cwr.preset} "
+                   f"N={cwr.n} at {cw:.2f}.")
     return out
 
 

@@ -11,14 +11,17 @@
 //! Output lines:
 //! `threads_effective=<t>` (1 where the engine has no session for `--threads` yet),
 //! `prediction=x,y;x,y;...` (the primary's world-coordinate prediction, shortest
-//! round-trip f32), `times_us=<t1>,<t2>,...`.
+//! round-trip f32), `times_us=<t1>,<t2>,...` (wall clock per call) and, on Linux,
+//! `cpu_us=...`: the calling thread's on-CPU time per call (CLOCK_THREAD_CPUTIME_ID), which on a
+//! shared machine leaves out the time the thread waited for a core (meaningful
+//! for 1 thread only: a pool's workers are not counted).
 
 use std::hint::black_box;
 use std::time::Instant;
 use transmotion::Model;
 
 mod common;
-use common::{session, synthetic_scene};
+use common::{session, synthetic_scene, thread_cpu_ns};
 
 fn main() {
     let mut args = std::env::args().skip(1);
@@ -45,14 +48,22 @@ fn main() {
         None => (session(&model, agents, 1).expect("1-thread session"), 1),
     };
     let mut future = vec![[0f32; 2]; c.t_pred];
+    // The printed prediction: always computed, also with --iters 0 --warmup 0.
+    session.predict(&scene, &mut future).unwrap();
     for _ in 0..warmup.unwrap_or((iters / 10).clamp(2, 20)) {
         session.predict(&scene, &mut future).unwrap();
     }
     let mut times = Vec::with_capacity(iters);
+    let mut cpu = Vec::with_capacity(iters);
     for _ in 0..iters {
+        let c0 = thread_cpu_ns();
         let start = Instant::now();
         session.predict(black_box(&scene), &mut future).unwrap();
         times.push(start.elapsed().as_secs_f64() * 1e6);
+        let c1 = thread_cpu_ns();
+        if let (Some(c0), Some(c1)) = (c0, c1) {
+            cpu.push((c1 - c0) as f64 / 1e3);
+        }
         black_box(&future);
     }
     println!("threads_effective={effective}");
@@ -63,4 +74,8 @@ fn main() {
     println!("prediction={}", pred.join(";"));
     let times: Vec<String> = times.iter().map(|t| format!("{t:.2}")).collect();
     println!("times_us={}", times.join(","));
+    if cpu.len() == times.len() {
+        let cpu: Vec<String> = cpu.iter().map(|t| format!("{t:.2}")).collect();
+        println!("cpu_us={}", cpu.join(","));
+    }
 }

@@ -13,9 +13,13 @@
 //!   when the CPU has it, else AVX2+FMA): the instruction-throughput ceiling
 //!   no GEMM can exceed.
 //!
-//! Last line: `gemm_1t_gflops=<f> gemm_2t_gflops=<f> fma_1t_gflops=<f> fma_2t_gflops=<f>`.
+//! Last line: `gemm_1t_gflops=<f> gemm_2t_gflops=<f> fma_1t_gflops=<f> fma_2t_gflops=<f>
+//! gemm_1t_cpu_gflops=<f>` (the last: 1-thread GEMM over the thread's on-CPU time,
+//! CLOCK_THREAD_CPUTIME_ID, which leaves out time spent waiting for a shared core).
 
 use std::hint::black_box;
+
+mod common;
 use std::time::Instant;
 
 const GEMM: usize = 1536;
@@ -28,6 +32,29 @@ fn values(len: usize, seed: u32) -> Vec<f32> {
             (h >> 8) as f32 / (1u32 << 24) as f32 - 0.5
         })
         .collect()
+}
+
+/// This thread's on-CPU time so far, seconds (None off Linux).
+fn thread_cpu_s() -> Option<f64> {
+    common::thread_cpu_ns().map(|ns| ns as f64 / 1e9)
+}
+
+/// Best GFLOP/s of `GEMM_REPS` square GEMMs on this thread, over on-CPU time
+/// (the time this thread actually held a core: on a shared machine, what an
+/// undisturbed core would give).
+fn gemm_cpu_gflops() -> f64 {
+    let n = GEMM;
+    let (a, w, b) = (values(n * n, 1), values(n * n, 2), values(n, 3));
+    let mut out = vec![0.0f32; n * n];
+    transmotion_kernels::linear(&mut out, &a, &w, &b, n, n, n); // warm-up
+    let mut best = f64::INFINITY;
+    for _ in 0..GEMM_REPS {
+        let Some(c0) = thread_cpu_s() else { return 0.0 };
+        transmotion_kernels::linear(&mut out, black_box(&a), &w, &b, n, n, n);
+        best = best.min(thread_cpu_s().unwrap_or(f64::INFINITY) - c0);
+        black_box(&out);
+    }
+    2.0 * (n * n * n) as f64 / best / 1e9
 }
 
 /// Best GFLOP/s of `GEMM_REPS` square GEMMs on this thread.
@@ -159,6 +186,7 @@ fn main() {
     };
     let gemm_1t = gemm_gflops();
     let gemm_2t = concurrently(2, gemm_gflops);
+    let gemm_1t_cpu = gemm_cpu_gflops();
     let gemm_1t_wall = gemm_wall_gflops(1);
     let gemm_2t_wall = gemm_wall_gflops(2);
     let fma_1t = fma_gflops();
@@ -167,6 +195,7 @@ fn main() {
     println!("fma: register-only {isa} FMA loop, 12 accumulators");
     println!("gemm over the whole run's wall time (no best-of): 1 thread {gemm_1t_wall:.1}, 2 threads {gemm_2t_wall:.1} GFLOP/s");
     println!(
-        "gemm_1t_gflops={gemm_1t:.1} gemm_2t_gflops={gemm_2t:.1} fma_1t_gflops={fma_1t:.1} fma_2t_gflops={fma_2t:.1}"
+        "gemm_1t_gflops={gemm_1t:.1} gemm_2t_gflops={gemm_2t:.1} fma_1t_gflops={fma_1t:.1} fma_2t_gflops={fma_2t:.1} \
+         gemm_1t_cpu_gflops={gemm_1t_cpu:.1}"
     );
 }

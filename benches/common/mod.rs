@@ -79,3 +79,31 @@ pub fn flops(c: &Config, n: usize) -> u64 {
     let head = 2 * tp * d * 2;
     n * embed + cmt + st + head
 }
+
+/// This thread's on-CPU time, ns: `clock_gettime(CLOCK_THREAD_CPUTIME_ID)`
+/// (libc is linked by std; no crate needed). None off Linux.
+pub fn thread_cpu_ns() -> Option<u64> {
+    #[cfg(target_os = "linux")]
+    {
+        #[repr(C)]
+        struct Timespec {
+            tv_sec: i64,
+            tv_nsec: i64,
+        }
+        extern "C" {
+            fn clock_gettime(clock: i32, tp: *mut Timespec) -> i32;
+        }
+        const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+        let mut ts = Timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: a valid pointer to a timespec-layout struct (64-bit Linux).
+        if unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) } == 0 {
+            return Some(ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64);
+        }
+        None
+    }
+    #[cfg(not(target_os = "linux"))]
+    None
+}
