@@ -14,6 +14,9 @@ are those of ``data.py`` / ``normalise.py``. Scenes of a batch are padded to the
 batch's largest agent count with a boolean agent mask; batches are formed from
 scenes of similar size (less padding).
 
+With ``train.warmup_steps`` > 0 the learning rate instead ramps up linearly over
+that many steps (then the same x0.1 at 80% of the epochs, applied per step).
+
 Each epoch: validation ADE/FDE on ``data.val`` (a fixed, evenly spaced subset
 of ``train.max_val_samples`` samples when that is > 0), ``best.pt`` (lowest val
 ADE) and ``last.pt`` in ``--out``; ``last.pt`` is also written every
@@ -55,7 +58,7 @@ DEFAULTS = {
               "max_samples_per_epoch": 0, "window_stride": 1, "max_val_samples": 0,
               "val_batch_size": 64, "seed": 0, "time_budget_minutes": 0.0,
               "ckpt_every_minutes": 10.0, "threads": 1, "bf16": False, "bucket_batches": 32,
-              "device": "auto", "max_agents": 0, "freeze_person_rows": False},
+              "device": "auto", "warmup_steps": 0, "max_agents": 0, "freeze_person_rows": False},
     "data": {"root": "/work/shared/data/eth-ucy", "fold": None, "train": None, "val": None, "test": None},
 }
 
@@ -292,7 +295,18 @@ def main(argv=None):
     opt = torch.optim.Adam(model.parameters(), lr=float(tc["lr"]))
     epochs = int(tc["epochs"])
     milestone = max(1, int(round(float(tc["lr_decay_at"]) * epochs)))
-    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[milestone], gamma=float(tc["lr_decay"]))
+    warmup = int(tc.get("warmup_steps") or 0)
+    if warmup > 0:
+        # per-step schedule: linear warm-up over `warmup` steps, x lr_decay from the milestone epoch on
+        steps_per_epoch = [0]
+        decay = float(tc["lr_decay"])
+
+        def lr_factor(s):
+            f = min(1.0, (s + 1) / warmup)
+            return f * (decay if steps_per_epoch[0] and s >= milestone * steps_per_epoch[0] else 1.0)
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_factor)
+    else:
+        sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[milestone], gamma=float(tc["lr_decay"]))
 
     t_load = time.time()
     train_s = load_train_samples(dc["train"], mcfg, int(tc["window_stride"]))
@@ -356,6 +370,8 @@ def main(argv=None):
         batches = epoch_batches(len(train_s), int(tc["max_samples_per_epoch"]), epoch, int(tc["seed"]),
                                 rank, world, int(tc["batch_size"]), int(tc["bucket_batches"]), sizes)
         skip = epoch_step if epoch == start_epoch else 0
+        if warmup > 0:
+            steps_per_epoch[0] = len(batches)
         net.train()
         bar = tqdm(total=len(batches), initial=skip, desc=f"epoch {epoch + 1}/{epochs}", disable=not main_proc,
                    file=sys.stderr, mininterval=1.0 if sys.stderr.isatty() else 60.0, dynamic_ncols=True)
@@ -374,6 +390,8 @@ def main(argv=None):
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), float(tc["grad_clip"]))
             opt.step()
+            if warmup > 0:
+                sched.step()
             step += 1
             loss_sum += float(loss.detach()) * len(batches[bi])
             n_seen += len(batches[bi])
@@ -397,7 +415,8 @@ def main(argv=None):
         bar.close()
         if stopped:
             break
-        sched.step()
+        if warmup <= 0:
+            sched.step()
         train_loss = loss_sum / max(n_seen, 1)
         sps = n_seen * world / max(time.time() - t_ep, 1e-9)
         msg = f"epoch {epoch + 1}/{epochs} step {step} train_loss {train_loss:.4f} samples/s {sps:.1f}"

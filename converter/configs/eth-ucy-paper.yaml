@@ -19,6 +19,7 @@ train:
   lr: 1.0e-4
   lr_decay_at: 0.8       # x lr_decay after this fraction of the epochs
   lr_decay: 0.1
+  warmup_steps: 0         # >0: linear learning-rate warm-up over this many steps
   grad_clip: 1.0
   rotate: true           # random rotation about the vertical axis
   shuffle_neighbours: true

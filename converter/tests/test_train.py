@@ -139,3 +139,11 @@ def test_ddp_two_cpu_processes_gloo(tmp_path, tiny_data):
     ck = torch.load(tmp_path / "ddp" / "last.pt", weights_only=True)
     assert ck["epoch"] == 1 and ck["step"] == 2          # 8 samples / (2 ranks x batch 2)
     assert not any(k.startswith("module.") for k in ck["model"])
+
+
+def test_warmup_schedule(tmp_path, tiny_data):
+    run = run_train(tmp_path, tiny_data, "--epochs", "5", "--lr", "1e-3", "--set", "train.warmup_steps=4")
+    ck = torch.load(run / "last.pt", weights_only=True)
+    # 3 steps per epoch, 15 steps; milestone epoch 4 = step 12: lr 1e-3 * 0.1
+    assert ck["step"] == 15
+    assert ck["optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-4)
