@@ -9,7 +9,7 @@
 //! ```
 //!
 //! Output lines:
-//! `threads_effective=<t>` (1 where the engine has no session for `--threads` yet),
+//! `threads_effective=<t>` (`Session::threads()`),
 //! `prediction=x,y;x,y;...` (the primary's world-coordinate prediction, shortest
 //! round-trip f32), `times_us=<t1>,<t2>,...` (wall clock per call) and, on Linux,
 //! `cpu_us=...`: the calling thread's on-CPU time per call (CLOCK_THREAD_CPUTIME_ID), which on a
@@ -43,10 +43,8 @@ fn main() {
     let model = Model::load(&weights).unwrap_or_else(|e| panic!("{weights}: {e}"));
     let c = model.config();
     let scene = synthetic_scene(c, agents);
-    let (mut session, effective) = match session(&model, agents, threads) {
-        Some(s) => (s, threads),
-        None => (session(&model, agents, 1).expect("1-thread session"), 1),
-    };
+    let mut session = session(&model, agents, threads);
+    let effective = session.threads();
     let mut future = vec![[0f32; 2]; c.t_pred];
     // The printed prediction: always computed, also with --iters 0 --warmup 0.
     session.predict(&scene, &mut future).unwrap();

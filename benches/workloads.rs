@@ -27,7 +27,7 @@ const WORKLOADS: &[(&str, &[usize])] = &[
     ("traj", &[1, 8, 32]),
 ];
 
-/// Thread counts benched. 2 needs the engine's threaded session (see `session`).
+/// Thread counts benched (`Model::session_with_threads`).
 const THREADS: &[usize] = &[1, 2];
 
 fn weights(preset: &str) -> PathBuf {
@@ -52,10 +52,7 @@ fn bench_workloads(cr: &mut Criterion) {
             group.sample_size(if flops(c, n) > 500_000_000 { 10 } else { 30 });
             group.throughput(Throughput::Elements(flops(c, n)));
             for &threads in THREADS {
-                let Some(mut session) = session(&model, n, threads) else {
-                    eprintln!("{preset}/n{n}/t{threads}: skipped (no {threads}-thread session in the engine yet)");
-                    continue;
-                };
+                let mut session = session(&model, n, threads);
                 let id = BenchmarkId::new(format!("n{n}"), format!("t{threads}"));
                 group.bench_with_input(id, &scene, |b, scene| {
                     b.iter(|| {

@@ -5,17 +5,12 @@
 
 use transmotion::{Config, Cue, Model, Scene, Session};
 
-/// A session for `n` agents on `threads` threads, or None where the engine
-/// cannot yet run that thread count.
-pub fn session(model: &Model, n: usize, threads: usize) -> Option<Session<'_>> {
-    match threads {
-        1 => Some(model.session(n).expect("session")),
-        // ---- WIRE THE 2-THREAD SESSION HERE -------------------------------------
-        // When the engine has its persistent pool, replace `None` by e.g.
-        //     Some(model.session_with_threads(n, threads).expect("session"))
-        // -------------------------------------------------------------------------
-        _ => None,
-    }
+/// A session for `n` agents computing on `threads` threads (the engine's
+/// persistent pool: `Model::session_with_threads`).
+pub fn session(model: &Model, n: usize, threads: usize) -> Session<'_> {
+    model
+        .session_with_threads(n, threads)
+        .unwrap_or_else(|e| panic!("session for {n} agents on {threads} threads: {e}"))
 }
 
 /// N agents walking in parallel lines with every cue of the model present:
