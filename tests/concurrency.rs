@@ -16,7 +16,7 @@ fn scene(model: &Model, n: usize, seed: usize) -> Scene {
     for a in 0..n {
         s.add_agent(&format!("a{a}"));
         for t in 0..c.t_obs {
-            if a > 0 && t + 1 < c.t_obs && (a + t + seed) % 4 == 0 {
+            if a > 0 && t + 1 < c.t_obs && (a + t + seed).is_multiple_of(4) {
                 continue;
             }
             let x = a as f64 * 0.8 + 0.35 * t as f64 + seed as f64 * 0.01;
