@@ -619,6 +619,24 @@ fn duplicate_tensor_names_are_refused() {
 }
 
 #[test]
+fn names_and_values_with_newlines_give_one_line_messages() {
+    let mut p = parts();
+    p.tensors
+        .push(("evil\nname".into(), Dtype::F32, vec![1], vec![0; 4]));
+    match refused(&p.bytes()) {
+        Error::UnexpectedTensor { name } => assert_eq!(name, "evil\nname"),
+        other => panic!("expected UnexpectedTensor, got {other}"),
+    }
+    let mut p = parts();
+    p.metadata.insert("d_model".into(), "8\n9".into());
+    let e = refused(&p.bytes());
+    assert_eq!(
+        e.to_string(),
+        "weights metadata `d_model`: cannot parse `8\\n9`"
+    );
+}
+
+#[test]
 fn metadata_inconsistent_with_the_tensors_is_refused() {
     let edit = |key: &str, value: &str| {
         let mut p = parts();

@@ -499,6 +499,34 @@ fn duplicate_and_malformed_ids_are_refused() {
     }
 }
 
+/// Found by fuzzing (fuzz/regressions/scene_bytes/newline-in-key.json): a
+/// key with a newline made a two-line error message. Messages are one line
+/// whatever the scene holds; the typed fields keep the text as found.
+#[test]
+fn control_characters_in_keys_and_ids_stay_on_one_line() {
+    let m = model("jrdb-tiny");
+    let e = parse(&m, "{\"ag\\nt)\": []}").unwrap_err();
+    assert!(
+        matches!(&e, Error::Scene { path, .. } if path == "ag\nt)"),
+        "{e:?}"
+    );
+    assert_eq!(
+        e.to_string(),
+        "invalid scene: ag\\nt): unknown key (expected `agents` and optionally `primary`)"
+    );
+    let text = edited(&m, 2, |v| {
+        v["agents"][0]["id"] = json!("a\r\nb\u{1b}");
+        v["agents"][1]["id"] = json!("a\r\nb\u{1b}");
+    });
+    let e = parse(&m, &text).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "invalid scene: agents[1].id: duplicate id `a\\r\\nb\\u{1b}`"
+    );
+    let text = edited(&m, 1, |v| v["agents"][0]["\nbox"] = json!([]));
+    assert!(!parse(&m, &text).unwrap_err().to_string().contains('\n'));
+}
+
 #[test]
 fn a_reused_scene_is_cleared_by_a_failed_parse() {
     // A parse that fails part-way must not leave a half-filled scene that predicts.

@@ -65,9 +65,39 @@ impl Error {
     }
 }
 
+/// Always one line: names and values copied from a file or a scene (a JSON
+/// key, a tensor name, a metadata value, a path) may hold newlines or other
+/// control characters, which are written escaped (`\n`, `\u{1b}`).
 impl fmt::Display for Error {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
+        use fmt::Write;
+        let mut one_line = OneLine(f);
+        write!(one_line, "{}", Message(self))
+    }
+}
+
+/// Escapes control characters on their way to the inner formatter.
+struct OneLine<'a, 'b>(&'a mut fmt::Formatter<'b>);
+
+impl fmt::Write for OneLine<'_, '_> {
+    fn write_str(&mut self, s: &str) -> fmt::Result {
+        for c in s.chars() {
+            if c.is_control() {
+                write!(self.0, "{}", c.escape_default())?;
+            } else {
+                self.0.write_char(c)?;
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The message as written, before escaping.
+struct Message<'a>(&'a Error);
+
+impl fmt::Display for Message<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self.0 {
             Error::Io { path, source } => write!(f, "cannot read {}: {source}", path.display()),
             Error::Format(msg) => write!(f, "not a valid safetensors weights file: {msg}"),
             Error::Metadata { key, problem } => write!(f, "weights metadata `{key}`: {problem}"),
