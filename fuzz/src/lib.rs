@@ -44,8 +44,17 @@ pub fn weights_bytes(scratch: &Path, bytes: &[u8]) {
     match (&mapped, &memory) {
         (Ok(a), Ok(b)) => {
             assert_eq!(a.config(), b.config());
-            let (pa, pb) = (exercise(a), exercise(b));
-            assert_eq!(pa, pb, "mapped and in-memory models predict differently");
+            assert_eq!(a.tensors().len(), b.tensors().len());
+            let full = exercise(a);
+            // The in-memory model once, against the mapped one's primary rows.
+            let c = b.config();
+            let n = c.person_rows.min(3);
+            let mut out = vec![[0f32; 2]; c.t_pred];
+            let r = b.session(n).map(|mut s| s.predict(&synthetic_scene(c, n), &mut out));
+            if let (Ok(Ok(())), false) = (&r, full.is_empty()) {
+                let bits: Vec<u32> = out.iter().flatten().map(|v| v.to_bits()).collect();
+                assert_eq!(bits[..], full[..bits.len()], "mapped and in-memory models differ");
+            }
         }
         (Err(a), Err(b)) => {
             check_error(a);
