@@ -13,5 +13,8 @@ fn transmotion_fuzz_scratch() -> std::path::PathBuf {
     } else {
         std::env::temp_dir()
     };
-    dir.join(format!("transmotion-fuzz-{}.safetensors", std::process::id()))
+    dir.join(format!(
+        "transmotion-fuzz-{}.safetensors",
+        std::process::id()
+    ))
 }

@@ -21,6 +21,9 @@ fuzz_target!(|data: &[u8]| {
     } else {
         std::env::temp_dir()
     };
-    let scratch = dir.join(format!("transmotion-fuzz-s-{}.safetensors", std::process::id()));
+    let scratch = dir.join(format!(
+        "transmotion-fuzz-s-{}.safetensors",
+        std::process::id()
+    ));
     transmotion_fuzz::weights_structured(&scratch, base, data);
 });

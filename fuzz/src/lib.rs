@@ -50,10 +50,16 @@ pub fn weights_bytes(scratch: &Path, bytes: &[u8]) {
             let c = b.config();
             let n = c.person_rows.min(3);
             let mut out = vec![[0f32; 2]; c.t_pred];
-            let r = b.session(n).map(|mut s| s.predict(&synthetic_scene(c, n), &mut out));
+            let r = b
+                .session(n)
+                .map(|mut s| s.predict(&synthetic_scene(c, n), &mut out));
             if let (Ok(Ok(())), false) = (&r, full.is_empty()) {
                 let bits: Vec<u32> = out.iter().flatten().map(|v| v.to_bits()).collect();
-                assert_eq!(bits[..], full[..bits.len()], "mapped and in-memory models differ");
+                assert_eq!(
+                    bits[..],
+                    full[..bits.len()],
+                    "mapped and in-memory models differ"
+                );
             }
         }
         (Err(a), Err(b)) => {
