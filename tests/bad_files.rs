@@ -841,6 +841,21 @@ fn paths_that_are_not_weights_files_are_refused_in_both_modes() {
             }
             other => panic!("expected Io, got {other}"),
         }
+        // A FIFO would block a reader forever: refused before it is opened.
+        let fifo = std::env::temp_dir().join(format!("transmotion-fifo-{}", std::process::id()));
+        let _ = std::fs::remove_file(&fifo);
+        if std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .is_ok_and(|s| s.success())
+        {
+            let err = Model::load_with(&fifo, mode).unwrap_err();
+            let _ = std::fs::remove_file(&fifo);
+            assert!(
+                matches!(&err, Error::Io { source, .. } if source.to_string().contains("not a regular file")),
+                "{err}"
+            );
+        }
         // A character device is not a regular file (and would never end).
         let err = Model::load_with("/dev/zero", mode).unwrap_err();
         assert!(
