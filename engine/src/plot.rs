@@ -162,7 +162,7 @@ impl<'a> Svg<'a> {
             px + (pw - span[0] * scale) / 2.0,
             py + (ph - span[1] * scale) / 2.0,
         ];
-        let strip = if plot.temporal.is_some() { 110.0 } else { 0.0 };
+        let strip = if plot.temporal.is_some() { 66.0 } else { 0.0 };
         Svg {
             plot,
             out: String::new(),
