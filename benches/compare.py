@@ -389,11 +389,16 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=3.0,
                     help="time budget per implementation per workload and thread count (default 3)")
     ap.add_argument("--min-iters", type=int, default=15)
+    ap.add_argument("--max-seconds", type=float, default=30.0,
+                    help="cap per implementation per workload and thread count: fewer than --min-iters iterations "
+                         "(but at least 5) where one call is slower than max-seconds / min-iters (default 30)")
     ap.add_argument("--max-iters", type=int, default=400)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved chunks per implementation (default 3)")
     ap.add_argument("--quick", action="store_true", help="a few workloads, 1 s budget: a smoke test")
     ap.add_argument("--no-build", action="store_true", help="use the binaries already built")
     ap.add_argument("--label", default="", help="a line put at the top of BENCHMARKS.md")
+    ap.add_argument("--notes", help="a Markdown file appended to BENCHMARKS.md as its 'Notes' section "
+                                    "(hand-written reading of the run)")
     args = ap.parse_args()
     if args.quick:
         args.seconds, args.min_iters = 1.0, 8
@@ -475,7 +480,8 @@ def main() -> int:
                 est[name] = (time.perf_counter() - t0) / k
             eng_probe = run_engine(exes["engine_times"], weights_path(preset), n, threads, 5, 3)
             est["engine"] = float(np.median(eng_probe["times"])) / 1e6
-            iters = {k: int(min(args.max_iters, max(args.min_iters, args.seconds / v))) for k, v in est.items()}
+            iters = {k: int(min(args.max_iters, max(args.min_iters, args.seconds / v), max(5, args.max_seconds / v)))
+                     for k, v in est.items()}
             times = {k: Times() for k in est}
             times["engine"].threads_effective = eng_probe["threads_effective"]
             order = ["torch", "ort", "engine"]
@@ -657,6 +663,9 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
              "it applies.\n")
     L.extend(goals(rows, peaks, wired, peak_cpu))
     L.append("")
+    if args.notes:
+        L.append("## Notes\n")
+        L.append(Path(args.notes).read_text().strip() + "\n")
     return "\n".join(L)
 
 
