@@ -42,6 +42,7 @@ The three:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import datetime
 import json
 import math
@@ -397,9 +398,22 @@ def main() -> int:
     ap.add_argument("--quick", action="store_true", help="a few workloads, 1 s budget: a smoke test")
     ap.add_argument("--no-build", action="store_true", help="use the binaries already built")
     ap.add_argument("--label", default="", help="a line put at the top of BENCHMARKS.md")
+    ap.add_argument("--json", help="also save every measurement here (default: BENCHMARKS.json next to --out)")
+    ap.add_argument("--render", metavar="JSON",
+                    help="measure nothing: rewrite --out from a saved --json (e.g. with new --notes)")
     ap.add_argument("--notes", help="a Markdown file appended to BENCHMARKS.md as its 'Notes' section "
                                     "(hand-written reading of the run)")
     args = ap.parse_args()
+    if args.render:
+        saved = json.loads(Path(args.render).read_text())
+        rows = [Row(**{**r, **{k: Times(**r[k]) for k in ("torch", "ort", "engine")}}) for r in saved["rows"]]
+        args.label = args.label or saved["label"]
+        report = render(args, saved["command"], datetime.datetime.fromisoformat(saved["started"]),
+                        datetime.datetime.fromisoformat(saved["finished"]), saved["machine"], saved["versions"],
+                        saved["peak_start"], saved["peak_end"], saved["checks"], rows, saved["others_run"])
+        Path(args.out).write_text(report)
+        print(f"wrote {args.out} from {args.render}")
+        return 0
     if args.quick:
         args.seconds, args.min_iters = 1.0, 8
     workloads = QUICK_WORKLOADS if args.quick else WORKLOADS
@@ -513,8 +527,14 @@ def main() -> int:
     peak_end = peak(exes)
     print("  ", peak_end, flush=True)
     finished = datetime.datetime.now(datetime.timezone.utc)
-    report = render(args, command, started, finished, mach, vers, peak_start, peak_end, checks, rows,
-                    run_meter.others_cores())
+    others_run = run_meter.others_cores()
+    saved = {"command": command, "label": args.label, "started": started.isoformat(), "finished": finished.isoformat(),
+             "machine": mach, "versions": vers, "peak_start": peak_start, "peak_end": peak_end, "checks": checks,
+             "rows": [dataclasses.asdict(r) for r in rows], "others_run": others_run}
+    json_path = Path(args.json) if args.json else Path(args.out).with_suffix(".json")
+    json_path.write_text(json.dumps(saved))
+    print(f"wrote {json_path}")
+    report = render(args, command, started, finished, mach, vers, peak_start, peak_end, checks, rows, others_run)
     Path(args.out).write_text(report)
     print(f"wrote {args.out}")
     return 0
