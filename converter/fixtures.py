@@ -19,7 +19,7 @@ intermediates and predictions, and padded batches of scenes of different N.
   renormalises at lookup, in place).  No weights file: the Rust test runs
   export.py on the checkpoint.
 * `bad/`: deliberately broken weights files the engine must refuse.
-* `attention.cases.safetensors`: a few scenes on the jta-tiny, jrdb-tiny and
+* `attention.maps.safetensors`: a few scenes on the jta-tiny, jrdb-tiny and
   jrdb-full weights with the reference's per-head attention probabilities of
   the primary's queries in every CMT and ST layer (`write_attention_fixture`).
 
@@ -512,9 +512,11 @@ def attention_maps(model: SocialTransmotion, inputs: dict[str, torch.Tensor], n:
 
 
 def write_attention_fixture(out: Path) -> Path:
-    """`attention.cases.safetensors`: for each of ATTENTION_CASES, the scene (as
+    """`attention.maps.safetensors`: for each of ATTENTION_CASES, the scene (as
     in the model fixtures' case files), the reference's prediction and its
-    attention maps (`attention_maps`).  Reads the weights fixtures in `out`."""
+    attention maps (`attention_maps`).  Reads the weights fixtures in `out`.
+    Not named `*.cases.safetensors`: those pair with one weights file each and
+    the golden tests run every one of them."""
     tensors: dict[str, np.ndarray] = {}
     listed = []
     for weights_name, case in ATTENTION_CASES:
@@ -535,7 +537,7 @@ def write_attention_fixture(out: Path) -> Path:
             "layout": "cmt_attention [L_cmt, H, T, S]: the primary's T rows over its S CMT tokens; "
                       "st_attention [L_st, H, T, N*T]: the primary's T rows over all tokens, model order "
                       "(primary first, then the others in scene order)"}
-    path = out / "attention.cases.safetensors"
+    path = out / "attention.maps.safetensors"
     path.write_bytes(safetensors_bytes({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in tensors.items()}, meta))
     return path
 

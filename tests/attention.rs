@@ -1,5 +1,5 @@
 //! Attention maps (`Session::predict_with_attention`) against the reference:
-//! `tests/fixtures/attention.cases.safetensors` holds, per case, PyTorch's
+//! `tests/fixtures/attention.maps.safetensors` holds, per case, PyTorch's
 //! per-head attention probabilities of the primary's queries in every CMT and
 //! ST layer (`converter/fixtures.py::write_attention_fixture`). Also: rows sum
 //! to 1, the prediction is bit for bit the plain one, nothing allocates.
@@ -59,7 +59,7 @@ fn scene_agent(m: usize, primary: usize) -> usize {
 }
 
 fn attention_file() -> CaseFile {
-    CaseFile::read(&fixtures_dir().join("attention.cases.safetensors"))
+    CaseFile::read(&fixtures_dir().join("attention.maps.safetensors"))
 }
 
 fn weights_of(file: &CaseFile, case: &str) -> String {

@@ -12,12 +12,12 @@ fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
+/// `target/<profile>/deps`: this crate's cdylib and staticlib from this very
+/// build (the copies in `target/<profile>` are refreshed by `cargo build`, not
+/// by `cargo test`, so they can be stale).
 fn library_dir() -> PathBuf {
     let exe = std::env::current_exe().unwrap();
-    exe.parent()
-        .and_then(|deps| deps.parent())
-        .unwrap()
-        .to_path_buf()
+    exe.parent().unwrap().to_path_buf()
 }
 
 fn out_dir(name: &str) -> PathBuf {

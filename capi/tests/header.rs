@@ -305,12 +305,10 @@ fn shared_library_exports_every_function() {
     }
 }
 
-/// `target/<profile>`: where cargo put this crate's cdylib and staticlib
-/// (built with the rlib the tests link, from the same sources).
+/// `target/<profile>/deps`: this crate's cdylib and staticlib from this very
+/// build (the copies in `target/<profile>` are refreshed by `cargo build`, not
+/// by `cargo test`, so they can be stale).
 pub fn library_dir() -> PathBuf {
     let exe = std::env::current_exe().unwrap();
-    exe.parent()
-        .and_then(|deps| deps.parent())
-        .unwrap()
-        .to_path_buf()
+    exe.parent().unwrap().to_path_buf()
 }
