@@ -660,6 +660,19 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
                      f"{tt.cores():.1f}/{o.cores():.1f}/{e.cores():.1f} | "
                      f"{r.iters['torch']}/{r.iters['ort']}/{r.iters['engine']} | {r.others_cores:.2f} cores |")
         L.append("")
+    by = {(r.preset, r.n, r.threads): r for r in rows}
+    pairs = [(by[k], by[(k[0], k[1], 2)]) for k in by if k[2] == 1 and (k[0], k[1], 2) in by]
+    if pairs:
+        L.append("### Scaling from 1 to 2 threads\n")
+        L.append("Each implementation's 1-thread median / its own 2-thread median (> 1: the second thread helped; "
+                 "2.0 would be perfect scaling). With the second core busy (others' load), values below 1 "
+                 "show how a runtime copes with oversubscription.\n")
+        L.append("| workload | PyTorch | ORT | engine |")
+        L.append("|---|---|---|---|")
+        for a, b in pairs:
+            L.append(f"| {a.preset} N={a.n} | {a.torch.median() / b.torch.median():.2f} | "
+                     f"{a.ort.median() / b.ort.median():.2f} | {a.engine.median() / b.engine.median():.2f} |")
+        L.append("")
     L.append("### 1 thread, on-CPU time\n")
     L.append("The same 1-thread runs, each call timed by the calling thread's on-CPU time instead of the wall "
              "clock (PyTorch and ONNX Runtime on 1 intra-op thread run in the calling thread). This takes out "
