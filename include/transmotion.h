@@ -147,6 +147,13 @@ tm_status tm_model_info_get(const tm_model* model, tm_model_info* out);
  * Allocates everything a prediction needs now. Free with tm_session_free. */
 tm_status tm_session_new(const tm_model* model, size_t max_agents, tm_session** out);
 
+/* tm_session_new with `threads` (1 ..= 64) threads working on each prediction:
+ * the session starts threads - 1 persistent worker threads of its own. The
+ * predictions are bit for bit those of a 1-thread session. The session is
+ * still used by one calling thread at a time. */
+tm_status tm_session_new_threads(const tm_model* model, size_t max_agents, size_t threads,
+                                 tm_session** out);
+
 /* Frees a session (NULL is ignored). */
 void tm_session_free(tm_session* session);
 

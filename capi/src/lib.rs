@@ -335,6 +335,16 @@ pub unsafe extern "C" fn tm_session_new(
     max_agents: usize,
     out: *mut *mut tm_session,
 ) -> tm_status {
+    tm_session_new_threads(model, max_agents, 1, out)
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn tm_session_new_threads(
+    model: *const tm_model,
+    max_agents: usize,
+    threads: usize,
+    out: *mut *mut tm_session,
+) -> tm_status {
     boundary(|| {
         let model = ptr_ref(model, "model")?;
         let out = ptr_mut(out, "out")?;
@@ -342,7 +352,7 @@ pub unsafe extern "C" fn tm_session_new(
         // SAFETY: see `tm_session`: the reference points into the Arc's
         // allocation, which `_model` keeps alive for as long as `session` lives.
         let borrowed: &'static Model = &*Arc::as_ptr(&arc);
-        let session = Session::new(borrowed, max_agents)?;
+        let session = Session::with_threads(borrowed, max_agents, threads)?;
         *out = Box::into_raw(Box::new(tm_session {
             session,
             _model: arc,

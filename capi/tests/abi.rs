@@ -244,6 +244,18 @@ fn a_model_is_shared_by_threads_and_sessions_outlive_it() {
             }
         });
 
+        // A session with worker threads gives the same bits.
+        let mut pooled = null_mut();
+        assert_eq!(
+            tm_session_new_threads(m, 2, 0, &mut pooled),
+            TM_ERR_INVALID_ARGUMENT
+        );
+        assert_eq!(tm_session_new_threads(m, 2, 2, &mut pooled), TM_OK);
+        let mut out = [0f32; 24];
+        assert_eq!(tm_predict(pooled, s, out.as_mut_ptr(), 24), TM_OK);
+        assert_eq!(out, want);
+        tm_session_free(pooled);
+
         // The session keeps the weights alive after the model handle is freed.
         tm_model_free(m);
         let mut again = [0f32; 24];
