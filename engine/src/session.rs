@@ -1,7 +1,7 @@
 //! `Session`: the per-run workspace. Every buffer a prediction needs is
 //! allocated in `Session::new`; `predict*` never allocate.
 
-use crate::blocks::encoder_layer::{BlockScratch, ROW_BLOCK};
+use crate::blocks::encoder_layer::BlockScratch;
 use crate::config::Cue;
 use crate::error::{Error, Result};
 use crate::model::Model;
@@ -11,6 +11,11 @@ use transmotion_kernels::{self as k, Pool};
 
 /// Most threads a session may use.
 pub const MAX_THREADS: usize = 64;
+
+/// The CMT runs on at most this many agents' stacked sequences at once: bounds
+/// the workspace (jta: 64 × 435 rows) whatever `max_agents` is. A fixed
+/// number, so a scene's arithmetic never depends on the session's size.
+const AGENT_CHUNK: usize = 64;
 
 /// Where in the forward pass a traced tensor comes from (for golden tests and debugging).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -48,14 +53,6 @@ impl Tracer for NoTrace {
     fn record(&mut self, _: TracePoint, _: &[f32]) {}
 }
 
-/// One thread's buffers for running one agent's CMT on its own.
-pub(crate) struct AgentScratch {
-    pub(crate) x: Vec<f32>,     // [S × D] the agent's CMT tokens
-    pub(crate) x_tmp: Vec<f32>, // [S × D]
-    pub(crate) kv: Vec<f32>,    // [S × 2D]
-    pub(crate) block: BlockScratch,
-}
-
 /// Per-run state for one model: the workspace, sized for `max_agents`, and
 /// the session's threads. One session per thread of the caller; sessions of
 /// one model share its weights.
@@ -64,13 +61,14 @@ pub struct Session<'m> {
     pub(crate) max_agents: usize,
     pub(crate) pool: Option<Pool>,
     pub(crate) inputs: NormInputs,
-    pub(crate) agents: Vec<AgentScratch>, // one per thread: agent-parallel CMT
-    pub(crate) blocks: Vec<BlockScratch>, // one per thread: row-parallel layers (s up to max(S, N·T))
-    pub(crate) kv: Vec<f32>,              // [max(S, max_agents·T) × 2D]
-    pub(crate) h: Vec<f32>,               // [max_agents·T × D] CMT outputs, ST input
-    pub(crate) h_tmp: Vec<f32>,           // [max_agents·T × D]
-    pub(crate) g: Vec<f32>,               // [T × D] the primary after the ST
-    pub(crate) pred: Vec<f32>,            // [T_pred × 2]
+    pub(crate) x: Vec<f32>, // [chunk·S × D] CMT tokens of up to AGENT_CHUNK agents
+    pub(crate) x_tmp: Vec<f32>, // [chunk·S × D]
+    pub(crate) blocks: Vec<BlockScratch>, // one per thread (attention over up to max(S, N·T) keys)
+    pub(crate) kv: Vec<f32>, // [max(chunk·S, max_agents·T) × 2D]
+    pub(crate) h: Vec<f32>, // [max_agents·T × D] CMT outputs, ST input
+    pub(crate) h_tmp: Vec<f32>, // [max_agents·T × D]
+    pub(crate) g: Vec<f32>, // [T × D] the primary after the ST
+    pub(crate) pred: Vec<f32>, // [T_pred × 2]
 }
 
 impl<'m> Session<'m> {
@@ -106,7 +104,7 @@ impl<'m> Session<'m> {
             )));
         }
         let (s, t, d, f) = (c.seq_len(), c.t_total(), c.d_model, c.dim_feedforward);
-        let rows = s.max(max_agents * t);
+        let chunk = max_agents.min(AGENT_CHUNK);
         let pool =
             if threads > 1 {
                 Some(Pool::new(threads).map_err(|e| {
@@ -121,18 +119,12 @@ impl<'m> Session<'m> {
             max_agents,
             pool,
             inputs: NormInputs::new(c, max_agents),
-            agents: (0..threads)
-                .map(|_| AgentScratch {
-                    x: vec![0.0; s * d],
-                    x_tmp: vec![0.0; s * d],
-                    kv: vec![0.0; s * 2 * d],
-                    block: BlockScratch::new(s, d, f),
-                })
-                .collect(),
+            x: vec![0.0; chunk * s * d],
+            x_tmp: vec![0.0; chunk * s * d],
             blocks: (0..threads)
-                .map(|_| BlockScratch::new(rows, d, f))
+                .map(|_| BlockScratch::new(s.max(max_agents * t), d, f))
                 .collect(),
-            kv: vec![0.0; rows * 2 * d],
+            kv: vec![0.0; (chunk * s).max(max_agents * t) * 2 * d],
             h: vec![0.0; max_agents * t * d],
             h_tmp: vec![0.0; max_agents * t * d],
             g: vec![0.0; t * d],
@@ -284,57 +276,33 @@ impl<'m> Session<'m> {
         }
 
         let pool = self.pool.as_ref();
-        let threads = self.threads();
-        let s_len = c.seq_len();
-        // Agents over threads when that balances well (each agent's CMT then
-        // runs on one thread); otherwise one agent at a time with its row
-        // blocks over threads. Both compute the same blocks: same bits.
-        let agent_parallel = !T::ACTIVE
-            && threads > 1
-            && n >= 2
-            && (n % threads == 0 || n >= 4 * threads || s_len <= ROW_BLOCK);
-        if agent_parallel {
-            let (inputs, embeddings, cmt) = (&self.inputs, &model.embeddings, &model.cmt);
-            k::for_each_block(
+        let (s_len, last) = (c.seq_len(), c.num_layers_local - 1);
+        // The CMT over chunks of agents: their rows stacked, so the linear
+        // layers see one tall matrix; attention stays within each agent.
+        for c0 in (0..n).step_by(AGENT_CHUNK) {
+            let agents = AGENT_CHUNK.min(n - c0);
+            for m in c0..c0 + agents {
+                let x = &mut self.x[(m - c0) * s_len * d..(m - c0 + 1) * s_len * d];
+                model.embeddings.forward(w, x, &self.inputs, m);
+                tracer.record(TracePoint::Embed { agent: m }, x);
+            }
+            let h = &mut self.h[c0 * t * d..(c0 + agents) * t * d];
+            model.cmt.forward(
+                w,
+                h,
+                &mut self.x,
+                &mut self.x_tmp,
+                agents,
+                &mut self.kv,
                 pool,
-                &mut self.agents,
-                n,
-                [(&mut self.h[..n * t * d], t * d)],
-                |a, m, [h]| {
-                    embeddings.forward(w, &mut a.x, inputs, m);
-                    cmt.forward(
-                        w,
-                        h,
-                        &mut a.x,
-                        &mut a.x_tmp,
-                        &mut a.kv,
-                        None,
-                        std::slice::from_mut(&mut a.block),
-                        |_, _| {},
-                    );
+                &mut self.blocks,
+                |layer, rows| {
+                    if c0 == 0 {
+                        let primary_rows = if layer == last { t } else { s_len };
+                        tracer.record(TracePoint::Cmt { layer }, &rows[..primary_rows * d]);
+                    }
                 },
             );
-        } else {
-            let a = &mut self.agents[0];
-            for m in 0..n {
-                model.embeddings.forward(w, &mut a.x, &self.inputs, m);
-                tracer.record(TracePoint::Embed { agent: m }, &a.x);
-                let h = &mut self.h[m * t * d..(m + 1) * t * d];
-                model.cmt.forward(
-                    w,
-                    h,
-                    &mut a.x,
-                    &mut a.x_tmp,
-                    &mut self.kv,
-                    pool,
-                    &mut self.blocks,
-                    |layer, rows| {
-                        if m == 0 {
-                            tracer.record(TracePoint::Cmt { layer }, rows);
-                        }
-                    },
-                );
-            }
         }
         tracer.record(TracePoint::CmtOut, &self.h[..n * t * d]);
 

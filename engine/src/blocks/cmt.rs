@@ -37,9 +37,11 @@ impl Cmt {
         })
     }
 
-    /// `h[T × D] = CMT(x)[..T] * output_scale + x[..T]` for one agent.
-    /// `x[S × D]` (the agent's embedded tokens) and `tmp[S × D]` are used as
-    /// ping-pong buffers and overwritten; `kv` holds `[S × 2D]`.
+    /// `h[agents·T × D] = CMT(x)[..T] * output_scale + x[..T]` per agent, for
+    /// `agents` sequences of S tokens stacked in `x[agents·S × D]`. `x` and
+    /// `tmp` (same size) are used as ping-pong buffers and overwritten; `kv`
+    /// holds `[agents·S × 2D]`. Attention stays within each agent's sequence;
+    /// the linear layers run over all agents' rows at once.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
         &self,
@@ -47,17 +49,21 @@ impl Cmt {
         h: &mut [f32],
         x: &mut [f32],
         tmp: &mut [f32],
+        agents: usize,
         kv: &mut [f32],
         pool: Option<&Pool>,
         blocks: &mut [BlockScratch],
         on_layer: impl FnMut(usize, &[f32]),
     ) {
-        let td = self.t * self.d;
-        h[..td].copy_from_slice(&x[..td]);
+        let (s, td, d) = (self.seq_len, self.t * self.d, self.d);
+        for m in 0..agents {
+            h[m * td..(m + 1) * td].copy_from_slice(&x[m * s * d..m * s * d + td]);
+        }
+        let (x, tmp) = (&mut x[..agents * s * d], &mut tmp[..agents * s * d]);
         let out = self
             .stack
-            .forward(w, x, tmp, self.seq_len, self.t, kv, pool, blocks, on_layer);
-        outer_residual(&mut h[..td], out, self.output_scale);
+            .forward(w, x, tmp, agents, s, self.t, kv, pool, blocks, on_layer);
+        outer_residual(&mut h[..agents * td], out, self.output_scale);
     }
 }
 

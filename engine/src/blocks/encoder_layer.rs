@@ -8,9 +8,9 @@ use transmotion_kernels::{self as k, Pool};
 
 /// Rows per work block. Every layer is computed in blocks of this many rows
 /// (K/V projection, then each query block through attention, norm and
-/// feed-forward), whatever the thread count, so results are bit-identical
+/// feed-forward) across all stacked sequences, whatever the thread count, so results are bit-identical
 /// with 1 or 2 threads. At most `ATTENTION_QUERY_BLOCK`.
-pub(crate) const ROW_BLOCK: usize = 32;
+pub(crate) const ROW_BLOCK: usize = 64;
 
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct EncoderLayer {
@@ -76,18 +76,23 @@ impl EncoderLayer {
         })
     }
 
-    /// `out[nq × D]` = the layer applied to `x[s × D]`, for the first `nq` rows
-    /// only (keys and values still come from all `s` rows: the exact pruning
-    /// of a last layer when `nq < s`). `kv` holds `[s × 2D]`; row blocks are
-    /// spread over `pool` (or run on the caller), one `blocks` entry per thread.
+    /// The layer over `seqs` independent sequences of `s` rows each, stacked
+    /// in `x[seqs·s × D]` (the CMT's agents; the ST is one sequence). Only the
+    /// first `q` rows of each sequence are computed (`q < s`: the exact
+    /// pruning of a last layer; keys and values still come from all `s`
+    /// rows), into `out[seqs·q × D]`. `kv` holds `[seqs·s × 2D]`. Both phases
+    /// (K/V of every row; each block of query rows through attention, norm1,
+    /// feed-forward, norm2) run in fixed blocks of `ROW_BLOCK` rows across the
+    /// stacked sequences, spread over `pool`, one `blocks` entry per thread.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
         &self,
         w: &Weights,
         out: &mut [f32],
         x: &[f32],
+        seqs: usize,
         s: usize,
-        nq: usize,
+        q: usize,
         kv: &mut [f32],
         pool: Option<&Pool>,
         blocks: &mut [BlockScratch],
@@ -99,34 +104,54 @@ impl EncoderLayer {
             out_proj_weight: w.get(self.out_proj_weight),
             out_proj_bias: w.get(self.out_proj_bias),
         };
-        let kv = &mut kv[..s * 2 * d];
+        let rows_in = seqs * s;
+        let kv = &mut kv[..rows_in * 2 * d];
         // Keys and values of every row.
         k::for_each_block(
             pool,
             blocks,
-            s.div_ceil(ROW_BLOCK),
+            rows_in.div_ceil(ROW_BLOCK),
             [(&mut *kv, ROW_BLOCK * 2 * d)],
             |_, b, [kv_b]| {
                 let (r0, rows) = (b * ROW_BLOCK, kv_b.len() / (2 * d));
                 k::attention_kv(kv_b, &x[r0 * d..(r0 + rows) * d], attn, rows, d);
             },
         );
-        // Each query block through attention, norm1, feed-forward, norm2.
         let kv = &*kv;
         let (g1, b1) = (w.get(self.norm1.weight), w.get(self.norm1.bias));
         let (g2, b2) = (w.get(self.norm2.weight), w.get(self.norm2.bias));
         let (w1, bias1) = (w.get(self.linear1.weight), w.get(self.linear1.bias));
         let (w2, bias2) = (w.get(self.linear2.weight), w.get(self.linear2.bias));
+        let nq = seqs * q;
         k::for_each_block(
             pool,
             blocks,
             nq.div_ceil(ROW_BLOCK),
             [(&mut out[..nq * d], ROW_BLOCK * d)],
             |scr, b, [out_b]| {
-                let (r0, rows) = (b * ROW_BLOCK, out_b.len() / d);
-                let xq = &x[r0 * d..(r0 + rows) * d];
+                let (c0, rows) = (b * ROW_BLOCK, out_b.len() / d);
+                // Attention, one run of query rows of one sequence at a time.
+                let mut c = c0;
+                while c < c0 + rows {
+                    let (m, t0) = (c / q, c % q);
+                    let len = (q - t0).min(c0 + rows - c);
+                    let xq = &x[(m * s + t0) * d..(m * s + t0 + len) * d];
+                    let kv_m = &kv[m * s * 2 * d..(m + 1) * s * 2 * d];
+                    let mid = &mut scr.mid[(c - c0) * d..(c - c0 + len) * d];
+                    k::attention_block_residual(
+                        mid,
+                        xq,
+                        kv_m,
+                        attn,
+                        s,
+                        len,
+                        d,
+                        heads,
+                        &mut scr.attn,
+                    );
+                    c += len;
+                }
                 let mid = &mut scr.mid[..rows * d];
-                k::attention_block_residual(mid, xq, kv, attn, s, rows, d, heads, &mut scr.attn);
                 k::layer_norm(mid, g1, b1, rows, d, eps);
                 k::mlp_residual(
                     out_b,
@@ -174,15 +199,17 @@ impl EncoderStack {
         &self.layers
     }
 
-    /// Runs every layer on `a[s × D]`, ping-ponging between `a` and `b`; the
-    /// last layer computes only the first `keep` rows. `on_layer(i, rows)` sees
-    /// each layer's output. Returns the final `[keep × D]` rows.
+    /// Runs every layer on the `seqs` sequences of `s` rows stacked in `a`,
+    /// ping-ponging between `a` and `b`; the last layer computes only the first
+    /// `keep` rows of each sequence. `on_layer(i, rows)` sees each layer's
+    /// output (`[seqs·s × D]`, the last `[seqs·keep × D]`), which is returned.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward<'a>(
         &self,
         w: &Weights,
         a: &'a mut [f32],
         b: &'a mut [f32],
+        seqs: usize,
         s: usize,
         keep: usize,
         kv: &mut [f32],
@@ -193,11 +220,11 @@ impl EncoderStack {
         let last = self.layers.len() - 1;
         let (mut cur, mut next) = (a, b);
         for (i, layer) in self.layers.iter().enumerate() {
-            let rows = if i == last { keep } else { s };
-            layer.forward(w, next, cur, s, rows, kv, pool, blocks);
-            on_layer(i, &next[..rows * self.d]);
+            let q = if i == last { keep } else { s };
+            layer.forward(w, next, cur, seqs, s, q, kv, pool, blocks);
+            on_layer(i, &next[..seqs * q * self.d]);
             std::mem::swap(&mut cur, &mut next);
         }
-        &cur[..keep * self.d]
+        &cur[..seqs * keep * self.d]
     }
 }

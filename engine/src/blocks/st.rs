@@ -57,7 +57,7 @@ impl St {
         let (h, tmp) = (&mut h[..rows * self.d], &mut tmp[..rows * self.d]);
         let out = self
             .stack
-            .forward(w, h, tmp, rows, self.t, kv, pool, blocks, on_layer);
+            .forward(w, h, tmp, 1, rows, self.t, kv, pool, blocks, on_layer);
         outer_residual(&mut g[..td], out, self.output_scale);
     }
 }
