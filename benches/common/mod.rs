@@ -3,7 +3,7 @@
 
 #![allow(dead_code)]
 
-use transmotion::{Config, Cue, Model, Scene, Session};
+use transmotion::{Config, Model, Scene, Session};
 
 /// A session for `n` agents computing on `threads` threads (the engine's
 /// persistent pool: `Model::session_with_threads`).
@@ -13,37 +13,11 @@ pub fn session(model: &Model, n: usize, threads: usize) -> Session<'_> {
         .unwrap_or_else(|e| panic!("session for {n} agents on {threads} threads: {e}"))
 }
 
-/// N agents walking in parallel lines with every cue of the model present:
-/// exactly `transmotion bench`'s synthetic scene (engine/src/cli/bench.rs),
-/// which benches/compare.py also rebuilds for PyTorch and ONNX Runtime.
+/// N agents with every cue of the model present: `Scene::synthetic`, exactly
+/// `transmotion bench`'s scene, which benches/compare.py also rebuilds for
+/// PyTorch and ONNX Runtime.
 pub fn synthetic_scene(c: &Config, n: usize) -> Scene {
-    let mut scene = Scene::for_config(c);
-    for a in 0..n {
-        let agent = scene.add_agent(&format!("agent-{a}"));
-        let (x0, y0) = (a as f64 * 0.7, (a % 5) as f64 * 1.1);
-        for t in 0..c.t_obs {
-            let (x, y) = (x0 + 0.4 * t as f64, y0 + 0.05 * t as f64);
-            scene.set_position(agent, t, [x, y]).unwrap();
-            for &cue in &c.cues {
-                match cue {
-                    Cue::Trajectory => {}
-                    Cue::Box3d => scene
-                        .set_box_3d(agent, t, [1.7, 0.6, 0.5, 0.1 * t as f64])
-                        .unwrap(),
-                    Cue::Box2d => scene
-                        .set_box_2d(agent, t, [300.0 + 10.0 * t as f64, 200.0, 60.0, 160.0])
-                        .unwrap(),
-                    Cue::Pose3d | Cue::Pose2d => {
-                        for j in 0..c.joints {
-                            let v = [x + 0.01 * j as f64, y - 0.02 * j as f64, 0.08 * j as f64];
-                            scene.set(cue, agent, t, j, &v[..cue.channels()]).unwrap();
-                        }
-                    }
-                }
-            }
-        }
-    }
-    scene
+    Scene::synthetic(c, n, &c.cues).unwrap_or_else(|e| panic!("synthetic scene: {e}"))
 }
 
 /// FLOPs of one prediction (2 x multiply-adds of every GEMM), exactly as the

@@ -35,6 +35,7 @@ mod normalise;
 pub mod plot;
 pub mod scene;
 mod session;
+mod synthetic;
 mod weights;
 
 pub use attention::AttentionMaps;
