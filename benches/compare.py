@@ -49,6 +49,7 @@ import math
 import os
 import platform
 import re
+import shlex
 import subprocess
 import sys
 import tempfile
@@ -417,7 +418,7 @@ def main() -> int:
     if args.quick:
         args.seconds, args.min_iters = 1.0, 8
     workloads = QUICK_WORKLOADS if args.quick else WORKLOADS
-    command = "python benches/compare.py " + " ".join(sys.argv[1:])
+    command = "python benches/compare.py " + shlex.join(sys.argv[1:])
     torch.set_num_interop_threads(1)
 
     exes = build() if not args.no_build else {
