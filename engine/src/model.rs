@@ -79,6 +79,12 @@ impl Model {
         self.weights.copied_tensors
     }
 
+    /// Bytes of the load-time transposed copies of the encoder layers' linear
+    /// weights (the layout the GEMM reads without re-packing).
+    pub fn transposed_bytes(&self) -> usize {
+        4 * self.weights.transposed_values
+    }
+
     /// Total number of parameters.
     pub fn parameters(&self) -> usize {
         self.tensors

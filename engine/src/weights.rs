@@ -55,6 +55,8 @@ pub(crate) struct Weights {
     owned: Vec<f32>,
     /// Number of tensors served by the aligned copy (reported by `inspect`).
     pub(crate) copied_tensors: usize,
+    /// Values in the load-time transposed copies of the encoder layers' linear weights.
+    pub(crate) transposed_values: usize,
 }
 
 impl Weights {
@@ -143,6 +145,7 @@ impl Loader {
             storage,
             owned: Vec::new(),
             copied_tensors: 0,
+            transposed_values: 0,
         };
         Ok((
             Loader {
@@ -206,6 +209,26 @@ impl Loader {
         });
         self.claimed.insert(name.to_string());
         Ok(reference)
+    }
+
+    /// Claims the linear weight `name` (`[n × k]`, checked as [`Loader::tensor`])
+    /// and also returns its transpose `[k × n]`, made once here: the GEMM
+    /// reads that layout in place instead of re-packing the weights on every
+    /// call. This load-time copy (one per linear weight of the encoder
+    /// layers) is the engine's only copy of weights besides the aligned copy.
+    pub(crate) fn linear_transposed(
+        &mut self,
+        name: &str,
+        n: usize,
+        k: usize,
+    ) -> Result<(TensorRef, TensorRef)> {
+        let original = self.tensor(name, &[n, k])?;
+        let values = self.weights.get(original).to_vec();
+        let start = self.weights.owned.len();
+        self.weights.owned.resize(start + n * k, 0.0);
+        transmotion_kernels::transpose(&mut self.weights.owned[start..], &values, n, k);
+        self.weights.transposed_values += n * k;
+        Ok((original, TensorRef::Owned { start, len: n * k }))
     }
 
     /// Fails on any tensor no block claimed; returns the weights.

@@ -3,7 +3,7 @@
 
 use crate::exp::exp_nonpositive;
 use crate::gemm::{gemm_nn_strided, gemm_nt_strided};
-use crate::linear::{linear, linear_residual};
+use crate::linear::{linear, linear_residual, linear_residual_t, linear_t_strided};
 use crate::reduce;
 
 /// Queries are processed in blocks of at most this many rows, so the scores
@@ -175,6 +175,117 @@ pub fn attention_block_residual(
     heads: usize,
     scratch: &mut [f32], // >= attention_block_scratch_len(s, bq, d)
 ) {
+    check_weights(&w, d);
+    block_core(
+        out,
+        xq,
+        kv,
+        s,
+        bq,
+        d,
+        heads,
+        scratch,
+        |q| {
+            linear(
+                q,
+                xq,
+                &w.in_proj_weight[..d * d],
+                &w.in_proj_bias[..d],
+                bq,
+                d,
+                d,
+            )
+        },
+        |out, ctx| linear_residual(out, ctx, w.out_proj_weight, w.out_proj_bias, xq, bq, d, d),
+    );
+}
+
+/// The weights of one attention layer transposed once at load (for the `_t` kernels).
+#[derive(Clone, Copy, Debug)]
+pub struct AttentionWeightsT<'a> {
+    /// `[d × 3d]` = `in_proj_weightᵀ`: columns `0..d` Q, `d..2d` K, `2d..3d` V.
+    pub in_proj_t: &'a [f32],
+    /// `[3d]`
+    pub in_proj_bias: &'a [f32],
+    /// `[d × d]` = `out_proj_weightᵀ`
+    pub out_proj_t: &'a [f32],
+    /// `[d]`
+    pub out_proj_bias: &'a [f32],
+}
+
+fn check_weights_t(w: &AttentionWeightsT<'_>, d: usize) {
+    assert!(
+        w.in_proj_t.len() == 3 * d * d
+            && w.in_proj_bias.len() == 3 * d
+            && w.out_proj_t.len() == d * d
+            && w.out_proj_bias.len() == d,
+        "attention (transposed): weights for d={d} have {}, {}, {}, {} elements",
+        w.in_proj_t.len(),
+        w.in_proj_bias.len(),
+        w.out_proj_t.len(),
+        w.out_proj_bias.len()
+    );
+}
+
+/// [`attention_kv`] with transposed weights.
+pub fn attention_kv_t(kv: &mut [f32], x: &[f32], w: AttentionWeightsT<'_>, rows: usize, d: usize) {
+    check_weights_t(&w, d);
+    linear_t_strided(
+        kv,
+        x,
+        &w.in_proj_t[d..],
+        3 * d,
+        &w.in_proj_bias[d..],
+        rows,
+        d,
+        2 * d,
+    );
+}
+
+/// [`attention_block_residual`] with transposed weights; the same arithmetic.
+#[allow(clippy::too_many_arguments)]
+pub fn attention_block_residual_t(
+    out: &mut [f32], // [bq × d]
+    xq: &[f32],      // [bq × d]
+    kv: &[f32],      // [s × 2d] from attention_kv_t
+    w: AttentionWeightsT<'_>,
+    s: usize,
+    bq: usize,
+    d: usize,
+    heads: usize,
+    scratch: &mut [f32], // >= attention_block_scratch_len(s, bq, d)
+) {
+    check_weights_t(&w, d);
+    block_core(
+        out,
+        xq,
+        kv,
+        s,
+        bq,
+        d,
+        heads,
+        scratch,
+        |q| linear_t_strided(q, xq, w.in_proj_t, 3 * d, &w.in_proj_bias[..d], bq, d, d),
+        |out, ctx| linear_residual_t(out, ctx, w.out_proj_t, w.out_proj_bias, xq, bq, d, d),
+    );
+}
+
+/// The attention of one query block, whatever the weight layout:
+/// `project_q(q)` writes the block's queries, `project_out(out, ctx)` the
+/// out-projection plus residual.
+#[allow(clippy::too_many_arguments)]
+fn block_core(
+    out: &mut [f32],
+    xq: &[f32],
+    kv: &[f32],
+    s: usize,
+    bq: usize,
+    d: usize,
+    heads: usize,
+    scratch: &mut [f32],
+    project_q: impl FnOnce(&mut [f32]),
+    project_out: impl FnOnce(&mut [f32], &[f32]),
+) {
     assert!(
         heads > 0 && d % heads == 0 && bq <= ATTENTION_QUERY_BLOCK,
         "attention block: need heads dividing d and bq <= {ATTENTION_QUERY_BLOCK}; got heads={heads} d={d} bq={bq}"
@@ -192,7 +303,6 @@ pub fn attention_block_residual(
         scratch.len(),
         attention_block_scratch_len(s, bq, d)
     );
-    check_weights(&w, d);
     if bq == 0 {
         return;
     }
@@ -202,15 +312,7 @@ pub fn attention_block_residual(
     let scale = 1.0 / (dh as f32).sqrt();
 
     // Q = xq · Wqᵀ + bq
-    linear(
-        q,
-        xq,
-        &w.in_proj_weight[..d * d],
-        &w.in_proj_bias[..d],
-        bq,
-        d,
-        d,
-    );
+    project_q(q);
 
     let mut row_sums = [0.0f32; ATTENTION_QUERY_BLOCK];
     for h in 0..heads {
@@ -254,7 +356,7 @@ pub fn attention_block_residual(
     }
 
     // out = xq + ctx · Woᵀ + bo
-    linear_residual(out, q, w.out_proj_weight, w.out_proj_bias, xq, bq, d, d);
+    project_out(out, q);
 }
 
 /// `row[j] = exp(row[j] - max(row))`, returns `Σ row[j]` (≥ 1 unless NaN).

@@ -127,3 +127,20 @@ pub(crate) fn gemm_nn_strided(
     matmul(dst, accum(accumulate), lhs, rhs, 1.0, Par::Seq);
     clear_upper_state();
 }
+
+/// `out[m×n] (+)= a[m×k] · wt[k×n]`, all contiguous row-major: the linear-layer
+/// product with weights transposed once at load (`wt = wᵀ`), which faer reads
+/// in place instead of re-packing them on every call (10-60% faster at the
+/// engine's shapes, measured on this machine).
+#[inline]
+pub(crate) fn gemm_kn(
+    out: &mut [f32], // [m × n]
+    a: &[f32],       // [m × k]
+    wt: &[f32],      // [k × n]
+    m: usize,
+    k: usize,
+    n: usize,
+    accumulate: bool,
+) {
+    gemm_nn_strided(out, n, a, k, wt, n, m, k, n, accumulate);
+}

@@ -34,11 +34,14 @@ mod pool;
 mod reduce;
 
 pub use attention::{
-    attention_block_residual, attention_block_scratch_len, attention_kv, attention_residual,
-    attention_scratch_len, AttentionWeights, ATTENTION_QUERY_BLOCK,
+    attention_block_residual, attention_block_residual_t, attention_block_scratch_len,
+    attention_kv, attention_kv_t, attention_residual, attention_scratch_len, AttentionWeights,
+    AttentionWeightsT, ATTENTION_QUERY_BLOCK,
 };
-pub use linear::{linear, linear_relu, linear_residual};
-pub use mlp::mlp_residual;
+pub use linear::{
+    linear, linear_relu, linear_relu_t, linear_residual, linear_residual_t, linear_t, transpose,
+};
+pub use mlp::{mlp_residual, mlp_residual_t};
 pub use norm::{add_layer_norm, layer_norm};
 pub use pool::{for_each_block, Pool};
 

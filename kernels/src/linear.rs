@@ -5,7 +5,7 @@
 //! it, so `out` is written once by the fill and once by the GEMM, and never
 //! re-read by a separate bias pass.
 
-use crate::gemm::gemm_nt;
+use crate::gemm::{gemm_kn, gemm_nn_strided, gemm_nt};
 
 #[inline]
 pub(crate) fn check_linear(
@@ -87,6 +87,13 @@ pub fn linear_residual(
     n: usize,
 ) {
     check_linear(out, a, w, bias, m, k, n);
+    fill_residual_bias(out, residual, bias, m, n);
+    gemm_nt(out, a, w, m, k, n, true);
+}
+
+/// `out = residual + bias` (broadcast over rows): the epilogue of the
+/// residual linears, written before the GEMM accumulates.
+fn fill_residual_bias(out: &mut [f32], residual: &[f32], bias: &[f32], m: usize, n: usize) {
     assert!(
         residual.len() == m * n,
         "linear_residual: residual has {} elements, expected {} (m={m} n={n})",
@@ -100,7 +107,6 @@ pub fn linear_residual(
             }
         }
     }
-    gemm_nt(out, a, w, m, k, n, true);
 }
 
 /// `x = max(x, 0)` elementwise. NaN stays NaN (like `torch.relu`).
@@ -110,6 +116,98 @@ pub(crate) fn relu_in_place(x: &mut [f32]) {
         // A comparison rather than `f32::max`: NaN propagates, as in torch.
         if *v < 0.0 {
             *v = 0.0;
+        }
+    }
+}
+
+/// [`linear`] with the weights transposed: `out[m×n] = a[m×k] · wt[k×n] + bias[n]`
+/// where `wt = wᵀ` (see [`transpose`]). Same arithmetic, faster GEMM.
+pub fn linear_t(
+    out: &mut [f32], // [m × n]
+    a: &[f32],       // [m × k]
+    wt: &[f32],      // [k × n]
+    bias: &[f32],    // [n]
+    m: usize,
+    k: usize,
+    n: usize,
+) {
+    check_linear(out, a, wt, bias, m, k, n);
+    fill_bias(out, bias, n);
+    gemm_kn(out, a, wt, m, k, n, true);
+}
+
+/// [`linear_relu`] with transposed weights `wt[k×n]`.
+pub fn linear_relu_t(
+    out: &mut [f32], // [m × n]
+    a: &[f32],       // [m × k]
+    wt: &[f32],      // [k × n]
+    bias: &[f32],    // [n]
+    m: usize,
+    k: usize,
+    n: usize,
+) {
+    linear_t(out, a, wt, bias, m, k, n);
+    relu_in_place(out);
+}
+
+/// [`linear_residual`] with transposed weights `wt[k×n]`.
+#[allow(clippy::too_many_arguments)]
+pub fn linear_residual_t(
+    out: &mut [f32],  // [m × n]
+    a: &[f32],        // [m × k]
+    wt: &[f32],       // [k × n]
+    bias: &[f32],     // [n]
+    residual: &[f32], // [m × n]
+    m: usize,
+    k: usize,
+    n: usize,
+) {
+    check_linear(out, a, wt, bias, m, k, n);
+    fill_residual_bias(out, residual, bias, m, n);
+    gemm_kn(out, a, wt, m, k, n, true);
+}
+
+/// `out[m×n] = a[m×k] · wt[.., cols] + bias[n]` where the weights are `n`
+/// columns of a wider transposed matrix with row stride `wt_rs` (the Q or
+/// K/V part of a transposed packed in-projection).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn linear_t_strided(
+    out: &mut [f32], // [m × n]
+    a: &[f32],       // [m × k]
+    wt: &[f32],      // [k × wt_rs], columns 0..n used
+    wt_rs: usize,
+    bias: &[f32], // [n]
+    m: usize,
+    k: usize,
+    n: usize,
+) {
+    assert!(
+        out.len() == m * n
+            && a.len() == m * k
+            && bias.len() == n
+            && n <= wt_rs
+            && (k == 0 || wt.len() >= (k - 1) * wt_rs + n),
+        "linear_t_strided: out {}, a {}, wt {}, bias {} for m={m} k={k} n={n} stride {wt_rs}",
+        out.len(),
+        a.len(),
+        wt.len(),
+        bias.len()
+    );
+    fill_bias(out, bias, n);
+    gemm_nn_strided(out, n, a, k, wt, wt_rs, m, k, n, true);
+}
+
+/// `wt[k×n] = w[n×k]ᵀ`: the load-time layout change for the `_t` kernels.
+pub fn transpose(wt: &mut [f32], w: &[f32], n: usize, k: usize) {
+    assert!(
+        wt.len() == n * k && w.len() == n * k,
+        "transpose: {} / {} elements for {n}×{k}",
+        wt.len(),
+        w.len()
+    );
+    for (j, row) in w.chunks_exact(k.max(1)).enumerate().take(n) {
+        for (i, &v) in row.iter().enumerate() {
+            wt[i * n + j] = v;
         }
     }
 }

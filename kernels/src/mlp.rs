@@ -1,6 +1,6 @@
 //! The feed-forward block of a transformer encoder layer, residual fused.
 
-use crate::linear::{linear_relu, linear_residual};
+use crate::linear::{linear_relu, linear_relu_t, linear_residual, linear_residual_t};
 
 /// `out[rows×d] = x + relu(x · w1ᵀ + b1) · w2ᵀ + b2`
 ///
@@ -28,4 +28,30 @@ pub fn mlp_residual(
     let hidden = &mut hidden[..rows * f];
     linear_relu(hidden, x, w1, b1, rows, d, f);
     linear_residual(out, hidden, w2, b2, x, rows, f, d);
+}
+
+/// [`mlp_residual`] with both weights transposed at load: `w1t = w1ᵀ [d×f]`,
+/// `w2t = w2ᵀ [f×d]`.
+#[allow(clippy::too_many_arguments)]
+pub fn mlp_residual_t(
+    out: &mut [f32], // [rows × d]
+    x: &[f32],       // [rows × d]
+    w1t: &[f32],     // [d × f]
+    b1: &[f32],      // [f]
+    w2t: &[f32],     // [f × d]
+    b2: &[f32],      // [d]
+    rows: usize,
+    d: usize,
+    f: usize,
+    hidden: &mut [f32], // >= [rows × f]
+) {
+    assert!(
+        hidden.len() >= rows * f,
+        "mlp_residual_t: hidden has {} elements, needs {} (rows={rows} f={f})",
+        hidden.len(),
+        rows * f
+    );
+    let hidden = &mut hidden[..rows * f];
+    linear_relu_t(hidden, x, w1t, b1, rows, d, f);
+    linear_residual_t(out, hidden, w2t, b2, x, rows, f, d);
 }

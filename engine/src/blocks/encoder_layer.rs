@@ -1,7 +1,7 @@
 //! One `nn.TransformerEncoderLayer` (post-norm, ReLU; model.md §4):
 //! `x = LN1(x + MHA(x)); x = LN2(x + linear2(relu(linear1(x))))`.
 
-use super::{Linear, Norm};
+use super::Norm;
 use crate::error::Result;
 use crate::weights::{Loader, TensorRef, Weights};
 use transmotion_kernels::{self as k, Pool};
@@ -14,12 +14,15 @@ pub(crate) const ROW_BLOCK: usize = 64;
 
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct EncoderLayer {
-    in_proj_weight: TensorRef,  // [3D × D]
-    in_proj_bias: TensorRef,    // [3D]
-    out_proj_weight: TensorRef, // [D × D]
-    out_proj_bias: TensorRef,   // [D]
-    linear1: Linear,            // [F × D]
-    linear2: Linear,            // [D × F]
+    in_proj_weight: TensorRef, // [3D × D] as in the file (attention maps read it)
+    in_proj_t: TensorRef,      // [D × 3D] transposed at load, for the GEMMs
+    in_proj_bias: TensorRef,   // [3D]
+    out_proj_t: TensorRef,     // [D × D] transposed
+    out_proj_bias: TensorRef,  // [D]
+    linear1_t: TensorRef,      // [D × F] transposed
+    linear1_bias: TensorRef,   // [F]
+    linear2_t: TensorRef,      // [F × D] transposed
+    linear2_bias: TensorRef,   // [D]
     norm1: Norm,
     norm2: Norm,
     d: usize,
@@ -60,13 +63,22 @@ impl EncoderLayer {
         heads: usize,
         eps: f32,
     ) -> Result<Self> {
+        let (in_proj_weight, in_proj_t) =
+            l.linear_transposed(&format!("{prefix}.self_attn.in_proj_weight"), 3 * d, d)?;
+        let (_, out_proj_t) =
+            l.linear_transposed(&format!("{prefix}.self_attn.out_proj.weight"), d, d)?;
+        let (_, linear1_t) = l.linear_transposed(&format!("{prefix}.linear1.weight"), f, d)?;
+        let (_, linear2_t) = l.linear_transposed(&format!("{prefix}.linear2.weight"), d, f)?;
         Ok(EncoderLayer {
-            in_proj_weight: l.tensor(&format!("{prefix}.self_attn.in_proj_weight"), &[3 * d, d])?,
+            in_proj_weight,
+            in_proj_t,
             in_proj_bias: l.tensor(&format!("{prefix}.self_attn.in_proj_bias"), &[3 * d])?,
-            out_proj_weight: l.tensor(&format!("{prefix}.self_attn.out_proj.weight"), &[d, d])?,
+            out_proj_t,
             out_proj_bias: l.tensor(&format!("{prefix}.self_attn.out_proj.bias"), &[d])?,
-            linear1: Linear::load(l, &format!("{prefix}.linear1"), f, d)?,
-            linear2: Linear::load(l, &format!("{prefix}.linear2"), d, f)?,
+            linear1_t,
+            linear1_bias: l.tensor(&format!("{prefix}.linear1.bias"), &[f])?,
+            linear2_t,
+            linear2_bias: l.tensor(&format!("{prefix}.linear2.bias"), &[d])?,
             norm1: Norm::load(l, &format!("{prefix}.norm1"), d)?,
             norm2: Norm::load(l, &format!("{prefix}.norm2"), d)?,
             d,
@@ -98,10 +110,10 @@ impl EncoderLayer {
         blocks: &mut [BlockScratch],
     ) {
         let (d, f, heads, eps) = (self.d, self.f, self.heads, self.eps);
-        let attn = k::AttentionWeights {
-            in_proj_weight: w.get(self.in_proj_weight),
+        let attn = k::AttentionWeightsT {
+            in_proj_t: w.get(self.in_proj_t),
             in_proj_bias: w.get(self.in_proj_bias),
-            out_proj_weight: w.get(self.out_proj_weight),
+            out_proj_t: w.get(self.out_proj_t),
             out_proj_bias: w.get(self.out_proj_bias),
         };
         let rows_in = seqs * s;
@@ -114,14 +126,14 @@ impl EncoderLayer {
             [(&mut *kv, ROW_BLOCK * 2 * d)],
             |_, b, [kv_b]| {
                 let (r0, rows) = (b * ROW_BLOCK, kv_b.len() / (2 * d));
-                k::attention_kv(kv_b, &x[r0 * d..(r0 + rows) * d], attn, rows, d);
+                k::attention_kv_t(kv_b, &x[r0 * d..(r0 + rows) * d], attn, rows, d);
             },
         );
         let kv = &*kv;
         let (g1, b1) = (w.get(self.norm1.weight), w.get(self.norm1.bias));
         let (g2, b2) = (w.get(self.norm2.weight), w.get(self.norm2.bias));
-        let (w1, bias1) = (w.get(self.linear1.weight), w.get(self.linear1.bias));
-        let (w2, bias2) = (w.get(self.linear2.weight), w.get(self.linear2.bias));
+        let (w1, bias1) = (w.get(self.linear1_t), w.get(self.linear1_bias));
+        let (w2, bias2) = (w.get(self.linear2_t), w.get(self.linear2_bias));
         let nq = seqs * q;
         k::for_each_block(
             pool,
@@ -138,7 +150,7 @@ impl EncoderLayer {
                     let xq = &x[(m * s + t0) * d..(m * s + t0 + len) * d];
                     let kv_m = &kv[m * s * 2 * d..(m + 1) * s * 2 * d];
                     let mid = &mut scr.mid[(c - c0) * d..(c - c0 + len) * d];
-                    k::attention_block_residual(
+                    k::attention_block_residual_t(
                         mid,
                         xq,
                         kv_m,
@@ -153,7 +165,7 @@ impl EncoderLayer {
                 }
                 let mid = &mut scr.mid[..rows * d];
                 k::layer_norm(mid, g1, b1, rows, d, eps);
-                k::mlp_residual(
+                k::mlp_residual_t(
                     out_b,
                     mid,
                     w1,

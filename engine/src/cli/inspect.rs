@@ -31,13 +31,14 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
     println!("cue scale         {}", c.cue_scale);
     println!("parameters        {}", model.parameters());
     println!(
-        "storage           {} ({} tensors copied for alignment)",
+        "storage           {} ({} tensors copied for alignment; {:.1} MB of linear weights transposed at load)",
         if model.is_mapped() {
             "memory-mapped"
         } else {
             "in memory"
         },
-        model.copied_tensors()
+        model.copied_tensors(),
+        model.transposed_bytes() as f64 / 1e6
     );
     println!("metadata:");
     for (k, v) in &c.raw {
