@@ -7,8 +7,12 @@
 //!   s=336/nq=336 and s=336/nq=21 (pruned last ST layer).
 //!
 //! Every pair computes the same thing: `fused` is the kernel the engine
-//! calls, `unfused` the same operations as separate passes over memory (the
-//! way an eager framework runs them). For attention there are two baselines:
+//! calls (the `_t` kernels, on weights transposed once as the engine keeps
+//! them since load), `unfused` the same operations as separate passes over
+//! memory (the way an eager framework runs them). For attention: `fused` is
+//! the engine's path (`attention_kv_t` over all rows, then
+//! `attention_block_residual_t` per block of 64 query rows), `fused_pt` the
+//! one-call `attention_residual` on PyTorch-layout weights, and two baselines:
 //! `unfused` (heads split out, full score matrix materialised, softmax pass,
 //! P·V, out-proj, residual add: PyTorch's sequence) and the scalar `naive`
 //! twin of the kernels crate.
@@ -29,6 +33,8 @@ const HEADS: usize = 4;
 const EPS: f32 = 1e-5;
 /// Row counts: jta CMT sequence, jrdb ST of 16 agents (16 x 21), pruned last layer.
 const ROWS: &[usize] = &[435, 336, 21];
+/// Query rows per block in the engine's encoder layer.
+const QUERY_BLOCK: usize = 64;
 /// (s, nq) attention shapes.
 const ATTENTION: &[(usize, usize)] = &[(435, 435), (435, 21), (336, 336), (336, 21)];
 
@@ -42,6 +48,13 @@ fn values(len: usize, seed: u32, scale: f32) -> Vec<f32> {
             ((h >> 8) as f32 / (1u32 << 24) as f32 - 0.5) * scale
         })
         .collect()
+}
+
+/// `w[n × k]` (PyTorch layout) transposed to `[k × n]`, as the engine keeps it.
+fn transposed(w: &[f32], n: usize, k: usize) -> Vec<f32> {
+    let mut wt = vec![0.0; n * k];
+    k::transpose(&mut wt, w, n, k);
+    wt
 }
 
 // ---- the unfused passes --------------------------------------------------------
@@ -203,46 +216,43 @@ fn config(c: &mut Criterion) -> criterion::BenchmarkGroup<'_, criterion::measure
 fn bench_linear(c: &mut Criterion) {
     let mut g = config(c);
     for &m in ROWS {
-        // linear_relu (FF1 shape: m × D -> F) vs linear + relu pass.
-        let (a, w, b) = (
-            values(m * D, 1, 1.0),
-            values(F * D, 2, 0.1),
-            values(F, 3, 0.1),
-        );
+        // linear_relu_t (FF1 shape: m × D -> F) vs linear_t + relu pass.
+        let (a, b) = (values(m * D, 1, 1.0), values(F, 3, 0.1));
+        let wt = transposed(&values(F * D, 2, 0.1), F, D);
         let mut out = vec![0.0; m * F];
         g.throughput(Throughput::Elements((2 * m * D * F) as u64));
         g.bench_function(
             BenchmarkId::new("linear_relu/fused", format!("{m}x{D}x{F}")),
-            |bch| bch.iter(|| k::linear_relu(&mut out, black_box(&a), &w, &b, m, D, F)),
+            |bch| bch.iter(|| k::linear_relu_t(&mut out, black_box(&a), &wt, &b, m, D, F)),
         );
         g.bench_function(
             BenchmarkId::new("linear_relu/unfused", format!("{m}x{D}x{F}")),
             |bch| {
                 bch.iter(|| {
-                    k::linear(&mut out, black_box(&a), &w, &b, m, D, F);
+                    k::linear_t(&mut out, black_box(&a), &wt, &b, m, D, F);
                     relu_pass(&mut out);
                 })
             },
         );
 
-        // linear_residual (FF2 shape: m × F -> D) vs linear + add pass.
-        let (a, w, b, r) = (
+        // linear_residual_t (FF2 shape: m × F -> D) vs linear_t + add pass.
+        let (a, b, r) = (
             values(m * F, 4, 1.0),
-            values(D * F, 5, 0.05),
             values(D, 6, 0.1),
             values(m * D, 7, 1.0),
         );
+        let wt = transposed(&values(D * F, 5, 0.05), D, F);
         let mut out = vec![0.0; m * D];
         g.throughput(Throughput::Elements((2 * m * F * D) as u64));
         g.bench_function(
             BenchmarkId::new("linear_residual/fused", format!("{m}x{F}x{D}")),
-            |bch| bch.iter(|| k::linear_residual(&mut out, black_box(&a), &w, &b, &r, m, F, D)),
+            |bch| bch.iter(|| k::linear_residual_t(&mut out, black_box(&a), &wt, &b, &r, m, F, D)),
         );
         g.bench_function(
             BenchmarkId::new("linear_residual/unfused", format!("{m}x{F}x{D}")),
             |bch| {
                 bch.iter(|| {
-                    k::linear(&mut out, black_box(&a), &w, &b, m, F, D);
+                    k::linear_t(&mut out, black_box(&a), &wt, &b, m, F, D);
                     add_pass(&mut out, &r);
                 })
             },
@@ -283,8 +293,14 @@ fn bench_mlp(c: &mut Criterion) {
     let mut g = config(c);
     for &m in ROWS {
         let x = values(m * D, 12, 1.0);
-        let (w1, b1) = (values(F * D, 13, 0.1), values(F, 14, 0.1));
-        let (w2, b2) = (values(D * F, 15, 0.05), values(D, 16, 0.1));
+        let (w1t, b1) = (
+            transposed(&values(F * D, 13, 0.1), F, D),
+            values(F, 14, 0.1),
+        );
+        let (w2t, b2) = (
+            transposed(&values(D * F, 15, 0.05), D, F),
+            values(D, 16, 0.1),
+        );
         let mut hidden = vec![0.0; m * F];
         let mut tmp = vec![0.0; m * D];
         let mut out = vec![0.0; m * D];
@@ -293,12 +309,12 @@ fn bench_mlp(c: &mut Criterion) {
             BenchmarkId::new("mlp_residual/fused", format!("{m}x{D}x{F}")),
             |bch| {
                 bch.iter(|| {
-                    k::mlp_residual(
+                    k::mlp_residual_t(
                         &mut out,
                         black_box(&x),
-                        &w1,
+                        &w1t,
                         &b1,
-                        &w2,
+                        &w2t,
                         &b2,
                         m,
                         D,
@@ -313,9 +329,9 @@ fn bench_mlp(c: &mut Criterion) {
             BenchmarkId::new("mlp_residual/unfused", format!("{m}x{D}x{F}")),
             |bch| {
                 bch.iter(|| {
-                    k::linear(&mut hidden, black_box(&x), &w1, &b1, m, D, F);
+                    k::linear_t(&mut hidden, black_box(&x), &w1t, &b1, m, D, F);
                     relu_pass(&mut hidden);
-                    k::linear(&mut tmp, &hidden, &w2, &b2, m, F, D);
+                    k::linear_t(&mut tmp, &hidden, &w2t, &b2, m, F, D);
                     add_into(&mut out, &x, &tmp);
                 })
             },
@@ -334,17 +350,49 @@ fn bench_attention(c: &mut Criterion) {
         out_proj_weight: &out_w,
         out_proj_bias: &out_b,
     };
+    let (in_t, out_t) = (transposed(&in_w, 3 * D, D), transposed(&out_w, D, D));
+    let wt = k::AttentionWeightsT {
+        in_proj_t: &in_t,
+        in_proj_bias: &in_b,
+        out_proj_t: &out_t,
+        out_proj_bias: &out_b,
+    };
     for &(s, nq) in ATTENTION {
         let x = values(s * D, 24, 1.0);
         let mut out = vec![0.0; nq * D];
         let mut scratch = vec![0.0; k::attention_scratch_len(s, nq, D)];
+        let mut kv = vec![0.0; s * 2 * D];
+        let mut block_scratch = vec![0.0; k::attention_block_scratch_len(s, QUERY_BLOCK, D)];
         let mut unfused = UnfusedAttention::new(s, nq);
         // FLOPs of the fused kernel's work: K,V over s rows, Q over nq, QKᵀ, PV, out-proj.
         let flops = 2 * s * D * 2 * D + 2 * nq * D * D * 2 + 2 * 2 * nq * s * D;
         g.throughput(Throughput::Elements(flops as u64));
         let label = format!("s{s}_nq{nq}");
+        // The engine's path: K/V of every row, then each block of query rows.
         g.bench_function(
             BenchmarkId::new("attention_residual/fused", &label),
+            |bch| {
+                bch.iter(|| {
+                    k::attention_kv_t(&mut kv, black_box(&x), wt, s, D);
+                    for r0 in (0..nq).step_by(QUERY_BLOCK) {
+                        let bq = QUERY_BLOCK.min(nq - r0);
+                        k::attention_block_residual_t(
+                            &mut out[r0 * D..(r0 + bq) * D],
+                            &x[r0 * D..(r0 + bq) * D],
+                            &kv,
+                            wt,
+                            s,
+                            bq,
+                            D,
+                            HEADS,
+                            &mut block_scratch,
+                        );
+                    }
+                })
+            },
+        );
+        g.bench_function(
+            BenchmarkId::new("attention_residual/fused_pt", &label),
             |bch| {
                 bch.iter(|| {
                     k::attention_residual(&mut out, black_box(&x), w, s, nq, D, HEADS, &mut scratch)
@@ -355,7 +403,7 @@ fn bench_attention(c: &mut Criterion) {
             BenchmarkId::new("attention_residual/unfused", &label),
             |bch| bch.iter(|| unfused.run(&mut out, black_box(&x), &w, s, nq)),
         );
-        // The scalar (f64-accumulating) twin: slow; few samples.
+        // The scalar (f64-accumulating) twin: slow; only the pruned shapes.
         if nq < s {
             g.bench_function(
                 BenchmarkId::new("attention_residual/naive", &label),
