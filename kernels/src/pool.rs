@@ -18,6 +18,9 @@ use std::thread::JoinHandle;
 /// keeps an idle session from burning a core.
 const SPIN_ITERATIONS: u32 = 1 << 16;
 
+/// How long the caller spins on unfinished workers before it starts yielding.
+const CALLER_SPINS: u32 = 1 << 12;
+
 /// The job: a type-erased `&(dyn Fn(usize) + Sync)`, valid for one epoch.
 type Job = *const (dyn Fn(usize) + Sync + 'static);
 
@@ -105,8 +108,17 @@ impl Pool {
         }
         s.wake.notify_all();
         let mine = catch_unwind(AssertUnwindSafe(|| f(0)));
+        // Spin briefly (the workers usually finish within microseconds), then
+        // yield, so a worker preempted by another process gets the core back
+        // instead of the caller burning its time slice.
+        let mut spins = 0u32;
         while s.running.load(Ordering::Acquire) != 0 {
-            std::hint::spin_loop();
+            if spins < CALLER_SPINS {
+                std::hint::spin_loop();
+                spins += 1;
+            } else {
+                std::thread::yield_now();
+            }
         }
         *s.job.lock().unwrap_or_else(|e| e.into_inner()) = None;
         if let Err(payload) = mine {
