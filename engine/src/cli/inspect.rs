@@ -1,12 +1,23 @@
 //! `transmotion inspect`: the model config and the tensor table.
 
-use super::{Failure, Options};
+use super::{write_output, Failure, Options};
+use std::fmt::Write;
+
+/// `println!` into the report string (written at the end, so a closed pipe is
+/// an error line, not a panic).
+macro_rules! outln {
+    ($out:expr, $($arg:tt)*) => {{
+        let _ = writeln!($out, $($arg)*);
+    }};
+}
 
 pub(crate) fn run(o: &Options) -> Result<(), Failure> {
     let model = o.model()?;
     let c = model.config();
-    println!("preset            {}", c.preset);
-    println!(
+    let mut out = String::new();
+    outln!(out, "preset            {}", c.preset);
+    outln!(
+        out,
         "cues              {}",
         c.cues
             .iter()
@@ -14,23 +25,30 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
             .collect::<Vec<_>>()
             .join(",")
     );
-    println!(
+    outln!(
+        out,
         "frames            {} observed + {} predicted",
-        c.t_obs, c.t_pred
+        c.t_obs,
+        c.t_pred
     );
-    println!(
+    outln!(
+        out,
         "width             d_model {} · heads {} · feed-forward {}",
-        c.d_model, c.num_heads, c.dim_feedforward
+        c.d_model,
+        c.num_heads,
+        c.dim_feedforward
     );
-    println!(
+    outln!(
+        out,
         "layers            CMT {} · ST {}",
-        c.num_layers_local, c.num_layers_global
+        c.num_layers_local,
+        c.num_layers_global
     );
-    println!("cmt tokens/agent  {}", c.seq_len());
-    println!("max agents        {}", c.person_rows);
-    println!("cue scale         {}", c.cue_scale);
-    println!("parameters        {}", model.parameters());
-    println!(
+    outln!(out, "cmt tokens/agent  {}", c.seq_len());
+    outln!(out, "max agents        {}", c.person_rows);
+    outln!(out, "cue scale         {}", c.cue_scale);
+    outln!(out, "parameters        {}", model.parameters());
+    outln!(out,
         "storage           {} ({} tensors copied for alignment; {:.1} MB of linear weights transposed at load)",
         if model.is_mapped() {
             "memory-mapped"
@@ -40,13 +58,13 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
         model.copied_tensors(),
         model.transposed_bytes() as f64 / 1e6
     );
-    println!("metadata:");
+    outln!(out, "metadata:");
     for (k, v) in &c.raw {
-        println!("  {k} = {v}");
+        outln!(out, "  {k} = {v}");
     }
-    println!("tensors:");
+    outln!(out, "tensors:");
     for t in model.tensors() {
-        println!("  {:<55} {:<5} {:?}", t.name, t.dtype, t.shape);
+        outln!(out, "  {:<55} {:<5} {:?}", t.name, t.dtype, t.shape);
     }
-    Ok(())
+    write_output(None, &out)
 }

@@ -62,14 +62,13 @@ pub fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(f) => {
+            // One line whatever the message holds (a path may contain a newline).
+            let message = f.message.replace('\n', "\\n").replace('\r', "\\r");
             if f.usage {
-                eprintln!(
-                    "transmotion: error: {} (see `transmotion --help`)",
-                    f.message
-                );
+                eprintln!("transmotion: error: {message} (see `transmotion --help`)");
                 ExitCode::from(2)
             } else {
-                eprintln!("transmotion: error: {}", f.message);
+                eprintln!("transmotion: error: {message}");
                 ExitCode::FAILURE
             }
         }
