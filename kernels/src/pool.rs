@@ -200,8 +200,8 @@ impl<'a, T> Blocks<'a, T> {
     /// SAFETY: the caller takes each block index at most once while `self` lives.
     #[allow(clippy::mut_from_ref)]
     unsafe fn get(&self, b: usize) -> &'a mut [T] {
-        let start = (b * self.block).min(self.len);
-        let end = ((b + 1) * self.block).min(self.len);
+        let start = b.saturating_mul(self.block).min(self.len);
+        let end = b.saturating_add(1).saturating_mul(self.block).min(self.len);
         // SAFETY: `start..end` lies inside the slice and, by the caller's
         // contract, no other live reference covers it.
         unsafe { std::slice::from_raw_parts_mut(self.ptr.add(start), end - start) }
