@@ -52,9 +52,7 @@ pub fn linear(
     k: usize,
     n: usize,
 ) {
-    check_linear(out, a, w, bias, m, k, n);
-    fill_bias(out, bias, n);
-    gemm_nt(out, a, w, m, k, n, true);
+    linear_any(out, a, Layout::OutIn(w), bias, m, k, n);
 }
 
 /// `out[m×n] = relu(a[m×k] · w[n×k]ᵀ + bias[n])`
@@ -67,7 +65,7 @@ pub fn linear_relu(
     k: usize,
     n: usize,
 ) {
-    linear(out, a, w, bias, m, k, n);
+    linear_any(out, a, Layout::OutIn(w), bias, m, k, n);
     relu_in_place(out);
 }
 
@@ -86,9 +84,7 @@ pub fn linear_residual(
     k: usize,
     n: usize,
 ) {
-    check_linear(out, a, w, bias, m, k, n);
-    fill_residual_bias(out, residual, bias, m, n);
-    gemm_nt(out, a, w, m, k, n, true);
+    linear_residual_any(out, a, Layout::OutIn(w), bias, residual, m, k, n);
 }
 
 /// `out = residual + bias` (broadcast over rows): the epilogue of the
@@ -131,9 +127,7 @@ pub fn linear_t(
     k: usize,
     n: usize,
 ) {
-    check_linear(out, a, wt, bias, m, k, n);
-    fill_bias(out, bias, n);
-    gemm_kn(out, a, wt, m, k, n, true);
+    linear_any(out, a, Layout::InOut(wt), bias, m, k, n);
 }
 
 /// [`linear_relu`] with transposed weights `wt[k×n]`.
@@ -146,7 +140,7 @@ pub fn linear_relu_t(
     k: usize,
     n: usize,
 ) {
-    linear_t(out, a, wt, bias, m, k, n);
+    linear_any(out, a, Layout::InOut(wt), bias, m, k, n);
     relu_in_place(out);
 }
 
@@ -162,9 +156,7 @@ pub fn linear_residual_t(
     k: usize,
     n: usize,
 ) {
-    check_linear(out, a, wt, bias, m, k, n);
-    fill_residual_bias(out, residual, bias, m, n);
-    gemm_kn(out, a, wt, m, k, n, true);
+    linear_residual_any(out, a, Layout::InOut(wt), bias, residual, m, k, n);
 }
 
 /// `out[m×n] = a[m×k] · wt[.., cols] + bias[n]` where the weights are `n`
@@ -209,5 +201,59 @@ pub fn transpose(wt: &mut [f32], w: &[f32], n: usize, k: usize) {
         for (i, &v) in row.iter().enumerate() {
             wt[i * n + j] = v;
         }
+    }
+}
+
+/// A linear layer's weights in either layout the kernels take.
+#[derive(Clone, Copy)]
+enum Layout<'a> {
+    /// PyTorch's `w[n × k]`.
+    OutIn(&'a [f32]),
+    /// Transposed at load, `wt[k × n]`.
+    InOut(&'a [f32]),
+}
+
+/// `out = a · W + bias` for either layout: the bias fill, then the GEMM accumulates.
+fn linear_any(
+    out: &mut [f32],
+    a: &[f32],
+    w: Layout<'_>,
+    bias: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+) {
+    let weights = match w {
+        Layout::OutIn(w) | Layout::InOut(w) => w,
+    };
+    check_linear(out, a, weights, bias, m, k, n);
+    fill_bias(out, bias, n);
+    gemm_any(out, a, w, m, k, n);
+}
+
+/// `out = residual + bias + a · W` for either layout.
+#[allow(clippy::too_many_arguments)]
+fn linear_residual_any(
+    out: &mut [f32],
+    a: &[f32],
+    w: Layout<'_>,
+    bias: &[f32],
+    residual: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+) {
+    let weights = match w {
+        Layout::OutIn(w) | Layout::InOut(w) => w,
+    };
+    check_linear(out, a, weights, bias, m, k, n);
+    fill_residual_bias(out, residual, bias, m, n);
+    gemm_any(out, a, w, m, k, n);
+}
+
+fn gemm_any(out: &mut [f32], a: &[f32], w: Layout<'_>, m: usize, k: usize, n: usize) {
+    match w {
+        Layout::OutIn(w) => gemm_nt(out, a, w, m, k, n, true),
+        Layout::InOut(wt) => gemm_kn(out, a, wt, m, k, n, true),
     }
 }

@@ -19,13 +19,7 @@ pub fn mlp_residual(
     f: usize,
     hidden: &mut [f32], // >= [rows × f]
 ) {
-    assert!(
-        hidden.len() >= rows * f,
-        "mlp_residual: hidden has {} elements, needs {} (rows={rows} f={f})",
-        hidden.len(),
-        rows * f
-    );
-    let hidden = &mut hidden[..rows * f];
+    let hidden = hidden_rows(hidden, rows, f);
     linear_relu(hidden, x, w1, b1, rows, d, f);
     linear_residual(out, hidden, w2, b2, x, rows, f, d);
 }
@@ -45,13 +39,18 @@ pub fn mlp_residual_t(
     f: usize,
     hidden: &mut [f32], // >= [rows × f]
 ) {
+    let hidden = hidden_rows(hidden, rows, f);
+    linear_relu_t(hidden, x, w1t, b1, rows, d, f);
+    linear_residual_t(out, hidden, w2t, b2, x, rows, f, d);
+}
+
+/// The first `rows × f` elements of the hidden scratch (checked).
+fn hidden_rows(hidden: &mut [f32], rows: usize, f: usize) -> &mut [f32] {
     assert!(
         hidden.len() >= rows * f,
-        "mlp_residual_t: hidden has {} elements, needs {} (rows={rows} f={f})",
+        "mlp_residual: hidden has {} elements, needs {} (rows={rows} f={f})",
         hidden.len(),
         rows * f
     );
-    let hidden = &mut hidden[..rows * f];
-    linear_relu_t(hidden, x, w1t, b1, rows, d, f);
-    linear_residual_t(out, hidden, w2t, b2, x, rows, f, d);
+    &mut hidden[..rows * f]
 }
