@@ -441,7 +441,14 @@ class SocialTransmotion(nn.Module):
             parts.append(fc_in(x) + encoder())
         return torch.cat(parts, dim=2)
 
-    def forward(self, inputs: dict[str, Tensor], agent_mask: Tensor, return_intermediates: bool = False):
+    def forward(self, inputs: dict[str, Tensor], agent_mask: Tensor, return_intermediates: bool = False,
+                all_agents: bool = False):
+        """The primary's prediction [B, t_pred, 2] (normalised frame).
+
+        `all_agents=True` (training only) returns [B, N, t_pred, 2] instead: the
+        output head applied to every agent's queries, agent 0 being the
+        primary's prediction; rows of padded agents are meaningless.
+        """
         c = self.cfg
         if agent_mask.dim() != 2:
             raise ValueError(f"agent_mask must be [B, N], got shape {tuple(agent_mask.shape)}")
@@ -470,6 +477,9 @@ class SocialTransmotion(nn.Module):
         key_padding = (~agent_mask).repeat_interleave(t, dim=1)  # [B, N*T], True = excluded
         st_record: list[Tensor] | None = [] if return_intermediates else None
         g = self.global_former(s_in, key_padding_mask=key_padding, record=st_record) * c.output_scale + s_in
+        if all_agents:
+            out = self.fc_out_traj(g.reshape(agents, t, batch, c.d_model)[:, c.t_obs:])  # [N, t_pred, B, 2]
+            return out.permute(2, 0, 1, 3)
         prediction = self.fc_out_traj(g[:t])[c.t_obs:].transpose(0, 1)  # primary's queries: [B, t_pred, 2]
         if not return_intermediates:
             return prediction

@@ -17,6 +17,19 @@ scenes of similar size (less padding).
 With ``train.warmup_steps`` > 0 the learning rate instead ramps up linearly over
 that many steps (then the same x0.1 at 80% of the epochs, applied per step).
 
+Two options make a CPU budget go further (``converter/configs/eth-ucy-fast.yaml``,
+the recipe of the shipped weights):
+
+* ``train.one_primary_per_window``: ETH-UCY windows hold ~12 primaries each, and
+  each is a sample of nearly the same scene; with this on, an epoch draws one
+  random primary of every window (a new draw each epoch) instead of all of them.
+* ``train.neighbour_loss_weight`` > 0: the loss also covers every other agent of
+  the scene whose future is known (the other primaries of the same window), each
+  predicted from its own query tokens and compared, in the primary's normalised
+  frame, with its true future; those agents weigh this much, the primary 1. At
+  inference only the primary's queries are read, so the model is the same; only
+  the training signal per forward grows (~7 agents instead of 1).
+
 Each epoch: validation ADE/FDE on ``data.val`` (a fixed, evenly spaced subset
 of ``train.max_val_samples`` samples when that is > 0), ``best.pt`` (lowest val
 ADE) and ``last.pt`` in ``--out``; ``last.pt`` is also written every
@@ -58,7 +71,8 @@ DEFAULTS = {
               "max_samples_per_epoch": 0, "window_stride": 1, "max_val_samples": 0,
               "val_batch_size": 64, "seed": 0, "time_budget_minutes": 0.0,
               "ckpt_every_minutes": 10.0, "threads": 1, "bf16": False, "bucket_batches": 32,
-              "device": "auto", "warmup_steps": 0, "max_agents": 0, "freeze_person_rows": False},
+              "device": "auto", "warmup_steps": 0, "max_agents": 0, "freeze_person_rows": False,
+              "neighbour_loss_weight": 0.0, "one_primary_per_window": False},
     "data": {"root": "/work/shared/data/eth-ucy", "fold": None, "train": None, "val": None, "test": None},
 }
 
@@ -151,14 +165,31 @@ def even_subset(samples, n):
     return [samples[i] for i in idx]
 
 
-def shuffled_scene(sample, rng, keys=None):
-    """The sample's scene dict with the neighbours (agents 1..N-1) in a random order."""
+def shuffled_scene(sample, rng, keys=None, return_order=False):
+    """The sample's scene dict with the neighbours (agents 1..N-1) in a random order.
+
+    `return_order=True` also returns the order (sample agent index of each scene agent).
+    """
     sc = sample.scene(keys)
     n = sample.num_agents
+    perm = np.arange(n)
     if n > 2:
         perm = np.concatenate([[0], 1 + rng.permutation(n - 1)])
         sc = {k: (v[perm] if isinstance(v, np.ndarray) and v.shape[:1] == (n,) else v) for k, v in sc.items()}
-    return sc
+    return (sc, perm) if return_order else sc
+
+
+def future_table(samples):
+    """(source, pedestrian id) -> world future [t_pred, 2] of every primary of every window."""
+    return {(s.source, s.ids[0]): s.future for s in samples}
+
+
+def window_groups(samples):
+    """Sample indices grouped by window (``source``), in first-seen order."""
+    groups = {}
+    for i, s in enumerate(samples):
+        groups.setdefault(s.source, []).append(i)
+    return list(groups.values())
 
 
 def nearest_subset(sample, max_agents):
@@ -177,19 +208,47 @@ def nearest_subset(sample, max_agents):
                     sample.source, cues)
 
 
-def make_batch(samples, idx, mcfg, rng, shuffle, max_agents=0):
+def make_batch(samples, idx, mcfg, rng, shuffle, max_agents=0, futures=None):
+    """Normalised inputs, agent mask and targets of the samples ``idx``.
+
+    Targets are the primaries' futures [B, t_pred, 2] (normalised frame); with
+    ``futures`` (a ``future_table``) they are every agent's [B, N, t_pred, 2]
+    plus a bool [B, N] marking the agents whose future is known (the primaries
+    of the same window; agent 0 always).
+    """
     from normalise import normalise_scene
     import torch
-    items, targets = [], []
+    items, targets, known = [], [], []
     for i in idx:
         s = nearest_subset(samples[i], max_agents)
         keys = E.model_keys(mcfg)
-        sc = shuffled_scene(s, rng, keys) if shuffle else s.scene(keys)
+        if shuffle:
+            sc, order = shuffled_scene(s, rng, keys, return_order=True)
+        else:
+            sc, order = s.scene(keys), np.arange(s.num_agents)
         inp, origin = normalise_scene(sc, mcfg)
         items.append(inp)
-        targets.append((s.future - np.asarray(origin, np.float64)).astype(np.float32))
+        origin = np.asarray(origin, np.float64)
+        if futures is None:
+            targets.append((s.future - origin).astype(np.float32))
+            continue
+        tgt = np.zeros((s.num_agents, mcfg.t_pred, 2), np.float32)
+        ok = np.zeros(s.num_agents, bool)
+        for a, j in enumerate(order):
+            fut = s.future if j == 0 else futures.get((s.source, s.ids[j]))
+            if fut is not None:
+                tgt[a], ok[a] = fut - origin, True
+        targets.append(tgt)
+        known.append(ok)
     inputs, mask = E.collate(items)
-    return inputs, mask, torch.from_numpy(np.stack(targets))
+    if futures is None:
+        return inputs, mask, torch.from_numpy(np.stack(targets))
+    n = mask.shape[1]
+    tgt = np.zeros((len(idx), n, mcfg.t_pred, 2), np.float32)
+    ok = np.zeros((len(idx), n), bool)
+    for b, (t, k) in enumerate(zip(targets, known)):
+        tgt[b, :len(t)], ok[b, :len(k)] = t, k
+    return inputs, mask, (torch.from_numpy(tgt), torch.from_numpy(ok))
 
 
 def rotate_batch(inputs, target, gen):
@@ -214,13 +273,34 @@ def l2_loss(pred, target):
     return torch.linalg.vector_norm(pred.float() - target, dim=-1).mean()
 
 
-def epoch_batches(n_samples, subset_n, epoch, seed, rank, world, batch_size, bucket, sizes):
-    """This rank's batches (lists of sample indices) for an epoch; deterministic in (seed, epoch)."""
+def all_agent_loss(pred, target, known, weight):
+    """Primary L2 loss plus ``weight`` x the neighbours' (those with a known future).
+
+    pred, target [B, N, t_pred, 2], known [B, N]; the mean over agents of the
+    mean over frames of the L2 distance, the primaries weighing 1 and every
+    other known agent ``weight``.
+    """
+    import torch
+    err = torch.linalg.vector_norm(pred.float() - target, dim=-1).mean(-1)   # [B, N]
+    w = known.to(err.dtype) * weight
+    w[:, 0] = 1.0
+    return (err * w).sum() / w.sum()
+
+
+def epoch_batches(n_samples, subset_n, epoch, seed, rank, world, batch_size, bucket, sizes, groups=None):
+    """This rank's batches (lists of sample indices) for an epoch; deterministic in (seed, epoch).
+
+    ``groups`` (lists of sample indices, e.g. ``window_groups``): the epoch
+    draws one random member of each group instead of every sample.
+    """
     from torch.utils.data import DistributedSampler
     rng = np.random.default_rng([seed, epoch])
     pool = np.arange(n_samples)
+    if groups is not None:
+        pool = np.sort(np.array([g[rng.integers(len(g))] for g in groups], dtype=np.int64))
+        n_samples = len(pool)
     if subset_n and subset_n < n_samples:
-        pool = np.sort(rng.choice(n_samples, subset_n, replace=False))
+        pool = np.sort(rng.choice(pool, subset_n, replace=False))
     sampler = DistributedSampler(range(len(pool)), num_replicas=world, rank=rank, shuffle=True, seed=seed)
     sampler.set_epoch(epoch)
     mine = [int(pool[i]) for i in sampler]
@@ -314,6 +394,11 @@ def main(argv=None):
         if dc.get("val") else []
     cap = int(tc["max_agents"] or 0)
     sizes = [min(s.num_agents, cap) if cap else s.num_agents for s in train_s]
+    neighbour_w = float(tc["neighbour_loss_weight"] or 0.0)
+    futures = future_table(train_s) if neighbour_w > 0 else None
+    groups = window_groups(train_s) if tc["one_primary_per_window"] else None
+    if groups is not None:
+        log(f"one primary per window: {len(groups)} windows, {len(groups)} samples an epoch")
     log(f"train samples {len(train_s)} (mean agents {np.mean(sizes):.1f}), val samples {len(val_s)}, "
         f"params {n_params}, device {device}, world {world}, loaded in {time.time() - t_load:.1f}s")
 
@@ -368,7 +453,7 @@ def main(argv=None):
     from tqdm import tqdm
     for epoch in range(start_epoch, epochs):
         batches = epoch_batches(len(train_s), int(tc["max_samples_per_epoch"]), epoch, int(tc["seed"]),
-                                rank, world, int(tc["batch_size"]), int(tc["bucket_batches"]), sizes)
+                                rank, world, int(tc["batch_size"]), int(tc["bucket_batches"]), sizes, groups)
         skip = epoch_step if epoch == start_epoch else 0
         if warmup > 0:
             steps_per_epoch[0] = len(batches)
@@ -378,14 +463,21 @@ def main(argv=None):
         loss_sum, n_seen, t_ep = 0.0, 0, time.time()
         for bi in range(skip, len(batches)):
             inputs, mask, target = make_batch(train_s, batches[bi], mcfg, np_rng, bool(tc["shuffle_neighbours"]),
-                                              int(tc["max_agents"] or 0))
+                                              int(tc["max_agents"] or 0), futures)
+            known = None
+            if futures is not None:
+                target, known = target
+                known = known.to(device)
             if tc["rotate"]:
                 inputs, target = rotate_batch(inputs, target, gen)
             inputs = {k: v.to(device) for k, v in inputs.items()}
             mask, target = mask.to(device), target.to(device)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
-                pred = net(inputs, mask)
-            loss = l2_loss(pred, target)
+                pred = net(inputs, mask, all_agents=known is not None)
+            if known is None:
+                loss = l2_loss(pred, target)
+            else:
+                loss = all_agent_loss(pred, target, known, neighbour_w)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), float(tc["grad_clip"]))

@@ -147,3 +147,44 @@ def test_warmup_schedule(tmp_path, tiny_data):
     # 3 steps per epoch, 15 steps; milestone epoch 4 = step 12: lr 1e-3 * 0.1
     assert ck["step"] == 15
     assert ck["optimizer"]["param_groups"][0]["lr"] == pytest.approx(1e-4)
+
+
+def test_all_agent_targets_and_one_primary_per_window(tiny_data):
+    """Every agent's target is its own future in the primary's frame; padded / unknown agents are marked."""
+    cfg = ModelConfig(preset="traj", t_obs=8, t_pred=12, d_model=16, num_heads=2, dim_feedforward=32,
+                      num_layers_local=1, num_layers_global=1, person_rows=32)
+    samples = D.load_eth_ucy(tiny_data[0])
+    futures = T.future_table(samples)
+    idx = list(range(6))
+    inputs, mask, (target, known) = T.make_batch(samples, idx, cfg, np.random.default_rng(0), True, futures=futures)
+    _, _, primary_only = T.make_batch(samples, idx, cfg, np.random.default_rng(0), True)
+    torch.testing.assert_close(target[:, 0], primary_only, rtol=0, atol=0)
+    assert bool(known[:, 0].all())
+    traj = inputs["trajectory"]                             # [B, N, t_obs, 2], normalised
+    for b, i in enumerate(idx):
+        s = samples[i]
+        origin = s.trajectory[0, -1]
+        for a in range(int(mask[b].sum())):
+            # find which sample agent this scene agent is (neighbours are shuffled) by its observed track
+            j = next(j for j in range(s.num_agents)
+                     if np.allclose(s.trajectory[j] - origin * s.trajectory_mask[j][:, None], traj[b, a].numpy(), atol=1e-5))
+            fut = futures.get((s.source, s.ids[j]))
+            assert bool(known[b, a]) == (fut is not None)
+            if fut is not None:
+                np.testing.assert_allclose(target[b, a].numpy(), fut - origin, atol=1e-5)
+        assert not bool(known[b, int(mask[b].sum()):].any())
+    # the all-agent forward's agent 0 is the ordinary prediction
+    model = SocialTransmotion(cfg).eval()
+    with torch.no_grad():
+        torch.testing.assert_close(model(inputs, mask, all_agents=True)[:, 0], model(inputs, mask))
+    loss = T.all_agent_loss(target + 1.0, target, known, 0.5)
+    assert float(loss) == pytest.approx(np.sqrt(2.0), rel=1e-5)          # every error is (1, 1)
+
+    groups = T.window_groups(samples)
+    assert sum(len(g) for g in groups) == len(samples) and len(groups) < len(samples)
+    sizes = [s.num_agents for s in samples]
+    for epoch in (0, 1):
+        batch = T.epoch_batches(len(samples), 0, epoch, 0, 0, 1, 4, 1, sizes, groups)
+        chosen = sorted(i for b in batch for i in b)
+        assert len(chosen) == len(groups)
+        assert sorted(samples[i].source for i in chosen) == sorted(samples[g[0]].source for g in groups)
