@@ -1,19 +1,30 @@
 //! The one place the crate multiplies matrices.
 //!
-//! Every kernel goes through these helpers, so swapping faer for hand-tuned
-//! micro-kernels (runtime AVX-512/AVX2 dispatch, pre-packed weights) touches
-//! this file only. All views are built over the caller's row-major slices,
-//! never copied, and every call is `Par::Seq`: the result depends on the
-//! inputs alone.
+//! Every kernel goes through these helpers. All views are built over the
+//! caller's row-major slices, never copied, and every call is sequential:
+//! the result depends on the inputs alone.
+//!
+//! - `b` row-major `[k × n]` ([`gemm_kn`], [`gemm_nn_strided`]: the linears
+//!   with weights transposed at load, attention's P·V): the register-tiled
+//!   micro-kernels of [`crate::microkernel`] (AVX-512F or AVX2+FMA, chosen
+//!   at run time), faer on other machines. Measured on this machine (Zen 4,
+//!   1 thread, 64 MiB of distinct weights cycled so they come from memory as
+//!   in the engine): 67-98 GFLOPS at the engine's FFN shapes against faer's
+//!   54-94, and warm 95-117 against 66-112.
+//! - `w` in PyTorch layout `[n × k]` ([`gemm_nt`], [`gemm_nt_strided`]: the
+//!   embeddings, the head, attention's Q·Kᵀ): faer (`Par::Seq`).
 //!
 //! Allocation: faer's f32 GEMM on x86-64 (AVX2/AVX-512) goes to
 //! `private-gemm-x86`, which packs into a thread-local buffer (about twice
 //! the L3 size) allocated on that thread's first large GEMM and reused ever
 //! after; small products (m·n·k ≤ 4096) use `nano-gemm` and m = 1 or n = 1
 //! use faer's matvec, neither of which allocates. See [`crate::warm_up_thread`].
+//! The micro-kernels never allocate.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
+
+use crate::microkernel;
 
 /// Ends every GEMM: clears the upper halves of the vector registers.
 ///
@@ -103,10 +114,46 @@ pub(crate) fn gemm_nt_strided(
 }
 
 /// `out (+)= a · b` over strided row-major blocks (`b` is `[k × n]`, not
-/// transposed): the probabilities-times-values product of attention.
+/// transposed): the linear layers with transposed weights ([`gemm_kn`], the
+/// Q and K/V projections) and the probabilities-times-values product of
+/// attention. Runs the register-tiled micro-kernel of [`crate::microkernel`]
+/// where the CPU has AVX-512F or AVX2+FMA, faer elsewhere.
+///
+/// On the AVX2 path, products wider than [`AVX2_MAX_N`] columns go to faer:
+/// with the AVX2 path forced on this machine its 16-column strips ran the
+/// FFN up-projection (n = 1024, rows 4 KiB apart) at 45-60 GFLOPS against
+/// faer's 100 (faer there runs its AVX-512 kernels, so an AVX2-only machine
+/// may differ; none was available to measure).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub(crate) fn gemm_nn_strided(
+    out: &mut [f32], // [m × n], row stride out_rs
+    out_rs: usize,
+    a: &[f32], // [m × k], row stride a_rs
+    a_rs: usize,
+    b: &[f32], // [k × n], row stride b_rs
+    b_rs: usize,
+    m: usize,
+    k: usize,
+    n: usize,
+    accumulate: bool,
+) {
+    let path = match microkernel::selected() {
+        microkernel::Path::Avx2Fma if n > AVX2_MAX_N => microkernel::Path::Faer,
+        path => path,
+    };
+    microkernel::gemm_with(path, out, out_rs, a, a_rs, b, b_rs, m, k, n, accumulate);
+}
+
+/// The widest product the AVX2 micro-kernel takes (see [`gemm_nn_strided`]).
+/// A function of `n` alone, so whether a product goes to faer never depends
+/// on how its rows are split.
+const AVX2_MAX_N: usize = 256;
+
+/// [`gemm_nn_strided`] through faer: the portable path of
+/// [`microkernel::gemm_with`].
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn faer_nn_strided(
     out: &mut [f32], // [m × n], row stride out_rs
     out_rs: usize,
     a: &[f32], // [m × k], row stride a_rs

@@ -27,6 +27,8 @@ mod attention;
 mod exp;
 mod gemm;
 mod linear;
+#[doc(hidden)]
+pub mod microkernel;
 mod mlp;
 pub mod naive;
 mod norm;

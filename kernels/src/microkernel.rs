@@ -1,0 +1,560 @@
+//! Register-tiled micro-kernels for `out[m×n] (+)= a[m×k] · b[k×n]` over
+//! strided row-major slices, without packing.
+//!
+//! The engine's products are small (m ≤ 64 rows per call, k 16..1024,
+//! n 32..1024) and `b` is already row-major `[k × n]` (weights transposed at
+//! load, or the V slice of attention), so each `MR × NR` tile of `out` keeps
+//! its accumulators in registers for the whole depth: per step of `k` it
+//! loads one row segment `b[k, j..j + NR]` (contiguous) and broadcasts
+//! `a[i, k]` for each of the `MR` rows. Column strips of `b` are the outer
+//! loop, so a `k × NR` strip is read from memory once, by the first row
+//! tile, which also prefetches it `PF_DIST` (24) rows ahead (the weights of one
+//! layer after another come from L3 or DRAM, and the strip's rows are
+//! `b_rs` apart, a stride the hardware prefetchers do not follow); the other
+//! row tiles find it in L1/L2. No packing buffer, no allocation, no per-call
+//! set-up beyond a few comparisons.
+//!
+//! Paths, picked once at run time (`is_x86_feature_detected!`, cached in an
+//! atomic, [`selected`]) and selectable for tests through [`gemm_with`]:
+//!
+//! - [`Path::Avx512`]: 64-column strips in tiles of 6 rows (24 zmm
+//!   accumulators); a strip of at most 32 columns (n = 32, or the tail) in
+//!   tiles of 8 rows (16 accumulators); the last vector of a row uses masked
+//!   loads/stores when n is not a multiple of 16.
+//! - [`Path::Avx2Fma`]: 16-column strips in tiles of 6 rows (12 ymm
+//!   accumulators); the column tail uses `vmaskmovps`.
+//! - [`Path::Faer`]: faer's GEMM (`Par::Seq`), for machines without
+//!   AVX2+FMA and every non-x86-64 target.
+//!
+//! After the SIMD code the upper halves of the vector registers are clean:
+//! LLVM ends every function that uses ymm/zmm registers with `vzeroupper`
+//! (checked in the disassembly of `avx512::gemm` / `avx2::gemm`), which the
+//! crate's baseline-x86-64 loops after a GEMM rely on (see `gemm.rs`).
+//!
+//! Arithmetic, the same on both SIMD paths and for every tile and tail: each
+//! element is `acc = 0; for p in 0..k { acc = fma(a[i,p], b[p,j], acc) }`
+//! (ascending `p`, one rounding per step) and then `out = out + acc` (or
+//! `out = acc` without `accumulate`). An element's value therefore depends
+//! only on its own row of `a` and column of `b`, never on the tile it falls
+//! in or on where the caller's row block starts: the AVX-512 and AVX2 paths
+//! give the same bits, and so does any split of the rows over threads.
+
+#[cfg(target_arch = "x86_64")]
+use core::sync::atomic::{AtomicU8, Ordering};
+
+/// An implementation of [`gemm_with`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Path {
+    /// AVX-512F micro-kernel (8 × 32 tiles).
+    Avx512,
+    /// AVX2 + FMA micro-kernel (6 × 16 tiles).
+    Avx2Fma,
+    /// faer's GEMM (`Par::Seq`), the portable fallback.
+    Faer,
+}
+
+impl Path {
+    /// Every path, fastest first.
+    pub const ALL: [Path; 3] = [Path::Avx512, Path::Avx2Fma, Path::Faer];
+
+    /// Whether this machine can run the path.
+    pub fn is_supported(self) -> bool {
+        match self {
+            Path::Faer => true,
+            #[cfg(target_arch = "x86_64")]
+            Path::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
+            #[cfg(target_arch = "x86_64")]
+            Path::Avx2Fma => {
+                std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+            }
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => false,
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+const UNKNOWN: u8 = 0;
+
+/// The detected path, as `Path as u8 + 1` (0 = not detected yet).
+#[cfg(target_arch = "x86_64")]
+static SELECTED: AtomicU8 = AtomicU8::new(UNKNOWN);
+
+/// The path this machine uses: the first supported of [`Path::ALL`],
+/// detected on the first call and then read from an atomic (a load and a
+/// compare per call).
+#[inline]
+pub fn selected() -> Path {
+    #[cfg(target_arch = "x86_64")]
+    {
+        match SELECTED.load(Ordering::Relaxed) {
+            1 => Path::Avx512,
+            2 => Path::Avx2Fma,
+            3 => Path::Faer,
+            _ => detect(),
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        Path::Faer
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[cold]
+fn detect() -> Path {
+    let path = Path::ALL
+        .into_iter()
+        .find(|p| p.is_supported())
+        .unwrap_or(Path::Faer);
+    let code = match path {
+        Path::Avx512 => 1,
+        Path::Avx2Fma => 2,
+        Path::Faer => 3,
+    };
+    // Racing first calls store the same value.
+    SELECTED.store(code, Ordering::Relaxed);
+    path
+}
+
+/// `(rows - 1) · rs + cols`: the elements a `rows × cols` block with row
+/// stride `rs` spans (`rows, cols ≥ 1`), or None on overflow.
+#[inline]
+fn span(rows: usize, rs: usize, cols: usize) -> Option<usize> {
+    (rows - 1).checked_mul(rs)?.checked_add(cols)
+}
+
+/// `out (+)= a · b` over strided row-major blocks on the given path: row `i`
+/// of `out` starts at `out[i * out_rs]`, of `a` (`[m × k]`) at `a[i * a_rs]`,
+/// row `p` of `b` (`[k × n]`) at `b[p * b_rs]`. With `accumulate` the
+/// product is added to `out`, otherwise it replaces it.
+///
+/// # Panics
+///
+/// If `path` is not supported on this machine, or a slice is too short for
+/// its dimensions and stride (or a stride is narrower than its row).
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn gemm_with(
+    path: Path,
+    out: &mut [f32], // [m × n], row stride out_rs
+    out_rs: usize,
+    a: &[f32], // [m × k], row stride a_rs
+    a_rs: usize,
+    b: &[f32], // [k × n], row stride b_rs
+    b_rs: usize,
+    m: usize,
+    k: usize,
+    n: usize,
+    accumulate: bool,
+) {
+    assert!(
+        path.is_supported(),
+        "gemm: path {path:?} not supported here"
+    );
+    if m == 0 || n == 0 {
+        return;
+    }
+    // The bounds every pointer offset below stays within.
+    assert!(
+        (m == 1 || (out_rs >= n && a_rs >= k)) && (k <= 1 || b_rs >= n),
+        "gemm: row strides out {out_rs}, a {a_rs}, b {b_rs} narrower than m={m} k={k} n={n}"
+    );
+    assert!(
+        span(m, out_rs, n).is_some_and(|len| len <= out.len()),
+        "gemm: out has {} elements, too few for m={m} n={n} stride {out_rs}",
+        out.len()
+    );
+    if k == 0 {
+        if !accumulate {
+            for i in 0..m {
+                out[i * out_rs..i * out_rs + n].fill(0.0);
+            }
+        }
+        return;
+    }
+    assert!(
+        span(m, a_rs, k).is_some_and(|len| len <= a.len())
+            && span(k, b_rs, n).is_some_and(|len| len <= b.len()),
+        "gemm: a has {}, b {} elements, too few for m={m} k={k} n={n} strides {a_rs}, {b_rs}",
+        a.len(),
+        b.len()
+    );
+    let dims = Dims {
+        out_rs,
+        a_rs,
+        b_rs,
+        k,
+        accumulate,
+    };
+    match path {
+        Path::Faer => {
+            crate::gemm::faer_nn_strided(out, out_rs, a, a_rs, b, b_rs, m, k, n, accumulate)
+        }
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX-512F was detected (`is_supported` asserted above). The
+        // asserts above establish that for all i < m, p < k, j < n the
+        // offsets i·out_rs + j < out.len(), i·a_rs + p < a.len() and
+        // p·b_rs + j < b.len() (m, n, k ≥ 1), which is every element the
+        // kernel touches; `out` is exclusively borrowed and cannot alias `a`
+        // or `b`.
+        Path::Avx512 => unsafe {
+            avx512::gemm(out.as_mut_ptr(), a.as_ptr(), b.as_ptr(), m, n, &dims)
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as for AVX-512, with AVX2 and FMA detected.
+        Path::Avx2Fma => unsafe {
+            avx2::gemm(out.as_mut_ptr(), a.as_ptr(), b.as_ptr(), m, n, &dims)
+        },
+        #[cfg(not(target_arch = "x86_64"))]
+        _ => unreachable!("only Faer is supported off x86-64"),
+    }
+}
+
+/// What every tile of one call shares.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+struct Dims {
+    out_rs: usize,
+    a_rs: usize,
+    b_rs: usize,
+    k: usize,
+    accumulate: bool,
+}
+
+/// Rows of `b` the first row tile of each column strip prefetches ahead of
+/// its loads. That tile is the first to read the strip, usually from L3 or
+/// memory (the weights of one layer after another); the rows of a strip are
+/// `b_rs` apart, which the hardware prefetchers do not follow.
+#[cfg(target_arch = "x86_64")]
+const PF_DIST: usize = 24;
+
+/// Prefetches (into L1) row `p + PF_DIST` of the `width`-column strip at
+/// `b`, or once that is past the depth, row `p + PF_DIST - k` of the next
+/// strip, so the stream runs on from one strip into the next.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn prefetch_ahead(b: *const f32, p: usize, d: &Dims, width: usize) {
+    use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+    let q = p + PF_DIST;
+    let ahead = if q < d.k {
+        b.wrapping_add(q * d.b_rs)
+    } else {
+        b.wrapping_add((q - d.k) * d.b_rs + width)
+    };
+    // SAFETY: `prefetcht0` needs only SSE, part of the x86-64 baseline. The
+    // address may lie past the end of `b` (computed with `wrapping_add`,
+    // never dereferenced): a prefetch is a hint that reads nothing into the
+    // program and never faults. A strip row of `width` floats touches at
+    // most three cache lines.
+    unsafe {
+        _mm_prefetch::<_MM_HINT_T0>(ahead.cast());
+        _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(width / 2).cast());
+        _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(width - 1).cast());
+    }
+}
+
+/// Prefetches the first `PF_DIST` rows of the first strip, before its loop.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn prefetch_start(b: *const f32, d: &Dims, width: usize) {
+    use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+    for q in 0..PF_DIST.min(d.k) {
+        let row = b.wrapping_add(q * d.b_rs);
+        // SAFETY: a hint that never faults, needing only baseline SSE, as in
+        // `prefetch_ahead`.
+        unsafe {
+            _mm_prefetch::<_MM_HINT_T0>(row.cast());
+            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(width / 2).cast());
+            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(width - 1).cast());
+        }
+    }
+}
+
+/// Calls `$tile::<R, ...>` for a runtime row count `$rows` in `1..=8`.
+#[cfg(target_arch = "x86_64")]
+macro_rules! by_rows {
+    ($rows:expr, $f:ident, [$($g:tt)*], ($($arg:expr),*)) => {
+        match $rows {
+            1 => $f::<1, $($g)*>($($arg),*),
+            2 => $f::<2, $($g)*>($($arg),*),
+            3 => $f::<3, $($g)*>($($arg),*),
+            4 => $f::<4, $($g)*>($($arg),*),
+            5 => $f::<5, $($g)*>($($arg),*),
+            6 => $f::<6, $($g)*>($($arg),*),
+            7 => $f::<7, $($g)*>($($arg),*),
+            8 => $f::<8, $($g)*>($($arg),*),
+            _ => unreachable!(),
+        }
+    };
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::Dims;
+    use core::arch::x86_64::*;
+
+    /// Rows per tile of the 64-column strips (24 zmm accumulators, 4 for
+    /// the row of `b`, one broadcast).
+    const MR: usize = 6;
+    /// Rows per tile of a strip of at most 32 columns (16 accumulators).
+    const MR_NARROW: usize = 8;
+    /// Lanes per vector.
+    const L: usize = 16;
+    /// Vectors (of 16 columns) per tile row.
+    const NV: usize = 4;
+
+    /// The whole product: column strips of 64 (the last one 1..64 wide),
+    /// each swept by row tiles of 6 (8 for a strip of at most 32 columns),
+    /// the last tile taking the 1..MR remaining rows, so one `k × 64` strip
+    /// of `b` serves every row tile while it is in cache.
+    ///
+    /// # Safety
+    ///
+    /// AVX-512F available; for all i < m, p < d.k, j < n the elements
+    /// `out[i·out_rs + j]`, `a[i·a_rs + p]`, `b[p·b_rs + j]` are in bounds
+    /// of their allocations (m, n, k ≥ 1); `out` does not overlap `a`, `b`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn gemm(
+        out: *mut f32,
+        a: *const f32,
+        b: *const f32,
+        m: usize,
+        n: usize,
+        d: &Dims,
+    ) {
+        super::prefetch_start(b, d, NV * L);
+        let mut j0 = 0;
+        while j0 < n {
+            let cols = (n - j0).min(NV * L);
+            // Lanes of the last vector that are columns < n.
+            let last = cols - (cols - 1) / L * L;
+            let mask: __mmask16 = if last == L { !0 } else { (1u16 << last) - 1 };
+            let mr = if cols > 2 * L { MR } else { MR_NARROW };
+            let mut i0 = 0;
+            while i0 < m {
+                let rows = (m - i0).min(mr);
+                // SAFETY: rows i0..i0+rows < m and columns j0..j0+cols ≤ n,
+                // so the tile's elements are in bounds (this fn's contract);
+                // the pointer offsets below are of such elements.
+                unsafe {
+                    let o = out.add(i0 * d.out_rs + j0);
+                    let ap = a.add(i0 * d.a_rs);
+                    let bp = b.add(j0);
+                    let pf = i0 == 0;
+                    let full = mask == !0;
+                    match (cols.div_ceil(L), full) {
+                        (1, true) => by_rows!(rows, tile, [1, false], (o, ap, bp, d, mask, pf)),
+                        (1, false) => by_rows!(rows, tile, [1, true], (o, ap, bp, d, mask, pf)),
+                        (2, true) => by_rows!(rows, tile, [2, false], (o, ap, bp, d, mask, pf)),
+                        (2, false) => by_rows!(rows, tile, [2, true], (o, ap, bp, d, mask, pf)),
+                        (3, true) => by_rows!(rows, tile, [3, false], (o, ap, bp, d, mask, pf)),
+                        (3, false) => by_rows!(rows, tile, [3, true], (o, ap, bp, d, mask, pf)),
+                        (4, true) => by_rows!(rows, tile, [4, false], (o, ap, bp, d, mask, pf)),
+                        (_, _) => by_rows!(rows, tile, [4, true], (o, ap, bp, d, mask, pf)),
+                    }
+                }
+                i0 += rows;
+            }
+            j0 += cols;
+        }
+    }
+
+    /// One `R × (V·16)` tile: `out[R × cols] (+)= a[R × k] · b[k × cols]`,
+    /// accumulators in registers; with `MASKED` the last vector holds only
+    /// the columns set in `mask`. With `prefetch` (the strip's first row
+    /// tile) it prefetches `b` ahead of its loads.
+    ///
+    /// # Safety
+    ///
+    /// AVX-512F available; for r < R, p < d.k and each column c of the tile
+    /// (c < 16·(V-1), or 16·(V-1) + lane with the lane set in `mask` when
+    /// `MASKED`, else c < 16·V), `out[r·out_rs + c]`, `a[r·a_rs + p]` and
+    /// `b[p·b_rs + c]` are in bounds.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn tile<const R: usize, const V: usize, const MASKED: bool>(
+        out: *mut f32,
+        a: *const f32,
+        b: *const f32,
+        d: &Dims,
+        mask: __mmask16,
+        prefetch: bool,
+    ) {
+        let mut acc = [[_mm512_setzero_ps(); V]; R];
+        for p in 0..d.k {
+            if prefetch {
+                super::prefetch_ahead(b, p, d, NV * L);
+            }
+            // SAFETY: p < k; the offsets are of in-bounds elements (see the
+            // contract); masked-off lanes are not accessed (AVX-512 masked
+            // loads suppress faults).
+            unsafe {
+                let brow = b.add(p * d.b_rs);
+                let mut bv = [_mm512_setzero_ps(); V];
+                for (v, bvv) in bv.iter_mut().enumerate() {
+                    *bvv = if MASKED && v == V - 1 {
+                        _mm512_maskz_loadu_ps(mask, brow.add(v * L))
+                    } else {
+                        _mm512_loadu_ps(brow.add(v * L))
+                    };
+                }
+                for (r, acc_r) in acc.iter_mut().enumerate() {
+                    let av = _mm512_set1_ps(*a.add(r * d.a_rs + p));
+                    for (acc_rv, &bvv) in acc_r.iter_mut().zip(&bv) {
+                        *acc_rv = _mm512_fmadd_ps(av, bvv, *acc_rv);
+                    }
+                }
+            }
+        }
+        for (r, acc_r) in acc.iter().enumerate() {
+            for (v, &sum) in acc_r.iter().enumerate() {
+                // SAFETY: row r < R, columns of vector v: in bounds per the
+                // contract (masked for the tail vector).
+                unsafe {
+                    let o = out.add(r * d.out_rs + v * L);
+                    if MASKED && v == V - 1 {
+                        let val = if d.accumulate {
+                            _mm512_add_ps(_mm512_maskz_loadu_ps(mask, o), sum)
+                        } else {
+                            sum
+                        };
+                        _mm512_mask_storeu_ps(o, mask, val);
+                    } else {
+                        let val = if d.accumulate {
+                            _mm512_add_ps(_mm512_loadu_ps(o), sum)
+                        } else {
+                            sum
+                        };
+                        _mm512_storeu_ps(o, val);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::Dims;
+    use core::arch::x86_64::*;
+
+    /// Rows per tile (12 ymm accumulators, 2 for `b`, 1 broadcast).
+    const MR: usize = 6;
+    /// Lanes per vector.
+    const L: usize = 8;
+    /// Vectors (of 8 columns) per tile row.
+    const NV: usize = 2;
+
+    /// As `avx512::gemm`, with 6 × 16 tiles.
+    ///
+    /// # Safety
+    ///
+    /// AVX2 and FMA available; otherwise as `avx512::gemm`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn gemm(
+        out: *mut f32,
+        a: *const f32,
+        b: *const f32,
+        m: usize,
+        n: usize,
+        d: &Dims,
+    ) {
+        super::prefetch_start(b, d, NV * L);
+        let mut j0 = 0;
+        while j0 < n {
+            let cols = (n - j0).min(NV * L);
+            let last = cols - (cols - 1) / L * L;
+            // Lane l of the last vector is loaded/stored iff its sign bit is set.
+            let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(last as i32), lanes);
+            let mut i0 = 0;
+            while i0 < m {
+                let rows = (m - i0).min(MR);
+                // SAFETY: as in `avx512::gemm`: the tile's rows and columns
+                // are within m × n.
+                unsafe {
+                    let o = out.add(i0 * d.out_rs + j0);
+                    let ap = a.add(i0 * d.a_rs);
+                    let bp = b.add(j0);
+                    let pf = i0 == 0;
+                    match (cols.div_ceil(L), last == L) {
+                        (1, true) => by_rows!(rows, tile, [1, false], (o, ap, bp, d, mask, pf)),
+                        (1, false) => by_rows!(rows, tile, [1, true], (o, ap, bp, d, mask, pf)),
+                        (_, true) => by_rows!(rows, tile, [2, false], (o, ap, bp, d, mask, pf)),
+                        (_, false) => by_rows!(rows, tile, [2, true], (o, ap, bp, d, mask, pf)),
+                    }
+                }
+                i0 += rows;
+            }
+            j0 += cols;
+        }
+    }
+
+    /// One `R × (V·8)` tile, as `avx512::tile`; `mask` selects the lanes of
+    /// the last vector when `MASKED`. The row macro is shared, so `R` up to
+    /// 8 is instantiated, but only `R ≤ MR` is used.
+    ///
+    /// # Safety
+    ///
+    /// AVX2 and FMA available; otherwise as `avx512::tile` with 8-lane vectors.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn tile<const R: usize, const V: usize, const MASKED: bool>(
+        out: *mut f32,
+        a: *const f32,
+        b: *const f32,
+        d: &Dims,
+        mask: __m256i,
+        prefetch: bool,
+    ) {
+        let mut acc = [[_mm256_setzero_ps(); V]; R];
+        for p in 0..d.k {
+            if prefetch {
+                super::prefetch_ahead(b, p, d, NV * L);
+            }
+            // SAFETY: p < k; in-bounds offsets per the contract; `vmaskmovps`
+            // does not access (or fault on) masked-off lanes.
+            unsafe {
+                let brow = b.add(p * d.b_rs);
+                let mut bv = [_mm256_setzero_ps(); V];
+                for (v, bvv) in bv.iter_mut().enumerate() {
+                    *bvv = if MASKED && v == V - 1 {
+                        _mm256_maskload_ps(brow.add(v * L), mask)
+                    } else {
+                        _mm256_loadu_ps(brow.add(v * L))
+                    };
+                }
+                for (r, acc_r) in acc.iter_mut().enumerate() {
+                    let av = _mm256_set1_ps(*a.add(r * d.a_rs + p));
+                    for (acc_rv, &bvv) in acc_r.iter_mut().zip(&bv) {
+                        *acc_rv = _mm256_fmadd_ps(av, bvv, *acc_rv);
+                    }
+                }
+            }
+        }
+        for (r, acc_r) in acc.iter().enumerate() {
+            for (v, &sum) in acc_r.iter().enumerate() {
+                // SAFETY: in bounds per the contract (masked tail vector).
+                unsafe {
+                    let o = out.add(r * d.out_rs + v * L);
+                    if MASKED && v == V - 1 {
+                        let val = if d.accumulate {
+                            _mm256_add_ps(_mm256_maskload_ps(o, mask), sum)
+                        } else {
+                            sum
+                        };
+                        _mm256_maskstore_ps(o, mask, val);
+                    } else {
+                        let val = if d.accumulate {
+                            _mm256_add_ps(_mm256_loadu_ps(o), sum)
+                        } else {
+                            sum
+                        };
+                        _mm256_storeu_ps(o, val);
+                    }
+                }
+            }
+        }
+    }
+}
