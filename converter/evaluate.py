@@ -87,7 +87,20 @@ def batches_by_size(samples, batch_size: int):
 
 
 def predict_model(model, cfg, samples, batch_size: int = 64, device: str = "cpu", progress: bool = False):
-    """World-coordinate predictions ``[S, t_pred, 2]`` (float64) of the primary of every sample."""
+    """World-coordinate predictions ``[S, t_pred, 2]`` (float64) of the primary of every sample.
+
+    Always in eval mode (no dropout, no training masks), whatever mode the
+    model is in; its mode is restored afterwards.
+    """
+    was_training = model.training
+    model.eval()
+    try:
+        return _predict_model(model, cfg, samples, batch_size, device, progress)
+    finally:
+        model.train(was_training)
+
+
+def _predict_model(model, cfg, samples, batch_size, device, progress):
     import torch
     from normalise import normalise_scene, denormalise
     preds = np.zeros((len(samples), cfg.t_pred, 2), dtype=np.float64)

@@ -67,6 +67,13 @@ def test_model_prediction_does_not_depend_on_batching(tmp_path):
     # world frame: the prediction is relative to the primary's last observed position
     assert np.abs(one[:, 0] - np.stack([s.trajectory[0, -1] for s in samples])).max() < 50
 
+    # a model left in train mode (as the trainer's per-epoch validation has it) is still
+    # evaluated without dropout or training masks, and is handed back in train mode
+    model.train()
+    torch.testing.assert_close(torch.from_numpy(E.predict_model(model, cfg, samples, batch_size=7)),
+                               torch.from_numpy(many), rtol=0, atol=1e-6)
+    assert model.training
+
 
 def test_errors_are_one_line(tmp_path, capsys):
     (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
