@@ -7,12 +7,18 @@
 //! - `b` row-major `[k × n]` ([`gemm_kn`], [`gemm_nn_strided`]: the linears
 //!   with weights transposed at load, attention's P·V): the register-tiled
 //!   micro-kernels of [`crate::microkernel`] (AVX-512F or AVX2+FMA, chosen
-//!   at run time), faer on other machines. Measured on this machine (Zen 4,
-//!   1 thread, 64 MiB of distinct weights cycled so they come from memory as
-//!   in the engine): 67-98 GFLOPS at the engine's FFN shapes against faer's
-//!   54-94, and warm 95-117 against 66-112.
+//!   at run time), faer on other machines. `time_paths_at_engine_shapes` in
+//!   `kernels/tests/microkernel.rs` times both; one run on this machine (Zen 4
+//!   guest, 1 thread, under load) at the FFN shapes (m 20/30/64, k·n =
+//!   128·1024 both ways): 61-89 GFLOPS against faer's 52-84 with 64 MiB of
+//!   distinct weights cycled (from memory, as in the engine; level at
+//!   m 20, k 1024: 64 vs 66), 97-108 against 91-102 warm; P·V (n = 32)
+//!   86 against 65-70 at s = 20-30, level (102) at s = 435.
 //! - `w` in PyTorch layout `[n × k]` ([`gemm_nt`], [`gemm_nt_strided`]: the
-//!   embeddings, the head, attention's Q·Kᵀ): faer (`Par::Seq`).
+//!   embeddings, the head, attention's Q·Kᵀ): faer (`Par::Seq`). The
+//!   micro-kernel would need Kᵀ copied per call (one copy per element of K
+//!   against 2·m flops per element at head dim 32), and faer's packing is
+//!   amortised over the 64 query rows; not attempted.
 //!
 //! Allocation: faer's f32 GEMM on x86-64 (AVX2/AVX-512) goes to
 //! `private-gemm-x86`, which packs into a thread-local buffer (about twice

@@ -271,19 +271,13 @@ fn prefetch_start(b: *const f32, d: &Dims, width: usize) {
     }
 }
 
-/// Calls `$tile::<R, ...>` for a runtime row count `$rows` in `1..=8`.
+/// Calls `$f::<R, ...>` for a runtime row count `$rows`, one of the listed
+/// counts (the tile heights a path uses; no other is instantiated).
 #[cfg(target_arch = "x86_64")]
 macro_rules! by_rows {
-    ($rows:expr, $f:ident, [$($g:tt)*], ($($arg:expr),*)) => {
+    ($rows:expr, [$($r:literal)*], $f:ident, [$v:literal, $masked:literal], $args:tt) => {
         match $rows {
-            1 => $f::<1, $($g)*>($($arg),*),
-            2 => $f::<2, $($g)*>($($arg),*),
-            3 => $f::<3, $($g)*>($($arg),*),
-            4 => $f::<4, $($g)*>($($arg),*),
-            5 => $f::<5, $($g)*>($($arg),*),
-            6 => $f::<6, $($g)*>($($arg),*),
-            7 => $f::<7, $($g)*>($($arg),*),
-            8 => $f::<8, $($g)*>($($arg),*),
+            $($r => $f::<$r, $v, $masked> $args,)*
             _ => unreachable!(),
         }
     };
@@ -342,16 +336,21 @@ mod avx512 {
                     let ap = a.add(i0 * d.a_rs);
                     let bp = b.add(j0);
                     let pf = i0 == 0;
-                    let full = mask == !0;
-                    match (cols.div_ceil(L), full) {
-                        (1, true) => by_rows!(rows, tile, [1, false], (o, ap, bp, d, mask, pf)),
-                        (1, false) => by_rows!(rows, tile, [1, true], (o, ap, bp, d, mask, pf)),
-                        (2, true) => by_rows!(rows, tile, [2, false], (o, ap, bp, d, mask, pf)),
-                        (2, false) => by_rows!(rows, tile, [2, true], (o, ap, bp, d, mask, pf)),
-                        (3, true) => by_rows!(rows, tile, [3, false], (o, ap, bp, d, mask, pf)),
-                        (3, false) => by_rows!(rows, tile, [3, true], (o, ap, bp, d, mask, pf)),
-                        (4, true) => by_rows!(rows, tile, [4, false], (o, ap, bp, d, mask, pf)),
-                        (_, _) => by_rows!(rows, tile, [4, true], (o, ap, bp, d, mask, pf)),
+                    // The tile for this strip width (in vectors) and tail.
+                    macro_rules! go {
+                        ($rows:tt, $v:literal, $masked:literal) => {
+                            by_rows!(rows, $rows, tile, [$v, $masked], (o, ap, bp, d, mask, pf))
+                        };
+                    }
+                    match (cols.div_ceil(L), mask == !0) {
+                        (1, true) => go!([1 2 3 4 5 6 7 8], 1, false),
+                        (1, false) => go!([1 2 3 4 5 6 7 8], 1, true),
+                        (2, true) => go!([1 2 3 4 5 6 7 8], 2, false),
+                        (2, false) => go!([1 2 3 4 5 6 7 8], 2, true),
+                        (3, true) => go!([1 2 3 4 5 6], 3, false),
+                        (3, false) => go!([1 2 3 4 5 6], 3, true),
+                        (4, true) => go!([1 2 3 4 5 6], 4, false),
+                        (_, _) => go!([1 2 3 4 5 6], 4, true),
                     }
                 }
                 i0 += rows;
@@ -478,11 +477,22 @@ mod avx2 {
                     let ap = a.add(i0 * d.a_rs);
                     let bp = b.add(j0);
                     let pf = i0 == 0;
+                    macro_rules! go {
+                        ($v:literal, $masked:literal) => {
+                            by_rows!(
+                                rows,
+                                [1 2 3 4 5 6],
+                                tile,
+                                [$v, $masked],
+                                (o, ap, bp, d, mask, pf)
+                            )
+                        };
+                    }
                     match (cols.div_ceil(L), last == L) {
-                        (1, true) => by_rows!(rows, tile, [1, false], (o, ap, bp, d, mask, pf)),
-                        (1, false) => by_rows!(rows, tile, [1, true], (o, ap, bp, d, mask, pf)),
-                        (_, true) => by_rows!(rows, tile, [2, false], (o, ap, bp, d, mask, pf)),
-                        (_, false) => by_rows!(rows, tile, [2, true], (o, ap, bp, d, mask, pf)),
+                        (1, true) => go!(1, false),
+                        (1, false) => go!(1, true),
+                        (_, true) => go!(2, false),
+                        (_, false) => go!(2, true),
                     }
                 }
                 i0 += rows;
@@ -492,8 +502,7 @@ mod avx2 {
     }
 
     /// One `R × (V·8)` tile, as `avx512::tile`; `mask` selects the lanes of
-    /// the last vector when `MASKED`. The row macro is shared, so `R` up to
-    /// 8 is instantiated, but only `R ≤ MR` is used.
+    /// the last vector when `MASKED`.
     ///
     /// # Safety
     ///
