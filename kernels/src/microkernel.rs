@@ -181,6 +181,7 @@ pub fn gemm_with(
         a.len(),
         b.len()
     );
+    #[cfg(target_arch = "x86_64")]
     let dims = Dims {
         out_rs,
         a_rs,
