@@ -110,9 +110,11 @@ fn fill_residual_bias(out: &mut [f32], residual: &[f32], bias: &[f32], m: usize,
 pub(crate) fn relu_in_place(x: &mut [f32]) {
     for v in x {
         // A comparison rather than `f32::max`: NaN propagates, as in torch.
-        if *v < 0.0 {
-            *v = 0.0;
-        }
+        // Written as a select, not `if *v < 0.0 { *v = 0.0 }`: the conditional
+        // store compiled to a branch per element, which mispredicted on real
+        // activations and was 24-28% of an N = 1 prediction's time
+        // (perf, after the micro-kernels); the select vectorises.
+        *v = if *v < 0.0 { 0.0 } else { *v };
     }
 }
 

@@ -76,11 +76,18 @@ impl Pool {
                 .spawn(move || worker(&shared, tid))?;
             workers.push(handle);
         }
-        Ok(Pool {
+        let pool = Pool {
             shared,
             workers,
             threads,
-        })
+        };
+        // Wait until every worker has started and warmed up (a no-op job runs
+        // only after `warm_up_thread`): otherwise a worker's start-up
+        // allocations could land after `new` returns, inside a prediction
+        // that does not happen to wait for that worker (seen as a flaky
+        // no-allocation test at N = 1).
+        pool.broadcast(&|_| {});
+        Ok(pool)
     }
 
     /// Number of threads work runs on, the caller included.
