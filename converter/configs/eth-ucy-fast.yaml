@@ -4,8 +4,8 @@
 #   * one random primary per window each epoch, and the loss also covers every other agent of the scene
 #     whose future is known (the window's other primaries), in the primary's frame, weight 1: one
 #     forward supervises ~7 agents instead of 1, and an epoch is ~12x shorter;
-#   * no meta-masking and no dropout (a trajectory-only scene has no other cue to fall back on; with
-#     them the model was still far from constant velocity after 5 epochs);
+#   * no meta-masking and no dropout (zara1, val ADE on 300 samples: 0.452 after 8 minutes without
+#     them, 0.486 after 24 minutes with them);
 #   * lr 1e-3 after a 200-step linear warm-up, x0.1 for the last 20% of the epochs.
 model:
   preset: traj
@@ -21,7 +21,7 @@ model:
   modality_mask_rate: 0.3      # no effect: the traj preset has no other cue
   meta_mask_rate: 0.0
 train:
-  epochs: 75
+  epochs: 50
   batch_size: 32
   lr: 1.0e-3
   lr_decay_at: 0.8
@@ -40,7 +40,7 @@ train:
   time_budget_minutes: 0
   ckpt_every_minutes: 10
   threads: 1
-  bf16: true
+  bf16: false                # bfloat16 autocast measured 2.4x slower than float32 on this CPU for this model
   max_agents: 8
   freeze_person_rows: true
   device: auto
