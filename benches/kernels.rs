@@ -362,6 +362,7 @@ fn bench_attention(c: &mut Criterion) {
         let mut out = vec![0.0; nq * D];
         let mut scratch = vec![0.0; k::attention_scratch_len(s, nq, D)];
         let mut kv = vec![0.0; s * 2 * D];
+        let mut kt = vec![0.0; s * D];
         let mut block_scratch = vec![0.0; k::attention_block_scratch_len(s, QUERY_BLOCK, D)];
         let mut unfused = UnfusedAttention::new(s, nq);
         // FLOPs of the fused kernel's work: K,V over s rows, Q over nq, QKᵀ, PV, out-proj.
@@ -374,12 +375,14 @@ fn bench_attention(c: &mut Criterion) {
             |bch| {
                 bch.iter(|| {
                     k::attention_kv_t(&mut kv, black_box(&x), wt, s, D);
+                    k::transpose_keys(&mut kt, &kv, s, D);
                     for r0 in (0..nq).step_by(QUERY_BLOCK) {
                         let bq = QUERY_BLOCK.min(nq - r0);
                         k::attention_block_residual_t(
                             &mut out[r0 * D..(r0 + bq) * D],
                             &x[r0 * D..(r0 + bq) * D],
                             &kv,
+                            &kt,
                             wt,
                             s,
                             bq,

@@ -1,5 +1,7 @@
 //! Results are bit-identical whatever the thread count: every layer is split
-//! into fixed row blocks (and the CMT over agents), never by thread.
+//! into row blocks (the CMT's agents stacked), or, with at most 64 query rows
+//! (N = 1), into column blocks and heads; the split depends on the shapes,
+//! never on the thread count, and each element is computed by one task.
 
 mod common;
 

@@ -64,7 +64,7 @@ pub struct Session<'m> {
     pub(crate) x: Vec<f32>, // [chunk·S × D] CMT tokens of up to AGENT_CHUNK agents
     pub(crate) x_tmp: Vec<f32>, // [chunk·S × D]
     pub(crate) blocks: Vec<BlockScratch>, // one per thread (attention over up to max(S, N·T) keys)
-    pub(crate) kv: Vec<f32>, // [max(chunk·S, max_agents·T) × 2D]
+    pub(crate) kv: Vec<f32>, // [max(chunk·S, max_agents·T) × 3D] K and V rows, then Kᵀ
     pub(crate) h: Vec<f32>, // [max_agents·T × D] CMT outputs, ST input
     pub(crate) h_tmp: Vec<f32>, // [max_agents·T × D]
     pub(crate) g: Vec<f32>, // [T × D] the primary after the ST
@@ -124,7 +124,14 @@ impl<'m> Session<'m> {
             blocks: (0..threads)
                 .map(|_| BlockScratch::new(s.max(max_agents * t), d, f))
                 .collect(),
-            kv: vec![0.0; (chunk * s).max(max_agents * t) * 2 * d],
+            kv: vec![
+                0.0;
+                crate::blocks::encoder_layer::workspace_len(
+                    (chunk * s).max(max_agents * t),
+                    d,
+                    f
+                )
+            ],
             h: vec![0.0; max_agents * t * d],
             h_tmp: vec![0.0; max_agents * t * d],
             g: vec![0.0; t * d],

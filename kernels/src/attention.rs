@@ -242,12 +242,37 @@ pub fn attention_kv_t(kv: &mut [f32], x: &[f32], w: AttentionWeightsT<'_>, rows:
     );
 }
 
-/// [`attention_block_residual`] with transposed weights; the same arithmetic.
+/// `kt[d × s] = K[s × d]ᵀ`, the keys of one sequence transposed from the
+/// `[s × 2d]` rows of [`attention_kv_t`] (row `c` of `kt` is feature `c` of
+/// every key): the layout [`attention_block_residual_t`] multiplies queries
+/// by, so that Q·Kᵀ runs on the same register-tiled micro-kernel as the
+/// other products (its `b` operand is row-major `[k × n]`).
+pub fn transpose_keys(kt: &mut [f32], kv: &[f32], s: usize, d: usize) {
+    assert!(
+        kt.len() == s * d && kv.len() >= s * 2 * d,
+        "transpose_keys: kt {} / kv {} elements for s={s} d={d}",
+        kt.len(),
+        kv.len()
+    );
+    for (j, row) in kv.chunks_exact(2 * d).take(s).enumerate() {
+        for (c, &v) in row[..d].iter().enumerate() {
+            kt[c * s + j] = v;
+        }
+    }
+}
+
+/// [`attention_block_residual`] with transposed weights and the sequence's
+/// keys also transposed (`kt[d × s]`, [`transpose_keys`]): per head
+/// `scores = Q_h · Kᵀ_h` on the micro-kernel, the `1/sqrt(dh)` scale folded
+/// into the exponent pass (`exp(scale·x − scale·max x)`, which is exactly
+/// `exp(y − max y)` for `y = scale·x`: rounding is monotone), the softmax
+/// rows in SIMD code selected at run time, then `P · V_h`.
 #[allow(clippy::too_many_arguments)]
 pub fn attention_block_residual_t(
     out: &mut [f32], // [bq × d]
     xq: &[f32],      // [bq × d]
-    kv: &[f32],      // [s × 2d] from attention_kv_t
+    kv: &[f32],      // [s × 2d] from attention_kv_t (the values are read)
+    kt: &[f32],      // [d × s] from transpose_keys
     w: AttentionWeightsT<'_>,
     s: usize,
     bq: usize,
@@ -256,17 +281,158 @@ pub fn attention_block_residual_t(
     scratch: &mut [f32], // >= attention_block_scratch_len(s, bq, d)
 ) {
     check_weights_t(&w, d);
-    block_core(
-        out,
-        xq,
-        kv,
+    check_block(out, xq, kv, s, bq, d, heads, scratch);
+    assert!(
+        kt.len() >= s * d,
+        "attention block: kt has {} elements, needs {} (s={s} d={d})",
+        kt.len(),
+        s * d
+    );
+    if bq == 0 {
+        return;
+    }
+    let (q, rest) = scratch.split_at_mut(bq * d);
+    linear_t_strided(q, xq, w.in_proj_t, 3 * d, &w.in_proj_bias[..d], bq, d, d);
+    let dh = d / heads;
+    let scale = 1.0 / (dh as f32).sqrt();
+    let scores = &mut rest[..bq * s];
+    for h in 0..heads {
+        let col = h * dh;
+        attention_head(&mut q[col..], d, kv, kt, scores, col, s, bq, d, dh, scale);
+    }
+    linear_residual_t(out, q, w.out_proj_t, w.out_proj_bias, xq, bq, d, d);
+}
+
+/// One head of one query block (`bq <= ATTENTION_QUERY_BLOCK` rows), the
+/// core of [`attention_block_residual_t`]: `ctx[bq × dh]` (row stride
+/// `ctx_rs`) starts as the head's queries and is overwritten by
+/// `softmax(Q_h Kᵀ_h / sqrt(dh)) V_h`, with `col = h·dh` the head's first
+/// feature, `kv[s × 2d]` and `kt[d × s]` the sequence's values and
+/// transposed keys. `scores` is `[bq × s]` scratch. Heads are independent,
+/// so the caller may run them on different threads.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub fn attention_head(
+    ctx: &mut [f32],
+    ctx_rs: usize,
+    kv: &[f32],
+    kt: &[f32],
+    scores: &mut [f32],
+    col: usize,
+    s: usize,
+    bq: usize,
+    d: usize,
+    dh: usize,
+    scale: f32,
+) {
+    assert!(
+        bq <= ATTENTION_QUERY_BLOCK && scores.len() >= bq * s && col + dh <= d,
+        "attention_head: bq={bq} (at most {ATTENTION_QUERY_BLOCK}), scores {} for s={s}, col {col} + dh {dh} > d {d}",
+        scores.len()
+    );
+    // scores = Q_h · Kᵀ_h (unscaled)
+    gemm_nn_strided(scores, s, ctx, ctx_rs, &kt[col * s..], s, bq, dh, s, false);
+    let mut row_sums = [0.0f32; ATTENTION_QUERY_BLOCK];
+    softmax_rows(&mut scores[..bq * s], s, scale, &mut row_sums[..bq]);
+    // ctx_h = exp(scores) · V_h, written over Q_h
+    gemm_nn_strided(
+        ctx,
+        ctx_rs,
+        scores,
         s,
+        &kv[d + col..],
+        2 * d,
         bq,
-        d,
-        heads,
-        scratch,
-        |q| linear_t_strided(q, xq, w.in_proj_t, 3 * d, &w.in_proj_bias[..d], bq, d, d),
-        |out, ctx| linear_residual_t(out, ctx, w.out_proj_t, w.out_proj_bias, xq, bq, d, d),
+        s,
+        dh,
+        false,
+    );
+    for (i, &sum) in row_sums[..bq].iter().enumerate() {
+        let inv = 1.0 / sum;
+        for v in &mut ctx[i * ctx_rs..i * ctx_rs + dh] {
+            *v *= inv;
+        }
+    }
+}
+
+/// `row = exp(scale·row − scale·max(row))` and `sums[r] = Σ row` for each
+/// row of `scores[rows × s]`, in AVX-512 or AVX2 code where the CPU has it
+/// (the same source and the same operations, so the same bits, as the
+/// baseline build: Rust never contracts `a·b + c` into an FMA).
+fn softmax_rows(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    match crate::microkernel::selected() {
+        // SAFETY: AVX-512F was detected by `selected`.
+        crate::microkernel::Path::Avx512 => {
+            return unsafe { softmax_avx512(scores, s, scale, sums) }
+        }
+        // SAFETY: AVX2 and FMA were detected by `selected`.
+        crate::microkernel::Path::Avx2Fma => {
+            return unsafe { softmax_avx2(scores, s, scale, sums) }
+        }
+        crate::microkernel::Path::Faer => {}
+    }
+    softmax_rows_generic(scores, s, scale, sums);
+}
+
+/// # Safety
+/// AVX-512F available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn softmax_avx512(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
+    softmax_rows_generic(scores, s, scale, sums);
+}
+
+/// # Safety
+/// AVX2 and FMA available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn softmax_avx2(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
+    softmax_rows_generic(scores, s, scale, sums);
+}
+
+#[inline(always)]
+fn softmax_rows_generic(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
+    if s == 0 {
+        return;
+    }
+    for (row, sum) in scores.chunks_exact_mut(s).zip(sums) {
+        // max(scale·x) = scale·max(x) exactly for scale > 0 (monotone rounding).
+        let m = reduce::max(row) * scale;
+        for v in row.iter_mut() {
+            *v = exp_nonpositive(*v * scale - m);
+        }
+        *sum = reduce::sum(row);
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn check_block(
+    out: &[f32],
+    xq: &[f32],
+    kv: &[f32],
+    s: usize,
+    bq: usize,
+    d: usize,
+    heads: usize,
+    scratch: &[f32],
+) {
+    assert!(
+        heads > 0 && d % heads == 0 && bq <= ATTENTION_QUERY_BLOCK,
+        "attention block: need heads dividing d and bq <= {ATTENTION_QUERY_BLOCK}; got heads={heads} d={d} bq={bq}"
+    );
+    assert!(
+        out.len() == bq * d && xq.len() == bq * d && kv.len() >= s * 2 * d,
+        "attention block: out {} / xq {} / kv {} elements for bq={bq} s={s} d={d}",
+        out.len(),
+        xq.len(),
+        kv.len()
+    );
+    assert!(
+        scratch.len() >= attention_block_scratch_len(s, bq, d),
+        "attention block: scratch has {} elements, needs {}",
+        scratch.len(),
+        attention_block_scratch_len(s, bq, d)
     );
 }
 

@@ -181,6 +181,38 @@ pub(crate) fn faer_nn_strided(
     clear_upper_state();
 }
 
+/// [`faer_nn_strided`] writing through a raw pointer (see
+/// [`microkernel::gemm_raw_out`]).
+///
+/// # Safety
+///
+/// For i < m, j < n, `out + i·out_rs + j` is valid, exclusively accessed by
+/// this call, and does not overlap `a` or `b`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn faer_nn_raw_out(
+    out: *mut f32,
+    out_rs: usize,
+    a: &[f32],
+    a_rs: usize,
+    b: &[f32],
+    b_rs: usize,
+    m: usize,
+    k: usize,
+    n: usize,
+    accumulate: bool,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: a row-major m × n view with row stride out_rs over elements
+    // the caller guarantees valid and exclusive for this call.
+    let dst = unsafe { MatMut::from_raw_parts_mut(out, m, n, out_rs as isize, 1) };
+    let lhs = MatRef::from_row_major_slice_with_stride(a, m, k, a_rs);
+    let rhs = MatRef::from_row_major_slice_with_stride(b, k, n, b_rs);
+    matmul(dst, accum(accumulate), lhs, rhs, 1.0, Par::Seq);
+    clear_upper_state();
+}
+
 /// `out[m×n] (+)= a[m×k] · wt[k×n]`, all contiguous row-major: the linear-layer
 /// product with weights transposed once at load (`wt = wᵀ`), which faer reads
 /// in place instead of re-packing them on every call (10-60% faster at the

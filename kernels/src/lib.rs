@@ -34,18 +34,21 @@ pub mod naive;
 mod norm;
 mod pool;
 mod reduce;
+mod shared;
 
 pub use attention::{
     attention_block_residual, attention_block_residual_t, attention_block_scratch_len,
-    attention_kv, attention_kv_t, attention_residual, attention_scratch_len, AttentionWeights,
-    AttentionWeightsT, ATTENTION_QUERY_BLOCK,
+    attention_head, attention_kv, attention_kv_t, attention_residual, attention_scratch_len,
+    transpose_keys, AttentionWeights, AttentionWeightsT, ATTENTION_QUERY_BLOCK,
 };
 pub use linear::{
-    linear, linear_relu, linear_relu_t, linear_residual, linear_residual_t, linear_t, transpose,
+    linear, linear_relu, linear_relu_t, linear_residual, linear_residual_t, linear_t,
+    linear_t_block, transpose,
 };
 pub use mlp::{mlp_residual, mlp_residual_t};
 pub use norm::{add_layer_norm, layer_norm};
-pub use pool::{for_each_block, Pool};
+pub use pool::{for_each_block, run_team, Pool, Team};
+pub use shared::SharedMut;
 
 /// Makes faer's GEMM create this thread's packing buffer now, so that no
 /// later kernel call on this thread allocates. Cheap to call again. Call it

@@ -259,3 +259,72 @@ fn gemm_any(out: &mut [f32], a: &[f32], w: Layout<'_>, m: usize, k: usize, n: us
         Layout::InOut(wt) => gemm_kn(out, a, wt, m, k, n, true),
     }
 }
+
+/// One thread's block of a linear layer whose other blocks other threads
+/// write at the same time: the `m × n` block of `out` starting at element
+/// `start` (row stride `out_rs`) becomes `residual + bias + a · wt` (the
+/// residual optional, as `(slice, row stride)`), then `max(·, 0)` with
+/// `relu`. `a` is `[m × k]` (row stride `a_rs`), `wt` the block's `k × n`
+/// columns of a transposed weight (row stride `wt_rs`), `bias` its `n`
+/// entries. The same arithmetic as [`linear_t`] / [`linear_residual_t`] /
+/// [`linear_relu_t`], element for element.
+///
+/// # Safety
+///
+/// No other thread accesses the block's elements during the call, and
+/// `a`, `wt`, `bias` and `residual` do not overlap them.
+#[allow(clippy::too_many_arguments)]
+pub unsafe fn linear_t_block(
+    out: &crate::SharedMut<'_>,
+    start: usize,
+    out_rs: usize,
+    a: &[f32],
+    a_rs: usize,
+    wt: &[f32],
+    wt_rs: usize,
+    bias: &[f32],
+    residual: Option<(&[f32], usize)>,
+    m: usize,
+    k: usize,
+    n: usize,
+    relu: bool,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(
+        bias.len() == n && out_rs >= n,
+        "linear_t_block: bias {} for n={n}, out stride {out_rs}",
+        bias.len()
+    );
+    if let Some((r, r_rs)) = residual {
+        assert!(
+            r_rs >= n && (m - 1) * r_rs + n <= r.len(),
+            "linear_t_block: residual {} elements, stride {r_rs}, for m={m} n={n}",
+            r.len()
+        );
+    }
+    // SAFETY: the block's span is checked against `out`; the elements this
+    // call touches are exclusive by the caller's contract.
+    let o = unsafe { out.ptr_for(start, (m - 1) * out_rs + n) };
+    for i in 0..m {
+        // SAFETY: row i < m, columns < n: inside the checked span, ours.
+        let row = unsafe { std::slice::from_raw_parts_mut(o.add(i * out_rs), n) };
+        match residual {
+            Some((r, r_rs)) => {
+                for ((v, &rv), &b) in row.iter_mut().zip(&r[i * r_rs..i * r_rs + n]).zip(bias) {
+                    *v = rv + b;
+                }
+            }
+            None => row.copy_from_slice(bias),
+        }
+    }
+    // SAFETY: as above; `a` and `wt` do not overlap the block (contract).
+    unsafe { crate::microkernel::gemm_raw_out(o, out_rs, a, a_rs, wt, wt_rs, m, k, n, true) };
+    if relu {
+        for i in 0..m {
+            // SAFETY: as for the fill above.
+            relu_in_place(unsafe { std::slice::from_raw_parts_mut(o.add(i * out_rs), n) });
+        }
+    }
+}

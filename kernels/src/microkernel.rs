@@ -213,6 +213,101 @@ pub fn gemm_with(
     }
 }
 
+/// [`gemm_with`] on the selected path writing through a raw `out`
+/// pointer: the output block of one thread inside a matrix whose other
+/// column blocks other threads write at the same time (a `&mut` slice of
+/// the block's span would alias theirs). `a` and `b` are checked as in
+/// [`gemm_with`].
+///
+/// # Safety
+///
+/// For i < m, j < n, `out + i·out_rs + j` is valid for reads and writes,
+/// no other thread accesses those elements during the call, and they do
+/// not overlap `a` or `b`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn gemm_raw_out(
+    out: *mut f32,
+    out_rs: usize,
+    a: &[f32],
+    a_rs: usize,
+    b: &[f32],
+    b_rs: usize,
+    m: usize,
+    k: usize,
+    n: usize,
+    accumulate: bool,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(
+        (m == 1 || (out_rs >= n && a_rs >= k)) && (k <= 1 || b_rs >= n),
+        "gemm: row strides out {out_rs}, a {a_rs}, b {b_rs} narrower than m={m} k={k} n={n}"
+    );
+    if k == 0 {
+        if !accumulate {
+            for i in 0..m {
+                for j in 0..n {
+                    // SAFETY: element (i, j) of the block (this fn's contract).
+                    unsafe { *out.add(i * out_rs + j) = 0.0 };
+                }
+            }
+        }
+        return;
+    }
+    assert!(
+        span(m, a_rs, k).is_some_and(|len| len <= a.len())
+            && span(k, b_rs, n).is_some_and(|len| len <= b.len()),
+        "gemm: a has {}, b {} elements, too few for m={m} k={k} n={n} strides {a_rs}, {b_rs}",
+        a.len(),
+        b.len()
+    );
+    match selected() {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX-512F detected; `a`, `b` checked above, `out` by the
+        // caller's contract.
+        Path::Avx512 => unsafe {
+            avx512::gemm(
+                out,
+                a.as_ptr(),
+                b.as_ptr(),
+                m,
+                n,
+                &Dims {
+                    out_rs,
+                    a_rs,
+                    b_rs,
+                    k,
+                    accumulate,
+                },
+            )
+        },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: as above, with AVX2 and FMA detected.
+        Path::Avx2Fma => unsafe {
+            avx2::gemm(
+                out,
+                a.as_ptr(),
+                b.as_ptr(),
+                m,
+                n,
+                &Dims {
+                    out_rs,
+                    a_rs,
+                    b_rs,
+                    k,
+                    accumulate,
+                },
+            )
+        },
+        // SAFETY: the caller's contract makes the block a valid, exclusive
+        // strided view for the call.
+        _ => unsafe {
+            crate::gemm::faer_nn_raw_out(out, out_rs, a, a_rs, b, b_rs, m, k, n, accumulate)
+        },
+    }
+}
+
 /// What every tile of one call shares.
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 struct Dims {

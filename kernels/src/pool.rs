@@ -128,10 +128,13 @@ impl Pool {
             }
         }
         *s.job.lock().unwrap_or_else(|e| e.into_inner()) = None;
+        // Clear the workers' flag first, so that a panic on both sides
+        // (a team's poisoned barrier) does not poison the next broadcast.
+        let worker_panicked = s.panicked.swap(false, Ordering::SeqCst);
         if let Err(payload) = mine {
             std::panic::resume_unwind(payload);
         }
-        if s.panicked.swap(false, Ordering::SeqCst) {
+        if worker_panicked {
             panic!("a transmotion worker thread panicked");
         }
     }
@@ -297,6 +300,134 @@ pub fn for_each_block<S: Send, const K: usize>(
     }
 }
 
+/// The threads of one [`run_team`] call: each knows its id and can wait
+/// for the others between the steps of a computation whose steps split
+/// their work differently (rows for one, columns or heads for the next).
+pub struct Team<'a> {
+    tid: usize,
+    threads: usize,
+    barrier: &'a Barrier,
+}
+
+impl Team<'_> {
+    /// This thread's id, `0..threads()`.
+    pub fn tid(&self) -> usize {
+        self.tid
+    }
+
+    /// Number of threads in the team.
+    pub fn threads(&self) -> usize {
+        self.threads
+    }
+
+    /// The tasks `0..n` this thread runs: `tid, tid + threads, ...`. A fixed
+    /// assignment, so that a step needs no shared counter; which thread runs a
+    /// task never changes what the task computes.
+    pub fn tasks(&self, n: usize) -> impl Iterator<Item = usize> {
+        (self.tid..n).step_by(self.threads)
+    }
+
+    /// Waits until every thread of the team has reached this point (the end
+    /// of a step); everything written before it is visible after it.
+    /// Panics if another thread of the team panicked.
+    pub fn barrier(&self) {
+        self.barrier.wait(self.threads);
+    }
+}
+
+/// A reusable spinning barrier (sense by generation), with a poison flag so
+/// that a panicking thread cannot leave the others waiting forever.
+struct Barrier {
+    arrived: AtomicUsize,
+    generation: AtomicUsize,
+    poisoned: AtomicBool,
+}
+
+impl Barrier {
+    const fn new() -> Self {
+        Barrier {
+            arrived: AtomicUsize::new(0),
+            generation: AtomicUsize::new(0),
+            poisoned: AtomicBool::new(false),
+        }
+    }
+
+    fn wait(&self, threads: usize) {
+        if threads <= 1 {
+            return;
+        }
+        let generation = self.generation.load(Ordering::Acquire);
+        if self.arrived.fetch_add(1, Ordering::AcqRel) + 1 == threads {
+            self.arrived.store(0, Ordering::Relaxed);
+            self.generation.fetch_add(1, Ordering::AcqRel);
+            return;
+        }
+        let mut spins = 0u32;
+        while self.generation.load(Ordering::Acquire) == generation {
+            if self.poisoned.load(Ordering::Relaxed) {
+                panic!("another thread of the team panicked");
+            }
+            if spins < CALLER_SPINS {
+                std::hint::spin_loop();
+                spins += 1;
+            } else {
+                std::thread::yield_now();
+            }
+        }
+    }
+}
+
+/// Runs `f(team, state)` on every thread of `pool` (on the caller alone,
+/// with `states[0]`, when `pool` is absent or has one thread), each thread
+/// with its own element of `states` (at least as many as threads).
+/// Returns when all have finished. Does not allocate.
+pub fn run_team<S: Send>(
+    pool: Option<&Pool>,
+    states: &mut [S],
+    f: impl Fn(&Team<'_>, &mut S) + Sync,
+) {
+    assert!(!states.is_empty(), "run_team: no per-thread state");
+    let barrier = Barrier::new();
+    let threads = pool.map_or(1, Pool::threads);
+    assert!(
+        states.len() >= threads,
+        "run_team: {} states for {threads} threads",
+        states.len()
+    );
+    if threads <= 1 {
+        let team = Team {
+            tid: 0,
+            threads: 1,
+            barrier: &barrier,
+        };
+        f(&team, &mut states[0]);
+        return;
+    }
+    let per_thread = PerThread {
+        ptr: states.as_mut_ptr(),
+        len: states.len(),
+        _slice: PhantomData,
+    };
+    let job = |tid: usize| {
+        // SAFETY: `tid` is unique to this thread within the broadcast.
+        let Some(state) = (unsafe { per_thread.get(tid) }) else {
+            return;
+        };
+        let team = Team {
+            tid,
+            threads,
+            barrier: &barrier,
+        };
+        if let Err(payload) = catch_unwind(AssertUnwindSafe(|| f(&team, state))) {
+            barrier.poisoned.store(true, Ordering::Relaxed);
+            std::panic::resume_unwind(payload);
+        }
+    };
+    if let Some(pool) = pool {
+        pool.broadcast(&job);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -347,6 +478,54 @@ mod tests {
             assert!(other[..250].iter().all(|&v| v == 1.0));
             assert_eq!(states.iter().sum::<usize>(), 16);
         }
+    }
+
+    #[test]
+    fn team_steps_see_each_others_writes() {
+        for threads in 1..=3 {
+            let pool = Pool::new(threads).unwrap();
+            let mut states = vec![0usize; threads];
+            let cells: Vec<AtomicUsize> = (0..12).map(|_| AtomicUsize::new(0)).collect();
+            for _ in 0..200 {
+                run_team(Some(&pool), &mut states, |team, count| {
+                    // Step 1: each task writes its cell; step 2 reads another's.
+                    for t in team.tasks(12) {
+                        cells[t].store(t + 1, Ordering::Relaxed);
+                    }
+                    team.barrier();
+                    for t in team.tasks(12) {
+                        assert_eq!(
+                            cells[(t + 5) % 12].load(Ordering::Relaxed),
+                            (t + 5) % 12 + 1
+                        );
+                        *count += 1;
+                    }
+                    team.barrier();
+                    for t in team.tasks(12) {
+                        cells[t].store(0, Ordering::Relaxed);
+                    }
+                });
+            }
+            assert_eq!(states.iter().sum::<usize>(), 200 * 12);
+        }
+    }
+
+    #[test]
+    fn a_panic_in_a_team_does_not_hang_the_others() {
+        let pool = Pool::new(2).unwrap();
+        let mut states = [0u8; 2];
+        let r = catch_unwind(AssertUnwindSafe(|| {
+            run_team(Some(&pool), &mut states, |team, _| {
+                assert!(team.tid() != 1, "boom");
+                team.barrier();
+            })
+        }));
+        assert!(r.is_err());
+        let hits = AtomicUsize::new(0);
+        pool.broadcast(&|_| {
+            hits.fetch_add(1, Ordering::SeqCst);
+        });
+        assert_eq!(hits.load(Ordering::SeqCst), 2);
     }
 
     #[test]

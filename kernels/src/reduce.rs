@@ -7,7 +7,7 @@
 const LANES: usize = 8;
 
 /// `Σ x[i]`
-#[inline]
+#[inline(always)]
 pub(crate) fn sum(x: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
     let chunks = x.chunks_exact(LANES);
@@ -25,7 +25,7 @@ pub(crate) fn sum(x: &[f32]) -> f32 {
 }
 
 /// `Σ (x[i] - mean)²`
-#[inline]
+#[inline(always)]
 pub(crate) fn sum_sq_dev(x: &[f32], mean: f32) -> f32 {
     let mut acc = [0.0f32; LANES];
     let chunks = x.chunks_exact(LANES);
@@ -45,7 +45,7 @@ pub(crate) fn sum_sq_dev(x: &[f32], mean: f32) -> f32 {
 }
 
 /// `max x[i]`, `-inf` for an empty slice. NaNs are skipped (as `f32::max`).
-#[inline]
+#[inline(always)]
 pub(crate) fn max(x: &[f32]) -> f32 {
     let mut acc = [f32::NEG_INFINITY; LANES];
     let chunks = x.chunks_exact(LANES);
@@ -62,7 +62,7 @@ pub(crate) fn max(x: &[f32]) -> f32 {
     m
 }
 
-#[inline]
+#[inline(always)]
 fn combine(acc: [f32; LANES]) -> f32 {
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
 }

@@ -106,6 +106,8 @@ fn transposed_attention_matches_naive() {
         };
         let mut kv = vec![0.0; s * 2 * d];
         k::attention_kv_t(&mut kv, &x, wt, s, d);
+        let mut kt = vec![0.0; s * d];
+        k::transpose_keys(&mut kt, &kv, s, d);
         let mut fast = vec![0.0; nq * d];
         let mut scratch = vec![0.0; k::attention_block_scratch_len(s, ATTENTION_QUERY_BLOCK, d)];
         for start in (0..nq).step_by(ATTENTION_QUERY_BLOCK) {
@@ -114,6 +116,7 @@ fn transposed_attention_matches_naive() {
                 &mut fast[start * d..(start + bq) * d],
                 &x[start * d..(start + bq) * d],
                 &kv,
+                &kt,
                 wt,
                 s,
                 bq,

@@ -40,7 +40,7 @@ impl Cmt {
     /// `h[agents·T × D] = CMT(x)[..T] * output_scale + x[..T]` per agent, for
     /// `agents` sequences of S tokens stacked in `x[agents·S × D]`. `x` and
     /// `tmp` (same size) are used as ping-pong buffers and overwritten; `kv`
-    /// holds `[agents·S × 2D]`. Attention stays within each agent's sequence;
+    /// holds `[agents·S × 3D]`. Attention stays within each agent's sequence;
     /// the linear layers run over all agents' rows at once.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(

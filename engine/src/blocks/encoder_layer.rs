@@ -12,6 +12,37 @@ use transmotion_kernels::{self as k, Pool};
 /// with 1 or 2 threads. At most `ATTENTION_QUERY_BLOCK`.
 pub(crate) const ROW_BLOCK: usize = 64;
 
+/// A layer with at most this many query rows (all sequences together: one
+/// agent's CMT, the ST of up to 3 agents, the pruned last CMT layer of one
+/// agent) is too short to split by rows, so it runs as one team of threads
+/// in steps split by column blocks and heads ([`EncoderLayer::forward_tiles`]).
+/// A function of the shapes only, never of the thread count.
+pub(crate) const TILE_MAX_ROWS: usize = ROW_BLOCK;
+
+/// Columns per task of the tile path's K/V, Q, out-projection and FF2 steps.
+const TILE_COLS: usize = 64;
+/// Columns per task of the tile path's FF1 step (`F` wide).
+const TILE_FF_COLS: usize = 128;
+
+/// Rows per block for `rows` rows: blocks of at most `ROW_BLOCK`, their
+/// count rounded up to even so that two threads get equal shares (435 rows:
+/// 8 blocks of 55 rather than 6 of 64 and one of 51). Every kernel computes
+/// each row independently of the block it falls in, so the block size
+/// changes no result.
+fn row_block(rows: usize) -> usize {
+    let n = rows.div_ceil(ROW_BLOCK).max(1);
+    let n = if n > 1 && n % 2 == 1 { n + 1 } else { n };
+    rows.div_ceil(n).max(1)
+}
+
+/// Elements of the per-call workspace (`kv`) a layer over `rows` stacked
+/// rows uses: K/V rows `[rows × 2D]`, transposed keys `[rows × D]`, and the
+/// tile path's queries, `[TILE_MAX_ROWS × D]` after the attention and
+/// `[TILE_MAX_ROWS × F]` hidden activations.
+pub(crate) fn workspace_len(rows: usize, d: usize, f: usize) -> usize {
+    rows * 3 * d + TILE_MAX_ROWS * (2 * d + f)
+}
+
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct EncoderLayer {
     in_proj_weight: TensorRef, // [3D × D] as in the file (attention maps read it)
@@ -92,7 +123,7 @@ impl EncoderLayer {
     /// in `x[seqs·s × D]` (the CMT's agents; the ST is one sequence). Only the
     /// first `q` rows of each sequence are computed (`q < s`: the exact
     /// pruning of a last layer; keys and values still come from all `s`
-    /// rows), into `out[seqs·q × D]`. `kv` holds `[seqs·s × 2D]`. Both phases
+    /// rows), into `out[seqs·q × D]`. `kv` holds `[seqs·s × 3D]` (keys and values, then the keys transposed per sequence). Both phases
     /// (K/V of every row; each block of query rows through attention, norm1,
     /// feed-forward, norm2) run in fixed blocks of `ROW_BLOCK` rows across the
     /// stacked sequences, spread over `pool`, one `blocks` entry per thread.
@@ -117,31 +148,51 @@ impl EncoderLayer {
             out_proj_bias: w.get(self.out_proj_bias),
         };
         let rows_in = seqs * s;
-        let kv = &mut kv[..rows_in * 2 * d];
-        // Keys and values of every row.
-        k::for_each_block(
-            pool,
-            blocks,
-            rows_in.div_ceil(ROW_BLOCK),
-            [(&mut *kv, ROW_BLOCK * 2 * d)],
-            |_, b, [kv_b]| {
-                let (r0, rows) = (b * ROW_BLOCK, kv_b.len() / (2 * d));
-                k::attention_kv_t(kv_b, &x[r0 * d..(r0 + rows) * d], attn, rows, d);
-            },
-        );
+        if seqs * q <= TILE_MAX_ROWS {
+            return self.forward_tiles(w, out, x, seqs, s, q, kv, pool, blocks);
+        }
+        let (kv, rest) = kv[..rows_in * 3 * d].split_at_mut(rows_in * 2 * d);
+        let kv_block = row_block(rows_in);
+        // Keys and values of every row, and the keys again transposed per
+        // sequence (`kt[m] = K_mᵀ [D × s]`, what Q·Kᵀ multiplies by).
+        {
+            let kt = k::SharedMut::new(rest);
+            k::for_each_block(
+                pool,
+                blocks,
+                rows_in.div_ceil(kv_block),
+                [(&mut *kv, kv_block * 2 * d)],
+                |_, b, [kv_b]| {
+                    let (r0, rows) = (b * kv_block, kv_b.len() / (2 * d));
+                    k::attention_kv_t(kv_b, &x[r0 * d..(r0 + rows) * d], attn, rows, d);
+                    for (i, row) in kv_b.chunks_exact(2 * d).enumerate() {
+                        let (m, t) = ((r0 + i) / s, (r0 + i) % s);
+                        let base = m * s * d + t;
+                        for (c, &v) in row[..d].iter().enumerate() {
+                            // SAFETY: element (m, c, t) of `kt` belongs to
+                            // stacked row m·s + t, and each row is in exactly
+                            // one block, handled by one thread.
+                            unsafe { kt.write(base + c * s, v) };
+                        }
+                    }
+                },
+            );
+        }
         let kv = &*kv;
+        let kt = &*rest;
         let (g1, b1) = (w.get(self.norm1.weight), w.get(self.norm1.bias));
         let (g2, b2) = (w.get(self.norm2.weight), w.get(self.norm2.bias));
         let (w1, bias1) = (w.get(self.linear1_t), w.get(self.linear1_bias));
         let (w2, bias2) = (w.get(self.linear2_t), w.get(self.linear2_bias));
         let nq = seqs * q;
+        let q_block = row_block(nq);
         k::for_each_block(
             pool,
             blocks,
-            nq.div_ceil(ROW_BLOCK),
-            [(&mut out[..nq * d], ROW_BLOCK * d)],
+            nq.div_ceil(q_block),
+            [(&mut out[..nq * d], q_block * d)],
             |scr, b, [out_b]| {
-                let (c0, rows) = (b * ROW_BLOCK, out_b.len() / d);
+                let (c0, rows) = (b * q_block, out_b.len() / d);
                 // Attention, one run of query rows of one sequence at a time.
                 let mut c = c0;
                 while c < c0 + rows {
@@ -149,11 +200,13 @@ impl EncoderLayer {
                     let len = (q - t0).min(c0 + rows - c);
                     let xq = &x[(m * s + t0) * d..(m * s + t0 + len) * d];
                     let kv_m = &kv[m * s * 2 * d..(m + 1) * s * 2 * d];
+                    let kt_m = &kt[m * s * d..(m + 1) * s * d];
                     let mid = &mut scr.mid[(c - c0) * d..(c - c0 + len) * d];
                     k::attention_block_residual_t(
                         mid,
                         xq,
                         kv_m,
+                        kt_m,
                         attn,
                         s,
                         len,
@@ -180,6 +233,250 @@ impl EncoderLayer {
                 k::layer_norm(out_b, g2, b2, rows, d, eps);
             },
         );
+    }
+}
+
+impl EncoderLayer {
+    /// [`EncoderLayer::forward`] for at most [`TILE_MAX_ROWS`] query rows:
+    /// one team of threads runs the layer in seven steps with a barrier
+    /// after each, every step split into tasks over columns, heads or rows:
+    ///
+    /// 1. K and V of every row (row blocks × column blocks; the K blocks
+    ///    also write `Kᵀ`), Q of the query rows (per sequence × column block);
+    /// 2. attention, per (sequence, head), over the head's columns of Q;
+    /// 3. out-projection plus residual (per sequence × column block);
+    /// 4. norm1 (rows); 5. FF1 with ReLU (column blocks of `F`);
+    /// 6. FF2 plus residual (column blocks); 7. norm2 (rows).
+    ///
+    /// Each output element is computed by one task with the same kernels,
+    /// operands and summation order as on the row path, so the results are
+    /// those of the row path, whatever the thread count.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_tiles(
+        &self,
+        w: &Weights,
+        out: &mut [f32],
+        x: &[f32],
+        seqs: usize,
+        s: usize,
+        q: usize,
+        ws: &mut [f32],
+        pool: Option<&Pool>,
+        blocks: &mut [BlockScratch],
+    ) {
+        let (d, f, heads, eps) = (self.d, self.f, self.heads, self.eps);
+        let (rows_in, nq) = (seqs * s, seqs * q);
+        assert!(nq <= TILE_MAX_ROWS && q <= s && x.len() >= rows_in * d);
+        let (in_t, in_b) = (w.get(self.in_proj_t), w.get(self.in_proj_bias));
+        let (wo, bo) = (w.get(self.out_proj_t), w.get(self.out_proj_bias));
+        let (g1, b1) = (w.get(self.norm1.weight), w.get(self.norm1.bias));
+        let (g2, b2) = (w.get(self.norm2.weight), w.get(self.norm2.bias));
+        let (w1, bias1) = (w.get(self.linear1_t), w.get(self.linear1_bias));
+        let (w2, bias2) = (w.get(self.linear2_t), w.get(self.linear2_bias));
+        let (kv, rest) = ws.split_at_mut(rows_in * 2 * d);
+        let (kt, rest) = rest.split_at_mut(rows_in * d);
+        let (qb, rest) = rest.split_at_mut(TILE_MAX_ROWS * d);
+        let (mid, rest) = rest.split_at_mut(TILE_MAX_ROWS * d);
+        let hidden = &mut rest[..TILE_MAX_ROWS * f];
+        let (kv, kt, qb) = (
+            k::SharedMut::new(kv),
+            k::SharedMut::new(kt),
+            k::SharedMut::new(qb),
+        );
+        let (mid, hidden) = (k::SharedMut::new(mid), k::SharedMut::new(hidden));
+        let out = k::SharedMut::new(&mut out[..nq * d]);
+        let kv_block = row_block(rows_in);
+        let kv_row_blocks = rows_in.div_ceil(kv_block);
+        let (kv_cols, q_cols) = ((2 * d).div_ceil(TILE_COLS), d.div_ceil(TILE_COLS));
+        let cols = |c0: usize, n: usize| TILE_COLS.min(n - c0);
+        let dh = d / heads;
+        let scale = 1.0 / (dh as f32).sqrt();
+
+        k::run_team(pool, blocks, |team, scr| {
+            // 1. K, V (and Kᵀ) of every row; Q of the query rows.
+            let n_kv = kv_row_blocks * kv_cols;
+            for task in team.tasks(n_kv + seqs * q_cols) {
+                if task < n_kv {
+                    let (rb, c0) = (task / kv_cols, task % kv_cols * TILE_COLS);
+                    let (r0, nc) = (rb * kv_block, cols(c0, 2 * d));
+                    let rows = kv_block.min(rows_in - r0);
+                    // SAFETY: rows r0.., columns c0..c0+nc of `kv` belong to
+                    // this task alone in this step; `x` and the weights are
+                    // other buffers.
+                    unsafe {
+                        k::linear_t_block(
+                            &kv,
+                            r0 * 2 * d + c0,
+                            2 * d,
+                            &x[r0 * d..(r0 + rows) * d],
+                            d,
+                            &in_t[d + c0..],
+                            3 * d,
+                            &in_b[d + c0..d + c0 + nc],
+                            None,
+                            rows,
+                            d,
+                            nc,
+                            false,
+                        )
+                    };
+                    for r in r0..r0 + rows {
+                        let (m, t) = (r / s, r % s);
+                        for c in c0..(c0 + nc).min(d) {
+                            // SAFETY: K element (r, c) was written by this
+                            // task just above; Kᵀ element (m, c, t) belongs to
+                            // row r and column c, i.e. to this task alone.
+                            unsafe { kt.write(m * s * d + c * s + t, kv.read(r * 2 * d + c)) };
+                        }
+                    }
+                } else {
+                    let (m, c0) = ((task - n_kv) / q_cols, (task - n_kv) % q_cols * TILE_COLS);
+                    let nc = cols(c0, d);
+                    // SAFETY: rows m·q.., columns c0..c0+nc of the queries
+                    // belong to this task alone in this step.
+                    unsafe {
+                        k::linear_t_block(
+                            &qb,
+                            m * q * d + c0,
+                            d,
+                            &x[m * s * d..(m * s + q) * d],
+                            d,
+                            &in_t[c0..],
+                            3 * d,
+                            &in_b[c0..c0 + nc],
+                            None,
+                            q,
+                            d,
+                            nc,
+                            false,
+                        )
+                    };
+                }
+            }
+            team.barrier();
+
+            // 2. Attention per (sequence, head), over that head's columns.
+            for task in team.tasks(seqs * heads) {
+                let (m, col) = (task / heads, task % heads * dh);
+                let (qh, scores) = scr.attn.split_at_mut(q * dh);
+                for i in 0..q {
+                    for c in 0..dh {
+                        // SAFETY: the head's columns of these rows are this
+                        // task's alone in this step.
+                        qh[i * dh + c] = unsafe { qb.read((m * q + i) * d + col + c) };
+                    }
+                }
+                // SAFETY: nothing writes `kv` or `kt` in this step.
+                let (kv_m, kt_m) = unsafe {
+                    (
+                        kv.slice(m * s * 2 * d, s * 2 * d),
+                        kt.slice(m * s * d, s * d),
+                    )
+                };
+                k::attention_head(qh, dh, kv_m, kt_m, scores, col, s, q, d, dh, scale);
+                for i in 0..q {
+                    for c in 0..dh {
+                        // SAFETY: as for the reads above.
+                        unsafe { qb.write((m * q + i) * d + col + c, qh[i * dh + c]) };
+                    }
+                }
+            }
+            team.barrier();
+
+            // 3. mid = xq + ctx · Woᵀ + bo.
+            for task in team.tasks(seqs * q_cols) {
+                let (m, c0) = (task / q_cols, task % q_cols * TILE_COLS);
+                let nc = cols(c0, d);
+                // SAFETY: nothing writes the contexts in this step; the block
+                // of `mid` is this task's alone.
+                unsafe {
+                    let ctx = qb.slice(m * q * d, q * d);
+                    k::linear_t_block(
+                        &mid,
+                        m * q * d + c0,
+                        d,
+                        ctx,
+                        d,
+                        &wo[c0..],
+                        d,
+                        &bo[c0..c0 + nc],
+                        Some((&x[m * s * d + c0..(m * s + q) * d], d)),
+                        q,
+                        d,
+                        nc,
+                        false,
+                    )
+                };
+            }
+            team.barrier();
+
+            // 4. norm1, by rows.
+            for r in team.tasks(nq) {
+                // SAFETY: row r is this task's alone in this step.
+                k::layer_norm(unsafe { mid.slice_mut(r * d, d) }, g1, b1, 1, d, eps);
+            }
+            team.barrier();
+
+            // 5. hidden = relu(mid · W1ᵀ + b1).
+            // SAFETY: nothing writes `mid` from here to the end of the layer.
+            let mid = unsafe { mid.slice(0, nq * d) };
+            for cb in team.tasks(f.div_ceil(TILE_FF_COLS)) {
+                let c0 = cb * TILE_FF_COLS;
+                let nc = TILE_FF_COLS.min(f - c0);
+                // SAFETY: the column block of `hidden` is this task's alone.
+                unsafe {
+                    k::linear_t_block(
+                        &hidden,
+                        c0,
+                        f,
+                        mid,
+                        d,
+                        &w1[c0..],
+                        f,
+                        &bias1[c0..c0 + nc],
+                        None,
+                        nq,
+                        d,
+                        nc,
+                        true,
+                    )
+                };
+            }
+            team.barrier();
+
+            // 6. out = mid + hidden · W2ᵀ + b2.
+            // SAFETY: nothing writes `hidden` from here to the end of the layer.
+            let hid = unsafe { hidden.slice(0, nq * f) };
+            for cb in team.tasks(q_cols) {
+                let c0 = cb * TILE_COLS;
+                let nc = cols(c0, d);
+                // SAFETY: the column block of `out` is this task's alone.
+                unsafe {
+                    k::linear_t_block(
+                        &out,
+                        c0,
+                        d,
+                        hid,
+                        f,
+                        &w2[c0..],
+                        d,
+                        &bias2[c0..c0 + nc],
+                        Some((&mid[c0..], d)),
+                        nq,
+                        f,
+                        nc,
+                        false,
+                    )
+                };
+            }
+            team.barrier();
+
+            // 7. norm2, by rows.
+            for r in team.tasks(nq) {
+                // SAFETY: row r is this task's alone in this step.
+                k::layer_norm(unsafe { out.slice_mut(r * d, d) }, g2, b2, 1, d, eps);
+            }
+        });
     }
 }
 

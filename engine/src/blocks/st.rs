@@ -37,7 +37,7 @@ impl St {
     }
 
     /// `g[T × D]` for the primary agent from `h[N·T × D]`; `h` and `tmp`
-    /// (both at least `N·T × D`) are overwritten; `kv` holds `[N·T × 2D]`.
+    /// (both at least `N·T × D`) are overwritten; `kv` holds `[N·T × 3D]`.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
         &self,
