@@ -4,7 +4,7 @@
 //! caller's row-major slices, never copied, and every call is sequential:
 //! the result depends on the inputs alone.
 //!
-//! - `b` row-major `[k × n]` ([`gemm_kn`], [`gemm_nn_strided`]: the linears
+//! - `b` row-major `[k × n]` ([`gemm_nn_strided`], `linear_t*`: the linears
 //!   with weights transposed at load, attention's P·V): the register-tiled
 //!   micro-kernels of [`crate::microkernel`] (AVX-512F or AVX2+FMA, chosen
 //!   at run time), faer on other machines. `time_paths_at_engine_shapes` in
@@ -120,7 +120,7 @@ pub(crate) fn gemm_nt_strided(
 }
 
 /// `out (+)= a · b` over strided row-major blocks (`b` is `[k × n]`, not
-/// transposed): the linear layers with transposed weights ([`gemm_kn`], the
+/// transposed): the linear layers with transposed weights (the
 /// Q and K/V projections) and the probabilities-times-values product of
 /// attention. Runs the register-tiled micro-kernel of [`crate::microkernel`]
 /// where the CPU has AVX-512F or AVX2+FMA, faer elsewhere.
@@ -144,11 +144,29 @@ pub(crate) fn gemm_nn_strided(
     n: usize,
     accumulate: bool,
 ) {
-    let path = match microkernel::selected() {
+    microkernel::gemm_with(
+        nn_path(n),
+        out,
+        out_rs,
+        a,
+        a_rs,
+        b,
+        b_rs,
+        m,
+        k,
+        n,
+        accumulate,
+    );
+}
+
+/// The path a product with `b` row-major `[k × n]` takes: the selected
+/// micro-kernel, except faer for AVX2 products wider than [`AVX2_MAX_N`].
+#[inline]
+pub(crate) fn nn_path(n: usize) -> microkernel::Path {
+    match microkernel::selected() {
         microkernel::Path::Avx2Fma if n > AVX2_MAX_N => microkernel::Path::Faer,
         path => path,
-    };
-    microkernel::gemm_with(path, out, out_rs, a, a_rs, b, b_rs, m, k, n, accumulate);
+    }
 }
 
 /// The widest product the AVX2 micro-kernel takes (see [`gemm_nn_strided`]).
@@ -156,33 +174,8 @@ pub(crate) fn gemm_nn_strided(
 /// on how its rows are split.
 const AVX2_MAX_N: usize = 256;
 
-/// [`gemm_nn_strided`] through faer: the portable path of
-/// [`microkernel::gemm_with`].
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn faer_nn_strided(
-    out: &mut [f32], // [m × n], row stride out_rs
-    out_rs: usize,
-    a: &[f32], // [m × k], row stride a_rs
-    a_rs: usize,
-    b: &[f32], // [k × n], row stride b_rs
-    b_rs: usize,
-    m: usize,
-    k: usize,
-    n: usize,
-    accumulate: bool,
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    let dst = row_major_mut(out, m, n, out_rs);
-    let lhs = MatRef::from_row_major_slice_with_stride(a, m, k, a_rs);
-    let rhs = MatRef::from_row_major_slice_with_stride(b, k, n, b_rs);
-    matmul(dst, accum(accumulate), lhs, rhs, 1.0, Par::Seq);
-    clear_upper_state();
-}
-
-/// [`faer_nn_strided`] writing through a raw pointer (see
-/// [`microkernel::gemm_raw_out`]).
+/// `out (+)= a · b` through faer (`b` row-major `[k × n]`), writing through
+/// a raw pointer: the portable path of [`microkernel::gemm_raw_epilogue`].
 ///
 /// # Safety
 ///
@@ -211,21 +204,4 @@ pub(crate) unsafe fn faer_nn_raw_out(
     let rhs = MatRef::from_row_major_slice_with_stride(b, k, n, b_rs);
     matmul(dst, accum(accumulate), lhs, rhs, 1.0, Par::Seq);
     clear_upper_state();
-}
-
-/// `out[m×n] (+)= a[m×k] · wt[k×n]`, all contiguous row-major: the linear-layer
-/// product with weights transposed once at load (`wt = wᵀ`), which faer reads
-/// in place instead of re-packing them on every call (10-60% faster at the
-/// engine's shapes, measured on this machine).
-#[inline]
-pub(crate) fn gemm_kn(
-    out: &mut [f32], // [m × n]
-    a: &[f32],       // [m × k]
-    wt: &[f32],      // [k × n]
-    m: usize,
-    k: usize,
-    n: usize,
-    accumulate: bool,
-) {
-    gemm_nn_strided(out, n, a, k, wt, n, m, k, n, accumulate);
 }

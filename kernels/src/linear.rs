@@ -1,11 +1,14 @@
 //! Linear layers with PyTorch-layout weights: `y = x · wᵀ + b`.
 //!
-//! The epilogue (bias, ReLU, residual) is fused the cheap way: `out` is
-//! filled with the bias (or residual + bias) and the GEMM accumulates into
-//! it, so `out` is written once by the fill and once by the GEMM, and never
-//! re-read by a separate bias pass.
+//! With PyTorch-layout weights (faer) the epilogue (bias, ReLU, residual) is
+//! fused the cheap way: `out` is filled with the bias (or residual + bias)
+//! and the GEMM accumulates into it. The `_t` kernels (weights transposed at
+//! load, the engine's path) do it inside the micro-kernel's store instead
+//! ([`crate::microkernel::Epilogue`]): `out` is written once, with the same
+//! arithmetic, element for element.
 
-use crate::gemm::{gemm_kn, gemm_nn_strided, gemm_nt};
+use crate::gemm::{gemm_nt, nn_path};
+use crate::microkernel::{gemm_raw_epilogue, Epilogue};
 
 #[inline]
 pub(crate) fn check_linear(
@@ -52,7 +55,7 @@ pub fn linear(
     k: usize,
     n: usize,
 ) {
-    linear_any(out, a, Layout::OutIn(w), bias, m, k, n);
+    linear_any(out, a, w, bias, m, k, n);
 }
 
 /// `out[m×n] = relu(a[m×k] · w[n×k]ᵀ + bias[n])`
@@ -65,7 +68,7 @@ pub fn linear_relu(
     k: usize,
     n: usize,
 ) {
-    linear_any(out, a, Layout::OutIn(w), bias, m, k, n);
+    linear_any(out, a, w, bias, m, k, n);
     relu_in_place(out);
 }
 
@@ -84,7 +87,7 @@ pub fn linear_residual(
     k: usize,
     n: usize,
 ) {
-    linear_residual_any(out, a, Layout::OutIn(w), bias, residual, m, k, n);
+    linear_residual_any(out, a, w, bias, residual, m, k, n);
 }
 
 /// `out = residual + bias` (broadcast over rows): the epilogue of the
@@ -129,7 +132,8 @@ pub fn linear_t(
     k: usize,
     n: usize,
 ) {
-    linear_any(out, a, Layout::InOut(wt), bias, m, k, n);
+    check_linear(out, a, wt, bias, m, k, n);
+    linear_t_fused(out, a, wt, n, bias, None, m, k, n, false);
 }
 
 /// [`linear_relu`] with transposed weights `wt[k×n]`.
@@ -142,8 +146,8 @@ pub fn linear_relu_t(
     k: usize,
     n: usize,
 ) {
-    linear_any(out, a, Layout::InOut(wt), bias, m, k, n);
-    relu_in_place(out);
+    check_linear(out, a, wt, bias, m, k, n);
+    linear_t_fused(out, a, wt, n, bias, None, m, k, n, true);
 }
 
 /// [`linear_residual`] with transposed weights `wt[k×n]`.
@@ -158,7 +162,62 @@ pub fn linear_residual_t(
     k: usize,
     n: usize,
 ) {
-    linear_residual_any(out, a, Layout::InOut(wt), bias, residual, m, k, n);
+    check_linear(out, a, wt, bias, m, k, n);
+    assert!(
+        residual.len() == m * n,
+        "linear_residual_t: residual has {} elements, expected {}",
+        residual.len(),
+        m * n
+    );
+    linear_t_fused(out, a, wt, n, bias, Some(residual), m, k, n, false);
+}
+
+/// `out[m×n] = [residual +] bias + a · wt` (then ReLU) through the
+/// micro-kernel's fused epilogue; `wt` is `[k × wt_rs]`, columns `0..n`
+/// used. The caller has checked `a`, `bias` and `residual`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn linear_t_fused(
+    out: &mut [f32],
+    a: &[f32],
+    wt: &[f32],
+    wt_rs: usize,
+    bias: &[f32],
+    residual: Option<&[f32]>,
+    m: usize,
+    k: usize,
+    n: usize,
+    relu: bool,
+) {
+    assert!(
+        out.len() >= m * n,
+        "linear: out has {} elements, needs {}",
+        out.len(),
+        m * n
+    );
+    let ep = Epilogue {
+        bias: Some(bias),
+        residual: residual.map(|r| (r, n)),
+        relu,
+    };
+    // SAFETY: `out` is exclusively borrowed and holds the m × n block
+    // (checked), so it is valid, exclusive and disjoint from the inputs.
+    unsafe {
+        gemm_raw_epilogue(
+            nn_path(n),
+            out.as_mut_ptr(),
+            n,
+            a,
+            k,
+            wt,
+            wt_rs,
+            m,
+            k,
+            n,
+            false,
+            &ep,
+        )
+    };
 }
 
 /// `out[m×n] = a[m×k] · wt[.., cols] + bias[n]` where the weights are `n`
@@ -187,8 +246,7 @@ pub(crate) fn linear_t_strided(
         wt.len(),
         bias.len()
     );
-    fill_bias(out, bias, n);
-    gemm_nn_strided(out, n, a, k, wt, wt_rs, m, k, n, true);
+    linear_t_fused(out, a, wt, wt_rs, bias, None, m, k, n, false);
 }
 
 /// `wt[k×n] = w[n×k]ᵀ`: the load-time layout change for the `_t` kernels.
@@ -206,58 +264,28 @@ pub fn transpose(wt: &mut [f32], w: &[f32], n: usize, k: usize) {
     }
 }
 
-/// A linear layer's weights in either layout the kernels take.
-#[derive(Clone, Copy)]
-enum Layout<'a> {
-    /// PyTorch's `w[n × k]`.
-    OutIn(&'a [f32]),
-    /// Transposed at load, `wt[k × n]`.
-    InOut(&'a [f32]),
-}
-
-/// `out = a · W + bias` for either layout: the bias fill, then the GEMM accumulates.
-fn linear_any(
-    out: &mut [f32],
-    a: &[f32],
-    w: Layout<'_>,
-    bias: &[f32],
-    m: usize,
-    k: usize,
-    n: usize,
-) {
-    let weights = match w {
-        Layout::OutIn(w) | Layout::InOut(w) => w,
-    };
-    check_linear(out, a, weights, bias, m, k, n);
+/// `out = a · wᵀ + bias` (PyTorch layout): the bias fill, then faer accumulates.
+fn linear_any(out: &mut [f32], a: &[f32], w: &[f32], bias: &[f32], m: usize, k: usize, n: usize) {
+    check_linear(out, a, w, bias, m, k, n);
     fill_bias(out, bias, n);
-    gemm_any(out, a, w, m, k, n);
+    gemm_nt(out, a, w, m, k, n, true);
 }
 
-/// `out = residual + bias + a · W` for either layout.
+/// `out = residual + bias + a · wᵀ` (PyTorch layout).
 #[allow(clippy::too_many_arguments)]
 fn linear_residual_any(
     out: &mut [f32],
     a: &[f32],
-    w: Layout<'_>,
+    w: &[f32],
     bias: &[f32],
     residual: &[f32],
     m: usize,
     k: usize,
     n: usize,
 ) {
-    let weights = match w {
-        Layout::OutIn(w) | Layout::InOut(w) => w,
-    };
-    check_linear(out, a, weights, bias, m, k, n);
+    check_linear(out, a, w, bias, m, k, n);
     fill_residual_bias(out, residual, bias, m, n);
-    gemm_any(out, a, w, m, k, n);
-}
-
-fn gemm_any(out: &mut [f32], a: &[f32], w: Layout<'_>, m: usize, k: usize, n: usize) {
-    match w {
-        Layout::OutIn(w) => gemm_nt(out, a, w, m, k, n, true),
-        Layout::InOut(wt) => gemm_kn(out, a, wt, m, k, n, true),
-    }
+    gemm_nt(out, a, w, m, k, n, true);
 }
 
 /// One thread's block of a linear layer whose other blocks other threads
@@ -307,24 +335,27 @@ pub unsafe fn linear_t_block(
     // SAFETY: the block's span is checked against `out`; the elements this
     // call touches are exclusive by the caller's contract.
     let o = unsafe { out.ptr_for(start, (m - 1) * out_rs + n) };
-    for i in 0..m {
-        // SAFETY: row i < m, columns < n: inside the checked span, ours.
-        let row = unsafe { std::slice::from_raw_parts_mut(o.add(i * out_rs), n) };
-        match residual {
-            Some((r, r_rs)) => {
-                for ((v, &rv), &b) in row.iter_mut().zip(&r[i * r_rs..i * r_rs + n]).zip(bias) {
-                    *v = rv + b;
-                }
-            }
-            None => row.copy_from_slice(bias),
-        }
-    }
-    // SAFETY: as above; `a` and `wt` do not overlap the block (contract).
-    unsafe { crate::microkernel::gemm_raw_out(o, out_rs, a, a_rs, wt, wt_rs, m, k, n, true) };
-    if relu {
-        for i in 0..m {
-            // SAFETY: as for the fill above.
-            relu_in_place(unsafe { std::slice::from_raw_parts_mut(o.add(i * out_rs), n) });
-        }
-    }
+    let ep = Epilogue {
+        bias: Some(bias),
+        residual,
+        relu,
+    };
+    // SAFETY: the block lies in `out` (checked just above), is this call's
+    // alone and overlaps no input (the caller's contract).
+    unsafe {
+        gemm_raw_epilogue(
+            nn_path(n),
+            o,
+            out_rs,
+            a,
+            a_rs,
+            wt,
+            wt_rs,
+            m,
+            k,
+            n,
+            false,
+            &ep,
+        )
+    };
 }

@@ -181,51 +181,65 @@ pub fn gemm_with(
         a.len(),
         b.len()
     );
-    #[cfg(target_arch = "x86_64")]
-    let dims = Dims {
-        out_rs,
-        a_rs,
-        b_rs,
-        k,
-        accumulate,
-    };
-    match path {
-        Path::Faer => {
-            crate::gemm::faer_nn_strided(out, out_rs, a, a_rs, b, b_rs, m, k, n, accumulate)
-        }
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: AVX-512F was detected (`is_supported` asserted above). The
-        // asserts above establish that for all i < m, p < k, j < n the
-        // offsets i·out_rs + j < out.len(), i·a_rs + p < a.len() and
-        // p·b_rs + j < b.len() (m, n, k ≥ 1), which is every element the
-        // kernel touches; `out` is exclusively borrowed and cannot alias `a`
-        // or `b`.
-        Path::Avx512 => unsafe {
-            avx512::gemm(out.as_mut_ptr(), a.as_ptr(), b.as_ptr(), m, n, &dims)
-        },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as for AVX-512, with AVX2 and FMA detected.
-        Path::Avx2Fma => unsafe {
-            avx2::gemm(out.as_mut_ptr(), a.as_ptr(), b.as_ptr(), m, n, &dims)
-        },
-        #[cfg(not(target_arch = "x86_64"))]
-        _ => unreachable!("only Faer is supported off x86-64"),
+    // SAFETY: the span of `out` was checked above and `out` is exclusively
+    // borrowed, so it is valid, exclusive and disjoint from `a` and `b`.
+    unsafe {
+        gemm_raw_epilogue(
+            path,
+            out.as_mut_ptr(),
+            out_rs,
+            a,
+            a_rs,
+            b,
+            b_rs,
+            m,
+            k,
+            n,
+            accumulate,
+            &Epilogue::NONE,
+        )
     }
 }
 
-/// [`gemm_with`] on the selected path writing through a raw `out`
-/// pointer: the output block of one thread inside a matrix whose other
-/// column blocks other threads write at the same time (a `&mut` slice of
-/// the block's span would alias theirs). `a` and `b` are checked as in
-/// [`gemm_with`].
+/// What [`gemm_raw_epilogue`] does with each element's sum `acc` of
+/// products (when it does not `accumulate` into `out`): `out = acc`, or
+/// `bias[j] + acc`, or `(residual[i, j] + bias[j]) + acc`, then `max(·, 0)`
+/// with `relu` (NaN kept). Exactly the arithmetic of filling `out` with the
+/// bias (plus residual) and accumulating the product into it, without the
+/// separate passes over memory.
+#[derive(Clone, Copy, Debug)]
+pub struct Epilogue<'a> {
+    /// `[n]`, the bias of the call's columns.
+    pub bias: Option<&'a [f32]>,
+    /// `(residual, row stride)`, `[m × n]` (needs `bias`).
+    pub residual: Option<(&'a [f32], usize)>,
+    /// ReLU after the rest.
+    pub relu: bool,
+}
+
+impl Epilogue<'_> {
+    /// No epilogue: `out = acc` (or `out + acc`).
+    pub const NONE: Epilogue<'static> = Epilogue {
+        bias: None,
+        residual: None,
+        relu: false,
+    };
+}
+
+/// `out (+)= a · b` with an [`Epilogue`], on `path`, writing through a raw
+/// `out` pointer (row stride `out_rs`): so that it can also be one thread's
+/// block of a matrix whose other column blocks other threads write at the
+/// same time (a `&mut` slice of the block's span would alias theirs). `a`,
+/// `b` and the epilogue's slices are checked as in [`gemm_with`].
 ///
 /// # Safety
 ///
 /// For i < m, j < n, `out + i·out_rs + j` is valid for reads and writes,
-/// no other thread accesses those elements during the call, and they do
-/// not overlap `a` or `b`.
+/// no other thread accesses those elements during the call, and they
+/// overlap none of the slices passed.
 #[allow(clippy::too_many_arguments)]
-pub(crate) unsafe fn gemm_raw_out(
+pub unsafe fn gemm_raw_epilogue(
+    path: Path,
     out: *mut f32,
     out_rs: usize,
     a: &[f32],
@@ -236,7 +250,12 @@ pub(crate) unsafe fn gemm_raw_out(
     k: usize,
     n: usize,
     accumulate: bool,
+    ep: &Epilogue<'_>,
 ) {
+    assert!(
+        path.is_supported(),
+        "gemm: path {path:?} not supported here"
+    );
     if m == 0 || n == 0 {
         return;
     }
@@ -244,67 +263,89 @@ pub(crate) unsafe fn gemm_raw_out(
         (m == 1 || (out_rs >= n && a_rs >= k)) && (k <= 1 || b_rs >= n),
         "gemm: row strides out {out_rs}, a {a_rs}, b {b_rs} narrower than m={m} k={k} n={n}"
     );
-    if k == 0 {
-        if !accumulate {
-            for i in 0..m {
-                for j in 0..n {
-                    // SAFETY: element (i, j) of the block (this fn's contract).
-                    unsafe { *out.add(i * out_rs + j) = 0.0 };
+    if let Some(bias) = ep.bias {
+        assert!(
+            bias.len() >= n && !accumulate,
+            "gemm: bias has {} elements for n={n} (and needs accumulate off)",
+            bias.len()
+        );
+    }
+    if let Some((r, r_rs)) = ep.residual {
+        assert!(
+            ep.bias.is_some()
+                && (m == 1 || r_rs >= n)
+                && span(m, r_rs, n).is_some_and(|len| len <= r.len()),
+            "gemm: residual has {} elements, stride {r_rs}, for m={m} n={n} (and needs a bias)",
+            r.len()
+        );
+    }
+    let portable_epilogue = k == 0 || path == Path::Faer;
+    if portable_epilogue {
+        // Fill, then accumulate the product, then the ReLU.
+        for i in 0..m {
+            // SAFETY: row i < m, columns < n of the caller's block.
+            let row = unsafe { std::slice::from_raw_parts_mut(out.add(i * out_rs), n) };
+            match (ep.bias, ep.residual) {
+                (Some(bias), Some((r, r_rs))) => {
+                    for ((o, &rv), &bv) in row.iter_mut().zip(&r[i * r_rs..i * r_rs + n]).zip(bias)
+                    {
+                        *o = rv + bv;
+                    }
                 }
+                (Some(bias), None) => row.copy_from_slice(&bias[..n]),
+                _ if !accumulate => row.fill(0.0),
+                _ => {}
             }
         }
-        return;
     }
-    assert!(
-        span(m, a_rs, k).is_some_and(|len| len <= a.len())
-            && span(k, b_rs, n).is_some_and(|len| len <= b.len()),
-        "gemm: a has {}, b {} elements, too few for m={m} k={k} n={n} strides {a_rs}, {b_rs}",
-        a.len(),
-        b.len()
-    );
-    match selected() {
+    if k > 0 {
+        assert!(
+            span(m, a_rs, k).is_some_and(|len| len <= a.len())
+                && span(k, b_rs, n).is_some_and(|len| len <= b.len()),
+            "gemm: a has {}, b {} elements, too few for m={m} k={k} n={n} strides {a_rs}, {b_rs}",
+            a.len(),
+            b.len()
+        );
         #[cfg(target_arch = "x86_64")]
-        // SAFETY: AVX-512F detected; `a`, `b` checked above, `out` by the
-        // caller's contract.
-        Path::Avx512 => unsafe {
-            avx512::gemm(
-                out,
-                a.as_ptr(),
-                b.as_ptr(),
-                m,
-                n,
-                &Dims {
-                    out_rs,
-                    a_rs,
-                    b_rs,
-                    k,
-                    accumulate,
-                },
-            )
-        },
-        #[cfg(target_arch = "x86_64")]
-        // SAFETY: as above, with AVX2 and FMA detected.
-        Path::Avx2Fma => unsafe {
-            avx2::gemm(
-                out,
-                a.as_ptr(),
-                b.as_ptr(),
-                m,
-                n,
-                &Dims {
-                    out_rs,
-                    a_rs,
-                    b_rs,
-                    k,
-                    accumulate,
-                },
-            )
-        },
-        // SAFETY: the caller's contract makes the block a valid, exclusive
-        // strided view for the call.
-        _ => unsafe {
-            crate::gemm::faer_nn_raw_out(out, out_rs, a, a_rs, b, b_rs, m, k, n, accumulate)
-        },
+        let dims = Dims {
+            out_rs,
+            a_rs,
+            b_rs,
+            k,
+            accumulate,
+            bias: ep.bias.map_or(std::ptr::null(), <[f32]>::as_ptr),
+            res: ep.residual.map_or(std::ptr::null(), |(r, _)| r.as_ptr()),
+            res_rs: ep.residual.map_or(0, |(_, rs)| rs),
+            relu: ep.relu,
+        };
+        match path {
+            Path::Faer => {
+                let acc = accumulate || ep.bias.is_some();
+                // SAFETY: the caller's contract.
+                unsafe { crate::gemm::faer_nn_raw_out(out, out_rs, a, a_rs, b, b_rs, m, k, n, acc) }
+            }
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: AVX-512F was detected (`is_supported` asserted above).
+            // The asserts above establish that for all i < m, p < k, j < n
+            // the offsets i·a_rs + p, p·b_rs + j, j (bias) and i·res_rs + j
+            // (residual) are within their slices; `out`'s block is valid and
+            // exclusive by the caller's contract.
+            Path::Avx512 => unsafe { avx512::gemm(out, a.as_ptr(), b.as_ptr(), m, n, &dims) },
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: as for AVX-512, with AVX2 and FMA detected.
+            Path::Avx2Fma => unsafe { avx2::gemm(out, a.as_ptr(), b.as_ptr(), m, n, &dims) },
+            #[cfg(not(target_arch = "x86_64"))]
+            _ => unreachable!("only Faer is supported off x86-64"),
+        }
+    }
+    if ep.relu && portable_epilogue {
+        for i in 0..m {
+            // SAFETY: as for the fill above.
+            let row = unsafe { std::slice::from_raw_parts_mut(out.add(i * out_rs), n) };
+            for v in row {
+                *v = if *v < 0.0 { 0.0 } else { *v };
+            }
+        }
     }
 }
 
@@ -316,6 +357,35 @@ struct Dims {
     b_rs: usize,
     k: usize,
     accumulate: bool,
+    /// `bias[j]` of column 0 of the call, or null: then (without
+    /// `accumulate`) `out = bias + acc`, or `(res + bias) + acc` with `res`.
+    bias: *const f32,
+    /// Residual element (0, 0) (row stride `res_rs`), or null; only with `bias`.
+    res: *const f32,
+    res_rs: usize,
+    /// `out = max(out, 0)` (NaN kept) after the rest of the epilogue.
+    relu: bool,
+}
+
+/// The epilogue pointers of one tile (at row `i0`, column `j0` of the call),
+/// null where the call has none.
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct TileEpilogue {
+    bias: *const f32,
+    res: *const f32,
+}
+
+#[cfg(target_arch = "x86_64")]
+impl TileEpilogue {
+    #[inline(always)]
+    fn at(d: &Dims, i0: usize, j0: usize) -> Self {
+        let off = |p: *const f32, by: usize| if p.is_null() { p } else { p.wrapping_add(by) };
+        TileEpilogue {
+            bias: off(d.bias, j0),
+            res: off(d.res, i0 * d.res_rs + j0),
+        }
+    }
 }
 
 /// Rows of `b` the first row tile of each column strip prefetches ahead of
@@ -432,10 +502,17 @@ mod avx512 {
                     let ap = a.add(i0 * d.a_rs);
                     let bp = b.add(j0);
                     let pf = i0 == 0;
+                    let ep = super::TileEpilogue::at(d, i0, j0);
                     // The tile for this strip width (in vectors) and tail.
                     macro_rules! go {
                         ($rows:tt, $v:literal, $masked:literal) => {
-                            by_rows!(rows, $rows, tile, [$v, $masked], (o, ap, bp, d, mask, pf))
+                            by_rows!(
+                                rows,
+                                $rows,
+                                tile,
+                                [$v, $masked],
+                                (o, ap, bp, d, mask, pf, ep)
+                            )
                         };
                     }
                     match (cols.div_ceil(L), mask == !0) {
@@ -475,6 +552,7 @@ mod avx512 {
         d: &Dims,
         mask: __mmask16,
         prefetch: bool,
+        ep: super::TileEpilogue,
     ) {
         let mut acc = [[_mm512_setzero_ps(); V]; R];
         for p in 0..d.k {
@@ -508,19 +586,34 @@ mod avx512 {
                 // contract (masked for the tail vector).
                 unsafe {
                     let o = out.add(r * d.out_rs + v * L);
-                    if MASKED && v == V - 1 {
-                        let val = if d.accumulate {
-                            _mm512_add_ps(_mm512_maskz_loadu_ps(mask, o), sum)
-                        } else {
-                            sum
+                    let tail = MASKED && v == V - 1;
+                    macro_rules! load {
+                        ($p:expr) => {
+                            if tail {
+                                _mm512_maskz_loadu_ps(mask, $p)
+                            } else {
+                                _mm512_loadu_ps($p)
+                            }
                         };
+                    }
+                    let mut val = sum;
+                    if d.accumulate {
+                        val = _mm512_add_ps(load!(o), val);
+                    } else if !ep.bias.is_null() {
+                        let mut base = load!(ep.bias.add(v * L));
+                        if !ep.res.is_null() {
+                            base = _mm512_add_ps(load!(ep.res.add(r * d.res_rs + v * L)), base);
+                        }
+                        val = _mm512_add_ps(base, val);
+                    }
+                    if d.relu {
+                        let zero = _mm512_setzero_ps();
+                        let neg = _mm512_cmp_ps_mask::<_CMP_LT_OQ>(val, zero);
+                        val = _mm512_mask_mov_ps(val, neg, zero);
+                    }
+                    if tail {
                         _mm512_mask_storeu_ps(o, mask, val);
                     } else {
-                        let val = if d.accumulate {
-                            _mm512_add_ps(_mm512_loadu_ps(o), sum)
-                        } else {
-                            sum
-                        };
                         _mm512_storeu_ps(o, val);
                     }
                 }
@@ -573,6 +666,7 @@ mod avx2 {
                     let ap = a.add(i0 * d.a_rs);
                     let bp = b.add(j0);
                     let pf = i0 == 0;
+                    let ep = super::TileEpilogue::at(d, i0, j0);
                     macro_rules! go {
                         ($v:literal, $masked:literal) => {
                             by_rows!(
@@ -580,7 +674,7 @@ mod avx2 {
                                 [1 2 3 4 5 6],
                                 tile,
                                 [$v, $masked],
-                                (o, ap, bp, d, mask, pf)
+                                (o, ap, bp, d, mask, pf, ep)
                             )
                         };
                     }
@@ -612,6 +706,7 @@ mod avx2 {
         d: &Dims,
         mask: __m256i,
         prefetch: bool,
+        ep: super::TileEpilogue,
     ) {
         let mut acc = [[_mm256_setzero_ps(); V]; R];
         for p in 0..d.k {
@@ -643,19 +738,34 @@ mod avx2 {
                 // SAFETY: in bounds per the contract (masked tail vector).
                 unsafe {
                     let o = out.add(r * d.out_rs + v * L);
-                    if MASKED && v == V - 1 {
-                        let val = if d.accumulate {
-                            _mm256_add_ps(_mm256_maskload_ps(o, mask), sum)
-                        } else {
-                            sum
+                    let tail = MASKED && v == V - 1;
+                    macro_rules! load {
+                        ($p:expr) => {
+                            if tail {
+                                _mm256_maskload_ps($p, mask)
+                            } else {
+                                _mm256_loadu_ps($p)
+                            }
                         };
+                    }
+                    let mut val = sum;
+                    if d.accumulate {
+                        val = _mm256_add_ps(load!(o), val);
+                    } else if !ep.bias.is_null() {
+                        let mut base = load!(ep.bias.add(v * L));
+                        if !ep.res.is_null() {
+                            base = _mm256_add_ps(load!(ep.res.add(r * d.res_rs + v * L)), base);
+                        }
+                        val = _mm256_add_ps(base, val);
+                    }
+                    if d.relu {
+                        let zero = _mm256_setzero_ps();
+                        let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(val, zero);
+                        val = _mm256_blendv_ps(val, zero, neg);
+                    }
+                    if tail {
                         _mm256_maskstore_ps(o, mask, val);
                     } else {
-                        let val = if d.accumulate {
-                            _mm256_add_ps(_mm256_loadu_ps(o), sum)
-                        } else {
-                            sum
-                        };
                         _mm256_storeu_ps(o, val);
                     }
                 }

@@ -6,7 +6,7 @@
 mod common;
 
 use common::{assert_close, Rng};
-use transmotion_kernels::microkernel::{gemm_with, selected, Path};
+use transmotion_kernels::microkernel::{gemm_raw_epilogue, gemm_with, selected, Epilogue, Path};
 
 /// f32 FMA chains vs the f64 reference, relative to max(1, |value|); inputs
 /// are in [-1, 1), so |sum| ≤ k and the rounding error grows like k·2⁻²⁴.
@@ -209,6 +209,113 @@ fn zero_depth_and_empty_shapes() {
         gemm_with(path, &mut out, 3, &[], 0, &[], 3, 2, 0, 3, false);
         assert_eq!(out, [0.0; 6]);
         gemm_with(path, &mut [], 0, &[], 0, &[], 0, 0, 5, 0, true);
+    }
+}
+
+/// `out = [residual +] bias + a · b` (then ReLU) through the fused epilogue,
+/// on `path`, over column blocks of `cb` (one call per block).
+fn run_epilogue(
+    case: &Case,
+    path: Path,
+    bias: &[f32],
+    residual: Option<(&[f32], usize)>,
+    relu: bool,
+    cb: usize,
+) -> Vec<f32> {
+    let mut out = case.out.clone();
+    for j0 in (0..case.n).step_by(cb) {
+        let nc = cb.min(case.n - j0);
+        let ep = Epilogue {
+            bias: Some(&bias[j0..j0 + nc]),
+            residual: residual.map(|(r, rs)| (&r[j0..], rs)),
+            relu,
+        };
+        // SAFETY: the block j0..j0+nc of every row lies inside `out` (its
+        // rows are out_rs apart and out holds m rows), exclusive here.
+        unsafe {
+            gemm_raw_epilogue(
+                path,
+                out.as_mut_ptr().add(j0),
+                case.out_rs,
+                &case.a,
+                case.a_rs,
+                &case.b[j0..],
+                case.b_rs,
+                case.m,
+                case.k,
+                nc,
+                false,
+                &ep,
+            )
+        };
+    }
+    out
+}
+
+#[test]
+fn fused_epilogue_is_the_fill_then_accumulate_arithmetic() {
+    let mut rng = Rng::new(77);
+    for &(m, k, n) in &[
+        (1, 1, 1),
+        (7, 16, 17),
+        (30, 128, 64),
+        (21, 1024, 33),
+        (64, 16, 435),
+        (13, 5, 200),
+    ] {
+        let case = Case::new(&mut rng, m, k, n, 2);
+        let bias = rng.vec(n, 1.0);
+        let res_rs = n + 5;
+        let residual = rng.vec(m * res_rs, 1.0);
+        for path in paths() {
+            for (with_res, relu) in [(false, false), (false, true), (true, false), (true, true)] {
+                // The unfused route: fill with (residual +) bias, accumulate, ReLU.
+                let mut want = case.out.clone();
+                for i in 0..m {
+                    for j in 0..n {
+                        let r = if with_res {
+                            residual[i * res_rs + j] + bias[j]
+                        } else {
+                            bias[j]
+                        };
+                        want[i * case.out_rs + j] = r;
+                    }
+                }
+                gemm_with(
+                    path,
+                    &mut want,
+                    case.out_rs,
+                    &case.a,
+                    case.a_rs,
+                    &case.b,
+                    case.b_rs,
+                    m,
+                    k,
+                    n,
+                    true,
+                );
+                if relu {
+                    for i in 0..m {
+                        for v in &mut want[i * case.out_rs..i * case.out_rs + n] {
+                            *v = if *v < 0.0 { 0.0 } else { *v };
+                        }
+                    }
+                }
+                let res = with_res.then_some((&residual[..], res_rs));
+                for cb in [n, 64, 16, 5] {
+                    let got = run_epilogue(&case, path, &bias, res, relu, cb);
+                    let label = format!(
+                        "{path:?} m={m} k={k} n={n} residual={with_res} relu={relu} blocks of {cb}"
+                    );
+                    assert!(
+                        got.iter()
+                            .zip(&want)
+                            .all(|(x, y)| x.to_bits() == y.to_bits()),
+                        "{label}: differs from fill + accumulate"
+                    );
+                }
+            }
+        }
     }
 }
 
