@@ -249,6 +249,23 @@ pub(crate) fn linear_t_strided(
     linear_t_fused(out, a, wt, wt_rs, bias, None, m, k, n, false);
 }
 
+/// [`linear_t`] on `n` columns of a wider transposed weight:
+/// `out[m×n] = a[m×k] · wt[.., ..n] + bias[n]`, `wt` with row stride `wt_rs`
+/// (a column block of a layer, such as the keys of a packed in-projection).
+#[allow(clippy::too_many_arguments)]
+pub fn linear_t_cols(
+    out: &mut [f32], // [m × n]
+    a: &[f32],       // [m × k]
+    wt: &[f32],      // [k × wt_rs], columns 0..n used
+    wt_rs: usize,
+    bias: &[f32], // [n]
+    m: usize,
+    k: usize,
+    n: usize,
+) {
+    linear_t_strided(out, a, wt, wt_rs, bias, m, k, n);
+}
+
 /// `wt[k×n] = w[n×k]ᵀ`: the load-time layout change for the `_t` kernels.
 pub fn transpose(wt: &mut [f32], w: &[f32], n: usize, k: usize) {
     assert!(

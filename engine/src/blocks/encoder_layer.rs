@@ -35,6 +35,42 @@ fn row_block(rows: usize) -> usize {
     rows.div_ceil(n).max(1)
 }
 
+/// Writes keys into the per-sequence transposed keys `kt` (`kt[m] = K_mᵀ`,
+/// `[D × s]` each): `src[i · src_rs + c]` is feature `c0 + c` of stacked row
+/// `r0 + i`, for `i < rows`, `c < nc`. Each (feature, sequence) pair is one
+/// contiguous run of `kt`.
+///
+/// # Safety
+///
+/// No other thread accesses the elements of `kt` for these rows and
+/// features during the call.
+#[allow(clippy::too_many_arguments)]
+unsafe fn scatter_keys(
+    kt: &k::SharedMut<'_>,
+    src: &[f32],
+    src_rs: usize,
+    r0: usize,
+    rows: usize,
+    c0: usize,
+    nc: usize,
+    s: usize,
+    d: usize,
+) {
+    let mut r = r0;
+    while r < r0 + rows {
+        let (m, t0) = (r / s, r % s);
+        let len = (s - t0).min(r0 + rows - r);
+        for c in 0..nc {
+            // SAFETY: features c0 + c of rows r..r + len, ours by the contract.
+            let dst = unsafe { kt.slice_mut(m * s * d + (c0 + c) * s + t0, len) };
+            for (i, v) in dst.iter_mut().enumerate() {
+                *v = src[(r - r0 + i) * src_rs + c];
+            }
+        }
+        r += len;
+    }
+}
+
 /// Elements of the per-call workspace (`kv`) a layer over `rows` stacked
 /// rows uses: K/V rows `[rows × 2D]`, transposed keys `[rows × D]`, and the
 /// tile path's queries, `[TILE_MAX_ROWS × D]` after the attention and
@@ -165,16 +201,9 @@ impl EncoderLayer {
                 |_, b, [kv_b]| {
                     let (r0, rows) = (b * kv_block, kv_b.len() / (2 * d));
                     k::attention_kv_t(kv_b, &x[r0 * d..(r0 + rows) * d], attn, rows, d);
-                    for (i, row) in kv_b.chunks_exact(2 * d).enumerate() {
-                        let (m, t) = ((r0 + i) / s, (r0 + i) % s);
-                        let base = m * s * d + t;
-                        for (c, &v) in row[..d].iter().enumerate() {
-                            // SAFETY: element (m, c, t) of `kt` belongs to
-                            // stacked row m·s + t, and each row is in exactly
-                            // one block, handled by one thread.
-                            unsafe { kt.write(base + c * s, v) };
-                        }
-                    }
+                    // SAFETY: the keys of rows r0..r0 + rows are this block's
+                    // alone (each row is in exactly one block).
+                    unsafe { scatter_keys(&kt, kv_b, 2 * d, r0, rows, 0, d, s, d) };
                 },
             );
         }
@@ -287,7 +316,8 @@ impl EncoderLayer {
         let out = k::SharedMut::new(&mut out[..nq * d]);
         let kv_block = row_block(rows_in);
         let kv_row_blocks = rows_in.div_ceil(kv_block);
-        let (kv_cols, q_cols) = ((2 * d).div_ceil(TILE_COLS), d.div_ceil(TILE_COLS));
+        let q_cols = d.div_ceil(TILE_COLS);
+        let kv_cols = 2 * q_cols;
         let cols = |c0: usize, n: usize| TILE_COLS.min(n - c0);
         let dh = d / heads;
         let scale = 1.0 / (dh as f32).sqrt();
@@ -297,9 +327,34 @@ impl EncoderLayer {
             let n_kv = kv_row_blocks * kv_cols;
             for task in team.tasks(n_kv + seqs * q_cols) {
                 if task < n_kv {
-                    let (rb, c0) = (task / kv_cols, task % kv_cols * TILE_COLS);
-                    let (r0, nc) = (rb * kv_block, cols(c0, 2 * d));
+                    // Blocks 0..q_cols of a row block are keys, the rest values.
+                    let (rb, j) = (task / kv_cols, task % kv_cols);
+                    let r0 = rb * kv_block;
                     let rows = kv_block.min(rows_in - r0);
+                    if j < q_cols {
+                        // Keys: only their transpose is read (attention
+                        // takes Kᵀ and V), so the block goes through this
+                        // thread's scratch into `kt`.
+                        let (c0, nc) = (j * TILE_COLS, cols(j * TILE_COLS, d));
+                        let kb = &mut scr.mid[..rows * nc];
+                        k::linear_t_cols(
+                            kb,
+                            &x[r0 * d..(r0 + rows) * d],
+                            &in_t[d + c0..],
+                            3 * d,
+                            &in_b[d + c0..d + c0 + nc],
+                            rows,
+                            d,
+                            nc,
+                        );
+                        // SAFETY: features c0..c0 + nc of rows r0.. are this
+                        // task's alone in this step.
+                        unsafe { scatter_keys(&kt, kb, nc, r0, rows, c0, nc, s, d) };
+                        continue;
+                    }
+                    // Values: columns d + c0.. of `kv`.
+                    let c0 = d + (j - q_cols) * TILE_COLS;
+                    let nc = cols(c0 - d, d);
                     // SAFETY: rows r0.., columns c0..c0+nc of `kv` belong to
                     // this task alone in this step; `x` and the weights are
                     // other buffers.
@@ -320,15 +375,6 @@ impl EncoderLayer {
                             false,
                         )
                     };
-                    for r in r0..r0 + rows {
-                        let (m, t) = (r / s, r % s);
-                        for c in c0..(c0 + nc).min(d) {
-                            // SAFETY: K element (r, c) was written by this
-                            // task just above; Kᵀ element (m, c, t) belongs to
-                            // row r and column c, i.e. to this task alone.
-                            unsafe { kt.write(m * s * d + c * s + t, kv.read(r * 2 * d + c)) };
-                        }
-                    }
                 } else {
                     let (m, c0) = ((task - n_kv) / q_cols, (task - n_kv) % q_cols * TILE_COLS);
                     let nc = cols(c0, d);
@@ -359,12 +405,10 @@ impl EncoderLayer {
             for task in team.tasks(seqs * heads) {
                 let (m, col) = (task / heads, task % heads * dh);
                 let (qh, scores) = scr.attn.split_at_mut(q * dh);
-                for i in 0..q {
-                    for c in 0..dh {
-                        // SAFETY: the head's columns of these rows are this
-                        // task's alone in this step.
-                        qh[i * dh + c] = unsafe { qb.read((m * q + i) * d + col + c) };
-                    }
+                for (i, row) in qh.chunks_exact_mut(dh).take(q).enumerate() {
+                    // SAFETY: the head's columns of these rows are this
+                    // task's alone in this step.
+                    row.copy_from_slice(unsafe { qb.slice((m * q + i) * d + col, dh) });
                 }
                 // SAFETY: nothing writes `kv` or `kt` in this step.
                 let (kv_m, kt_m) = unsafe {
@@ -374,11 +418,9 @@ impl EncoderLayer {
                     )
                 };
                 k::attention_head(qh, dh, kv_m, kt_m, scores, col, s, q, d, dh, scale);
-                for i in 0..q {
-                    for c in 0..dh {
-                        // SAFETY: as for the reads above.
-                        unsafe { qb.write((m * q + i) * d + col + c, qh[i * dh + c]) };
-                    }
+                for (i, row) in qh.chunks_exact(dh).take(q).enumerate() {
+                    // SAFETY: as for the reads above.
+                    unsafe { qb.slice_mut((m * q + i) * d + col, dh) }.copy_from_slice(row);
                 }
             }
             team.barrier();
