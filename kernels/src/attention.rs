@@ -375,12 +375,123 @@ fn softmax_rows(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
     softmax_rows_generic(scores, s, scale, sums);
 }
 
+/// The AVX-512 softmax rows: 16 lanes with masked tails, the same bits as
+/// [`softmax_rows_generic`] (the same operations per element, without
+/// FMA; the sum in `reduce::sum`'s order: eight lane accumulators fed eight
+/// elements at a time, combined as there, then the last `s % 8` one by
+/// one). Written out because the compiler's version of the generic loops
+/// ran rows of 20-30 scores mostly in scalar tails.
+///
 /// # Safety
 /// AVX-512F available.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 unsafe fn softmax_avx512(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
-    softmax_rows_generic(scores, s, scale, sums);
+    use core::arch::x86_64::*;
+    if s == 0 {
+        return;
+    }
+    let full = s / 16;
+    let rem = s % 16;
+    let tail_mask: __mmask16 = ((1u32 << rem) - 1) as u16;
+    let neg_inf = _mm512_set1_ps(f32::NEG_INFINITY);
+    let vscale = _mm512_set1_ps(scale);
+    for (row, sum) in scores.chunks_exact_mut(s).zip(sums) {
+        let p = row.as_mut_ptr();
+        // SAFETY (this block): every access is to row[16·i .. 16·i + 16]
+        // for i < full, or to the first `rem` lanes after them through a
+        // mask (masked-off lanes are neither read nor written, nor fault).
+        unsafe {
+            // max, skipping NaN as `f32::max` does (`max_ps(x, m)` returns m
+            // when x is NaN); masked-off lanes read as -inf.
+            let mut mv = neg_inf;
+            for i in 0..full {
+                mv = _mm512_max_ps(_mm512_loadu_ps(p.add(16 * i)), mv);
+            }
+            if rem > 0 {
+                mv = _mm512_max_ps(
+                    _mm512_mask_loadu_ps(neg_inf, tail_mask, p.add(16 * full)),
+                    mv,
+                );
+            }
+            let m = _mm512_set1_ps(_mm512_reduce_max_ps(mv) * scale);
+            let mut acc = _mm256_setzero_ps();
+            for i in 0..full {
+                let x = _mm512_sub_ps(_mm512_mul_ps(_mm512_loadu_ps(p.add(16 * i)), vscale), m);
+                let e = exp_nonpositive_avx512(x);
+                _mm512_storeu_ps(p.add(16 * i), e);
+                acc = _mm256_add_ps(acc, _mm512_castps512_ps256(e));
+                acc = _mm256_add_ps(
+                    acc,
+                    _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(e))),
+                );
+            }
+            let mut tail = [0.0f32; 16];
+            if rem > 0 {
+                let x = _mm512_sub_ps(
+                    _mm512_mul_ps(
+                        _mm512_mask_loadu_ps(neg_inf, tail_mask, p.add(16 * full)),
+                        vscale,
+                    ),
+                    m,
+                );
+                let e = exp_nonpositive_avx512(x);
+                _mm512_mask_storeu_ps(p.add(16 * full), tail_mask, e);
+                if rem >= 8 {
+                    acc = _mm256_add_ps(acc, _mm512_castps512_ps256(e));
+                }
+                _mm512_storeu_ps(tail.as_mut_ptr(), e);
+            }
+            let mut lanes = [0.0f32; 8];
+            _mm256_storeu_ps(lanes.as_mut_ptr(), acc);
+            let mut total = reduce::combine(lanes);
+            for &v in &tail[rem / 8 * 8..rem] {
+                total += v;
+            }
+            *sum = total;
+        }
+    }
+}
+
+/// [`exp_nonpositive`] on 16 lanes: the same operations in the same order
+/// (multiplies and adds rounded separately, never fused), so the same bits.
+///
+/// # Safety
+/// AVX-512F available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn exp_nonpositive_avx512(x: core::arch::x86_64::__m512) -> core::arch::x86_64::__m512 {
+    use crate::exp::consts::*;
+    use core::arch::x86_64::*;
+    let lo = _mm512_set1_ps(LO);
+    // xc = if x < LO { LO } else { x } (NaN compares false and passes).
+    let xc = _mm512_mask_mov_ps(x, _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, lo), lo);
+    let magic = _mm512_set1_ps(ROUND_MAGIC);
+    let t = _mm512_add_ps(_mm512_mul_ps(xc, _mm512_set1_ps(LOG2E)), magic);
+    let n = _mm512_sub_epi32(
+        _mm512_castps_si512(t),
+        _mm512_set1_epi32(ROUND_MAGIC.to_bits() as i32),
+    );
+    let fx = _mm512_sub_ps(t, magic);
+    let r = _mm512_sub_ps(
+        _mm512_sub_ps(xc, _mm512_mul_ps(fx, _mm512_set1_ps(LN2_HI))),
+        _mm512_mul_ps(fx, _mm512_set1_ps(LN2_LO)),
+    );
+    let mut p = _mm512_set1_ps(P[0]);
+    for &c in &P[1..] {
+        p = _mm512_add_ps(_mm512_mul_ps(p, r), _mm512_set1_ps(c));
+    }
+    // er = p·r·r + r + 1
+    let er = _mm512_add_ps(
+        _mm512_add_ps(_mm512_mul_ps(_mm512_mul_ps(p, r), r), r),
+        _mm512_set1_ps(1.0),
+    );
+    let two_n = _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_add_epi32(
+        n,
+        _mm512_set1_epi32(127),
+    )));
+    _mm512_mul_ps(er, two_n)
 }
 
 /// # Safety
@@ -535,4 +646,59 @@ fn exp_shifted_in_place(row: &mut [f32]) -> f32 {
         *v = exp_nonpositive(*v - m);
     }
     reduce::sum(row)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A reproducible stream of scores in `[-spread, spread)`.
+    fn scores(n: usize, seed: u64, spread: f32) -> Vec<f32> {
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        (0..n)
+            .map(|_| {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                ((state >> 40) as f32 / (1u64 << 24) as f32 * 2.0 - 1.0) * spread
+            })
+            .collect()
+    }
+
+    #[test]
+    fn simd_softmax_rows_have_the_generic_bits() {
+        let scale = 0.25;
+        for s in (1..=70).chain([128, 336, 435]) {
+            for (seed, spread) in [(1, 1.0), (2, 30.0), (3, 400.0)] {
+                let rows = 3;
+                let x = scores(rows * s, seed + s as u64, spread);
+                let mut want = x.clone();
+                let mut want_sums = [0.0f32; 3];
+                softmax_rows_generic(&mut want, s, scale, &mut want_sums);
+                let mut got = x.clone();
+                let mut got_sums = [0.0f32; 3];
+                softmax_rows(&mut got, s, scale, &mut got_sums);
+                let same =
+                    |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+                assert!(
+                    same(&got, &want),
+                    "s={s} spread={spread}: exponentials differ"
+                );
+                assert!(
+                    same(&got_sums, &want_sums),
+                    "s={s} spread={spread}: sums differ"
+                );
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    let mut got = x.clone();
+                    // SAFETY: AVX-512F detected just above.
+                    unsafe { softmax_avx512(&mut got, s, scale, &mut got_sums) };
+                    assert!(
+                        same(&got, &want) && same(&got_sums, &want_sums),
+                        "s={s}: AVX-512 differs"
+                    );
+                }
+            }
+        }
+    }
 }

@@ -14,17 +14,30 @@
 //! compute with out-of-range exponents, which was measured to cost 4 ns per
 //! element instead of 1.6. Instead the clamp itself yields exact zeros.
 
-/// `-127 · ln 2`: below this the rounding gives `n = -127`, whose `2ⁿ`
-/// bit pattern (exponent field 0) is exactly `0.0`, so the result is 0.
-/// Results flushed this way are below `e^-87.68 ≈ 8.3e-39` (subnormal); a
-/// softmax sum is at least 1, so they are far below its last bit.
-const LO: f32 = -88.029_69;
-const LOG2E: f32 = std::f32::consts::LOG2_E;
-const LN2_HI: f32 = 0.693_359_4;
-const LN2_LO: f32 = -2.121_944_4e-4;
-/// 1.5 · 2²³: adding it rounds to the nearest integer and leaves that
-/// integer in the low mantissa bits.
-const ROUND_MAGIC: f32 = 12_582_912.0;
+/// The constants of the scheme, shared with the AVX-512 copy in `attention.rs`.
+pub(crate) mod consts {
+    /// `-127 · ln 2`: below this the rounding gives `n = -127`, whose `2ⁿ`
+    /// bit pattern (exponent field 0) is exactly `0.0`, so the result is 0.
+    /// Results flushed this way are below `e^-87.68 ≈ 8.3e-39` (subnormal); a
+    /// softmax sum is at least 1, so they are far below its last bit.
+    pub(crate) const LO: f32 = -88.029_69;
+    pub(crate) const LOG2E: f32 = std::f32::consts::LOG2_E;
+    pub(crate) const LN2_HI: f32 = 0.693_359_4;
+    pub(crate) const LN2_LO: f32 = -2.121_944_4e-4;
+    /// 1.5 · 2²³: adding it rounds to the nearest integer and leaves that
+    /// integer in the low mantissa bits.
+    pub(crate) const ROUND_MAGIC: f32 = 12_582_912.0;
+    /// The polynomial for `(e^r - 1 - r) / r²`, highest degree first.
+    pub(crate) const P: [f32; 6] = [
+        1.987_569_1e-4,
+        1.398_199_9e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        1.666_666_5e-1,
+        0.5,
+    ];
+}
+use consts::*;
 
 /// `e^x` for `x ≤ 0` (or NaN, which propagates); exactly 0 for
 /// `x ≤ -87.68`, `-inf` included.
@@ -37,12 +50,10 @@ pub(crate) fn exp_nonpositive(x: f32) -> f32 {
     let n = t.to_bits() as i32 - ROUND_MAGIC.to_bits() as i32; // round(xc / ln 2)
     let fx = t - ROUND_MAGIC;
     let r = (xc - fx * LN2_HI) - fx * LN2_LO;
-    let mut p = 1.987_569_1e-4f32;
-    p = p * r + 1.398_199_9e-3;
-    p = p * r + 8.333_452e-3;
-    p = p * r + 4.166_579_6e-2;
-    p = p * r + 1.666_666_5e-1;
-    p = p * r + 0.5;
+    let mut p = P[0];
+    for &c in &P[1..] {
+        p = p * r + c;
+    }
     let er = p * r * r + r + 1.0;
     // 2ⁿ by building the exponent field; n = -127 gives the bits of 0.0.
     let two_n = f32::from_bits(((n + 127) as u32) << 23);

@@ -4,7 +4,7 @@
 //! error closer to PyTorch's vectorised reductions than a serial sum does.
 
 /// Number of independent accumulators.
-const LANES: usize = 8;
+pub(crate) const LANES: usize = 8;
 
 /// `Σ x[i]`
 #[inline(always)]
@@ -63,6 +63,6 @@ pub(crate) fn max(x: &[f32]) -> f32 {
 }
 
 #[inline(always)]
-fn combine(acc: [f32; LANES]) -> f32 {
+pub(crate) fn combine(acc: [f32; LANES]) -> f32 {
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
 }
