@@ -14,11 +14,11 @@
 //!   distinct weights cycled (from memory, as in the engine; level at
 //!   m 20, k 1024: 64 vs 66), 97-108 against 91-102 warm; P·V (n = 32)
 //!   86 against 65-70 at s = 20-30, level (102) at s = 435.
+//!   Attention's Q·Kᵀ too, against the keys transposed once per layer as they
+//!   are computed (`kt[d × s]`, [`crate::transpose_keys`]).
 //! - `w` in PyTorch layout `[n × k]` ([`gemm_nt`], [`gemm_nt_strided`]: the
-//!   embeddings, the head, attention's Q·Kᵀ): faer (`Par::Seq`). The
-//!   micro-kernel would need Kᵀ copied per call (one copy per element of K
-//!   against 2·m flops per element at head dim 32), and faer's packing is
-//!   amortised over the 64 query rows; not attempted.
+//!   embeddings, the head, the PyTorch-layout attention kept as a baseline):
+//!   faer (`Par::Seq`).
 //!
 //! Allocation: faer's f32 GEMM on x86-64 (AVX2/AVX-512) goes to
 //! `private-gemm-x86`, which packs into a thread-local buffer (about twice

@@ -1,9 +1,13 @@
 //! # transmotion-kernels
 //!
 //! Allocation-free f32 kernels for exact CPU inference of Social-Transmotion:
-//! linear layers (GEMM through faer), layer norm, multi-head self-attention
-//! and the feed-forward block, each with its residual / bias / ReLU epilogue
-//! fused. The crate knows nothing of the model or the weight file.
+//! linear layers (register-tiled AVX-512 / AVX2 micro-kernels picked at run
+//! time, with the bias / residual / ReLU epilogue fused into their stores;
+//! faer on other machines and for PyTorch-layout weights), layer norm,
+//! multi-head self-attention (Q·Kᵀ and P·V on the micro-kernels, softmax
+//! rows in SIMD) and the feed-forward block, plus the thread pool that
+//! splits them ([`Pool`], [`for_each_block`], [`run_team`]). The crate knows
+//! nothing of the model or the weight file.
 //!
 //! ## Conventions
 //!
@@ -18,8 +22,10 @@
 //!   later call is allocation-free (checked by `tests/no_alloc.rs`).
 //! - Slice lengths are checked at entry with a cheap `assert!`: a mismatch is
 //!   a bug in the caller, never user input.
-//! - Deterministic: sequential (`Par::Seq`), the result depends on the inputs
-//!   only.
+//! - Deterministic: every kernel call is sequential and its result depends
+//!   on the inputs only; each output element of the micro-kernels and the
+//!   softmax is computed in one fixed order whatever the block it falls in,
+//!   so callers may split rows, column blocks or heads over threads freely.
 //! - Each kernel has a scalar twin in [`naive`] with the same signature whose
 //!   doc comment states the formula; the tests compare the two.
 

@@ -6,10 +6,9 @@ use crate::error::Result;
 use crate::weights::{Loader, TensorRef, Weights};
 use transmotion_kernels::{self as k, Pool};
 
-/// Rows per work block. Every layer is computed in blocks of this many rows
-/// (K/V projection, then each query block through attention, norm and
-/// feed-forward) across all stacked sequences, whatever the thread count, so results are bit-identical
-/// with 1 or 2 threads. At most `ATTENTION_QUERY_BLOCK`.
+/// The most rows per work block of the row path (K/V projection, then each
+/// query block through attention, norm and feed-forward, across all stacked
+/// sequences; see [`row_block`]). At most `ATTENTION_QUERY_BLOCK`.
 pub(crate) const ROW_BLOCK: usize = 64;
 
 /// A layer with at most this many query rows (all sequences together: one
@@ -159,10 +158,15 @@ impl EncoderLayer {
     /// in `x[seqs·s × D]` (the CMT's agents; the ST is one sequence). Only the
     /// first `q` rows of each sequence are computed (`q < s`: the exact
     /// pruning of a last layer; keys and values still come from all `s`
-    /// rows), into `out[seqs·q × D]`. `kv` holds `[seqs·s × 3D]` (keys and values, then the keys transposed per sequence). Both phases
+    /// rows), into `out[seqs·q × D]`. `kv` is the layer's workspace
+    /// ([`workspace_len`]: K/V rows, transposed keys, the tile path's
+    /// buffers). With more than [`TILE_MAX_ROWS`] query rows both phases
     /// (K/V of every row; each block of query rows through attention, norm1,
-    /// feed-forward, norm2) run in fixed blocks of `ROW_BLOCK` rows across the
-    /// stacked sequences, spread over `pool`, one `blocks` entry per thread.
+    /// feed-forward, norm2) run in blocks of at most `ROW_BLOCK` rows across
+    /// the stacked sequences, spread over `pool`, one `blocks` entry per
+    /// thread; otherwise [`EncoderLayer::forward_tiles`]. Either way the
+    /// split depends on the shapes alone, so the results do not depend on
+    /// the thread count.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
         &self,
