@@ -401,22 +401,33 @@ const PF_DIST: usize = 24;
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn prefetch_ahead(b: *const f32, p: usize, d: &Dims, width: usize) {
-    use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
     let q = p + PF_DIST;
     let ahead = if q < d.k {
         b.wrapping_add(q * d.b_rs)
     } else {
         b.wrapping_add((q - d.k) * d.b_rs + width)
     };
+    prefetch_row(ahead, width);
+}
+
+/// Prefetches every cache line of one strip row of `width` floats at `row`
+/// (`width / 16` lines, one more when the row is not line-aligned): one
+/// prefetch per 64 bytes and one for the last element.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn prefetch_row(row: *const f32, width: usize) {
+    use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
     // SAFETY: `prefetcht0` needs only SSE, part of the x86-64 baseline. The
-    // address may lie past the end of `b` (computed with `wrapping_add`,
+    // addresses may lie past the end of `b` (computed with `wrapping_add`,
     // never dereferenced): a prefetch is a hint that reads nothing into the
-    // program and never faults. A strip row of `width` floats touches at
-    // most three cache lines.
+    // program and never faults.
     unsafe {
-        _mm_prefetch::<_MM_HINT_T0>(ahead.cast());
-        _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(width / 2).cast());
-        _mm_prefetch::<_MM_HINT_T0>(ahead.wrapping_add(width - 1).cast());
+        let mut off = 0;
+        while off < width {
+            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(off).cast());
+            off += 16;
+        }
+        _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(width - 1).cast());
     }
 }
 
@@ -424,16 +435,8 @@ fn prefetch_ahead(b: *const f32, p: usize, d: &Dims, width: usize) {
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn prefetch_start(b: *const f32, d: &Dims, width: usize) {
-    use core::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
     for q in 0..PF_DIST.min(d.k) {
-        let row = b.wrapping_add(q * d.b_rs);
-        // SAFETY: a hint that never faults, needing only baseline SSE, as in
-        // `prefetch_ahead`.
-        unsafe {
-            _mm_prefetch::<_MM_HINT_T0>(row.cast());
-            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(width / 2).cast());
-            _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(width - 1).cast());
-        }
+        prefetch_row(b.wrapping_add(q * d.b_rs), width);
     }
 }
 
