@@ -689,6 +689,18 @@ mod tests {
                     "s={s} spread={spread}: sums differ"
                 );
                 #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx2")
+                    && std::arch::is_x86_feature_detected!("fma")
+                {
+                    let mut got = x.clone();
+                    // SAFETY: AVX2 and FMA detected just above.
+                    unsafe { softmax_avx2(&mut got, s, scale, &mut got_sums) };
+                    assert!(
+                        same(&got, &want) && same(&got_sums, &want_sums),
+                        "s={s}: AVX2 differs"
+                    );
+                }
+                #[cfg(target_arch = "x86_64")]
                 if std::arch::is_x86_feature_detected!("avx512f") {
                     let mut got = x.clone();
                     // SAFETY: AVX-512F detected just above.

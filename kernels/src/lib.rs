@@ -53,7 +53,7 @@ pub use linear::{
 };
 pub use mlp::{mlp_residual, mlp_residual_t};
 pub use norm::{add_layer_norm, layer_norm};
-pub use pool::{for_each_block, run_team, Pool, Team};
+pub use pool::{for_each_block, run_team, Pool, Team, TEAM_STEPS};
 pub use shared::SharedMut;
 
 /// Makes faer's GEMM create this thread's packing buffer now, so that no

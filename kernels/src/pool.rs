@@ -307,7 +307,12 @@ pub struct Team<'a> {
     tid: usize,
     threads: usize,
     barrier: &'a Barrier,
+    counters: &'a [AtomicUsize; TEAM_STEPS],
 }
+
+/// Steps of one [`run_team`] call that can hand out tasks dynamically
+/// ([`Team::claim`]).
+pub const TEAM_STEPS: usize = 16;
 
 impl Team<'_> {
     /// This thread's id, `0..threads()`.
@@ -325,6 +330,25 @@ impl Team<'_> {
     /// task never changes what the task computes.
     pub fn tasks(&self, n: usize) -> impl Iterator<Item = usize> {
         (self.tid..n).step_by(self.threads)
+    }
+
+    /// The tasks `0..n` of step `step` (`< TEAM_STEPS`, each step of a call
+    /// its own number) this thread runs, claimed one at a time from a shared
+    /// counter, so that a thread that finishes early takes more. Which
+    /// thread runs a task never changes what the task computes. Every thread
+    /// must drain the iterator before the step's barrier.
+    pub fn claim(&self, step: usize, n: usize) -> impl Iterator<Item = usize> + '_ {
+        let counter = &self.counters[step];
+        std::iter::from_fn(move || {
+            if self.threads == 1 {
+                // No one to share with: a plain count, no atomic traffic.
+                let t = counter.load(Ordering::Relaxed);
+                counter.store(t + 1, Ordering::Relaxed);
+                return (t < n).then_some(t);
+            }
+            let t = counter.fetch_add(1, Ordering::Relaxed);
+            (t < n).then_some(t)
+        })
     }
 
     /// Waits until every thread of the team has reached this point (the end
@@ -388,6 +412,7 @@ pub fn run_team<S: Send>(
 ) {
     assert!(!states.is_empty(), "run_team: no per-thread state");
     let barrier = Barrier::new();
+    let counters: [AtomicUsize; TEAM_STEPS] = std::array::from_fn(|_| AtomicUsize::new(0));
     let threads = pool.map_or(1, Pool::threads);
     assert!(
         states.len() >= threads,
@@ -399,6 +424,7 @@ pub fn run_team<S: Send>(
             tid: 0,
             threads: 1,
             barrier: &barrier,
+            counters: &counters,
         };
         f(&team, &mut states[0]);
         return;
@@ -417,6 +443,7 @@ pub fn run_team<S: Send>(
             tid,
             threads,
             barrier: &barrier,
+            counters: &counters,
         };
         if let Err(payload) = catch_unwind(AssertUnwindSafe(|| f(&team, state))) {
             barrier.poisoned.store(true, Ordering::Relaxed);
@@ -489,7 +516,7 @@ mod tests {
             for _ in 0..200 {
                 run_team(Some(&pool), &mut states, |team, count| {
                     // Step 1: each task writes its cell; step 2 reads another's.
-                    for t in team.tasks(12) {
+                    for t in team.claim(0, 12) {
                         cells[t].store(t + 1, Ordering::Relaxed);
                     }
                     team.barrier();

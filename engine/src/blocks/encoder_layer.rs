@@ -329,7 +329,7 @@ impl EncoderLayer {
         k::run_team(pool, blocks, |team, scr| {
             // 1. K, V (and Kᵀ) of every row; Q of the query rows.
             let n_kv = kv_row_blocks * kv_cols;
-            for task in team.tasks(n_kv + seqs * q_cols) {
+            for task in team.claim(0, n_kv + seqs * q_cols) {
                 if task < n_kv {
                     // Blocks 0..q_cols of a row block are keys, the rest values.
                     let (rb, j) = (task / kv_cols, task % kv_cols);
@@ -406,7 +406,7 @@ impl EncoderLayer {
             team.barrier();
 
             // 2. Attention per (sequence, head), over that head's columns.
-            for task in team.tasks(seqs * heads) {
+            for task in team.claim(1, seqs * heads) {
                 let (m, col) = (task / heads, task % heads * dh);
                 let (qh, scores) = scr.attn.split_at_mut(q * dh);
                 for (i, row) in qh.chunks_exact_mut(dh).take(q).enumerate() {
@@ -430,7 +430,7 @@ impl EncoderLayer {
             team.barrier();
 
             // 3. mid = xq + ctx · Woᵀ + bo.
-            for task in team.tasks(seqs * q_cols) {
+            for task in team.claim(2, seqs * q_cols) {
                 let (m, c0) = (task / q_cols, task % q_cols * TILE_COLS);
                 let nc = cols(c0, d);
                 // SAFETY: nothing writes the contexts in this step; the block
@@ -466,7 +466,7 @@ impl EncoderLayer {
             // 5. hidden = relu(mid · W1ᵀ + b1).
             // SAFETY: nothing writes `mid` from here to the end of the layer.
             let mid = unsafe { mid.slice(0, nq * d) };
-            for cb in team.tasks(f.div_ceil(TILE_FF_COLS)) {
+            for cb in team.claim(4, f.div_ceil(TILE_FF_COLS)) {
                 let c0 = cb * TILE_FF_COLS;
                 let nc = TILE_FF_COLS.min(f - c0);
                 // SAFETY: the column block of `hidden` is this task's alone.
@@ -493,7 +493,7 @@ impl EncoderLayer {
             // 6. out = mid + hidden · W2ᵀ + b2.
             // SAFETY: nothing writes `hidden` from here to the end of the layer.
             let hid = unsafe { hidden.slice(0, nq * f) };
-            for cb in team.tasks(q_cols) {
+            for cb in team.claim(5, q_cols) {
                 let c0 = cb * TILE_COLS;
                 let nc = cols(c0, d);
                 // SAFETY: the column block of `out` is this task's alone.
