@@ -20,6 +20,8 @@ pub(crate) const TILE_MAX_ROWS: usize = ROW_BLOCK;
 
 /// Columns per task of the tile path's K/V, Q, out-projection and FF2 steps.
 const TILE_COLS: usize = 64;
+/// Rows per task of the tile path's layer norms.
+const TILE_NORM_ROWS: usize = 4;
 /// Columns per task of the tile path's FF1 step (`F` wide).
 const TILE_FF_COLS: usize = 128;
 
@@ -457,9 +459,20 @@ impl EncoderLayer {
             team.barrier();
 
             // 4. norm1, by rows.
-            for r in team.tasks(nq) {
-                // SAFETY: row r is this task's alone in this step.
-                k::layer_norm(unsafe { mid.slice_mut(r * d, d) }, g1, b1, 1, d, eps);
+            for c in team.tasks(nq.div_ceil(TILE_NORM_ROWS)) {
+                let (r0, rows) = (
+                    c * TILE_NORM_ROWS,
+                    TILE_NORM_ROWS.min(nq - c * TILE_NORM_ROWS),
+                );
+                // SAFETY: rows r0..r0 + rows are this task's alone in this step.
+                k::layer_norm(
+                    unsafe { mid.slice_mut(r0 * d, rows * d) },
+                    g1,
+                    b1,
+                    rows,
+                    d,
+                    eps,
+                );
             }
             team.barrier();
 
@@ -518,9 +531,20 @@ impl EncoderLayer {
             team.barrier();
 
             // 7. norm2, by rows.
-            for r in team.tasks(nq) {
-                // SAFETY: row r is this task's alone in this step.
-                k::layer_norm(unsafe { out.slice_mut(r * d, d) }, g2, b2, 1, d, eps);
+            for c in team.tasks(nq.div_ceil(TILE_NORM_ROWS)) {
+                let (r0, rows) = (
+                    c * TILE_NORM_ROWS,
+                    TILE_NORM_ROWS.min(nq - c * TILE_NORM_ROWS),
+                );
+                // SAFETY: rows r0..r0 + rows are this task's alone in this step.
+                k::layer_norm(
+                    unsafe { out.slice_mut(r0 * d, rows * d) },
+                    g2,
+                    b2,
+                    rows,
+                    d,
+                    eps,
+                );
             }
         });
     }
