@@ -56,11 +56,24 @@ pub use norm::{add_layer_norm, layer_norm};
 pub use pool::{for_each_block, run_team, Pool, Team, TEAM_STEPS};
 pub use shared::SharedMut;
 
+/// The kernel path this process runs: `"avx512"`, `"avx2"` or `"portable"`
+/// (faer and plain Rust), the best the CPU supports unless the
+/// `TRANSMOTION_KERNELS` environment variable asks for a slower one.
+pub fn kernel_path() -> &'static str {
+    match microkernel::selected() {
+        microkernel::Path::Avx512 => "avx512",
+        microkernel::Path::Avx2Fma => "avx2",
+        microkernel::Path::Faer => "portable",
+    }
+}
+
 /// Makes faer's GEMM create this thread's packing buffer now, so that no
 /// later kernel call on this thread allocates. Cheap to call again. Call it
 /// once per thread that will run kernels (the engine: when it builds a
 /// workspace, and on each worker thread).
 pub fn warm_up_thread() {
+    // Detects the kernel path now (it reads the environment once).
+    microkernel::selected();
     // Large enough (m·n·k > 4096, m, n > 1) to take the packed GEMM path
     // rather than nano-gemm or matvec; small enough for the stack.
     const M: usize = 17;

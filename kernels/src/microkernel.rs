@@ -81,9 +81,9 @@ const UNKNOWN: u8 = 0;
 #[cfg(target_arch = "x86_64")]
 static SELECTED: AtomicU8 = AtomicU8::new(UNKNOWN);
 
-/// The path this machine uses: the first supported of [`Path::ALL`],
-/// detected on the first call and then read from an atomic (a load and a
-/// compare per call).
+/// The path this machine uses: the first supported of [`Path::ALL`] (or the
+/// one [`PATH_ENV`] names, if supported), detected on the first call and
+/// then read from an atomic (a load and a compare per call).
 #[inline]
 pub fn selected() -> Path {
     #[cfg(target_arch = "x86_64")]
@@ -104,9 +104,9 @@ pub fn selected() -> Path {
 #[cfg(target_arch = "x86_64")]
 #[cold]
 fn detect() -> Path {
-    let path = Path::ALL
-        .into_iter()
-        .find(|p| p.is_supported())
+    let path = requested()
+        .filter(|p| p.is_supported())
+        .or_else(|| Path::ALL.into_iter().find(|p| p.is_supported()))
         .unwrap_or(Path::Faer);
     let code = match path {
         Path::Avx512 => 1,
@@ -116,6 +116,22 @@ fn detect() -> Path {
     // Racing first calls store the same value.
     SELECTED.store(code, Ordering::Relaxed);
     path
+}
+
+/// The environment variable that can pick a slower path than the best one
+/// this machine supports, for tests of the other paths through the whole
+/// engine (`avx512`, `avx2` or `portable`; anything else, or a path the CPU
+/// lacks, is ignored). Read once, on the first kernel call.
+pub const PATH_ENV: &str = "TRANSMOTION_KERNELS";
+
+#[cfg(target_arch = "x86_64")]
+fn requested() -> Option<Path> {
+    match std::env::var_os(PATH_ENV)?.to_str()? {
+        "avx512" => Some(Path::Avx512),
+        "avx2" => Some(Path::Avx2Fma),
+        "portable" => Some(Path::Faer),
+        _ => None,
+    }
 }
 
 /// `(rows - 1) · rs + cols`: the elements a `rows × cols` block with row

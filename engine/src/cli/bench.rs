@@ -48,10 +48,11 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
     let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
     let cue_names: Vec<&str> = cues.iter().map(|c| c.name()).collect();
     println!(
-        "{} agents · cues {} · {} threads · {} iterations after {} warm-up",
+        "{} agents · cues {} · {} threads · {} kernels · {} iterations after {} warm-up",
         n,
         cue_names.join(","),
         session.threads(),
+        transmotion_kernels::kernel_path(),
         o.iters,
         warmup
     );
