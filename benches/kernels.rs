@@ -350,7 +350,9 @@ fn bench_attention(c: &mut Criterion) {
         out_proj_weight: &out_w,
         out_proj_bias: &out_b,
     };
-    let (in_t, out_t) = (transposed(&in_w, 3 * D, D), transposed(&out_w, D, D));
+    let mut in_t = vec![0.0; 3 * D * D];
+    k::transpose_in_proj(&mut in_t, &in_w, D);
+    let out_t = transposed(&out_w, D, D);
     let wt = k::AttentionWeightsT {
         in_proj_t: &in_t,
         in_proj_bias: &in_b,

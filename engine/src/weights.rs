@@ -224,11 +224,34 @@ impl Loader {
     ) -> Result<(TensorRef, TensorRef)> {
         let original = self.tensor(name, &[n, k])?;
         let values = self.weights.get(original).to_vec();
-        let start = self.weights.owned.len();
-        self.weights.owned.resize(start + n * k, 0.0);
+        let start = self.owned_slot(n * k);
         transmotion_kernels::transpose(&mut self.weights.owned[start..], &values, n, k);
         self.weights.transposed_values += n * k;
         Ok((original, TensorRef::Owned { start, len: n * k }))
+    }
+
+    /// [`Loader::linear_transposed`] for a packed in-projection `[3d × d]`:
+    /// `Wqᵀ`, `Wkᵀ`, `Wvᵀ` each in the kernels' transposed layout
+    /// (`transmotion_kernels::transpose_in_proj`).
+    pub(crate) fn in_proj_transposed(
+        &mut self,
+        name: &str,
+        d: usize,
+    ) -> Result<(TensorRef, TensorRef)> {
+        let original = self.tensor(name, &[3 * d, d])?;
+        let values = self.weights.get(original).to_vec();
+        let len = 3 * d * d;
+        let start = self.owned_slot(len);
+        transmotion_kernels::transpose_in_proj(&mut self.weights.owned[start..], &values, d);
+        self.weights.transposed_values += len;
+        Ok((original, TensorRef::Owned { start, len }))
+    }
+
+    /// Appends `len` zeros to the owned buffer; returns where they start.
+    fn owned_slot(&mut self, len: usize) -> usize {
+        let start = self.weights.owned.len();
+        self.weights.owned.resize(start + len, 0.0);
+        start
     }
 
     /// Fails on any tensor no block claimed; returns the weights.

@@ -3,7 +3,7 @@
 
 use crate::exp::exp_nonpositive;
 use crate::gemm::{gemm_nn_strided, gemm_nt_strided};
-use crate::linear::{linear, linear_residual, linear_residual_t, linear_t_strided};
+use crate::linear::{linear, linear_residual, linear_residual_t, linear_t, panel_gemm};
 use crate::reduce;
 
 /// Queries are processed in blocks of at most this many rows, so the scores
@@ -203,11 +203,12 @@ pub fn attention_block_residual(
 /// The weights of one attention layer transposed once at load (for the `_t` kernels).
 #[derive(Clone, Copy, Debug)]
 pub struct AttentionWeightsT<'a> {
-    /// `[d × 3d]` = `in_proj_weightᵀ`: columns `0..d` Q, `d..2d` K, `2d..3d` V.
+    /// `3 · d · d`: `Wqᵀ`, `Wkᵀ`, `Wvᵀ`, each `[d × d]` in the panel-major
+    /// layout of [`crate::transpose`] ([`crate::transpose_in_proj`]).
     pub in_proj_t: &'a [f32],
     /// `[3d]`
     pub in_proj_bias: &'a [f32],
-    /// `[d × d]` = `out_proj_weightᵀ`
+    /// `[d × d]` = `out_proj_weightᵀ`, panel-major ([`crate::transpose`])
     pub out_proj_t: &'a [f32],
     /// `[d]`
     pub out_proj_bias: &'a [f32],
@@ -227,19 +228,38 @@ fn check_weights_t(w: &AttentionWeightsT<'_>, d: usize) {
     );
 }
 
-/// [`attention_kv`] with transposed weights.
+/// [`attention_kv`] with transposed weights: `kv[rows × 2d]`, row `j` =
+/// `[k_j | v_j]`.
 pub fn attention_kv_t(kv: &mut [f32], x: &[f32], w: AttentionWeightsT<'_>, rows: usize, d: usize) {
     check_weights_t(&w, d);
-    linear_t_strided(
-        kv,
-        x,
-        &w.in_proj_t[d..],
-        3 * d,
-        &w.in_proj_bias[d..],
-        rows,
-        d,
-        2 * d,
+    assert!(
+        kv.len() == rows * 2 * d && x.len() == rows * d,
+        "attention_kv_t: kv {} / x {} elements for rows={rows} d={d}",
+        kv.len(),
+        x.len()
     );
+    let dd = d * d;
+    for (i, col) in [(1, 0), (2, d)] {
+        // SAFETY: `kv` is exclusively borrowed and holds rows × 2d (checked):
+        // the rows × d block at column `col` with row stride 2d lies in it.
+        unsafe {
+            panel_gemm(
+                kv.as_mut_ptr().add(col),
+                2 * d,
+                x,
+                d,
+                &w.in_proj_t[i * dd..(i + 1) * dd],
+                d,
+                0,
+                d,
+                rows,
+                d,
+                &w.in_proj_bias[i * d..(i + 1) * d],
+                None,
+                false,
+            )
+        };
+    }
 }
 
 /// `kt[d × s] = K[s × d]ᵀ`, the keys of one sequence transposed from the
@@ -292,7 +312,7 @@ pub fn attention_block_residual_t(
         return;
     }
     let (q, rest) = scratch.split_at_mut(bq * d);
-    linear_t_strided(q, xq, w.in_proj_t, 3 * d, &w.in_proj_bias[..d], bq, d, d);
+    linear_t(q, xq, &w.in_proj_t[..d * d], &w.in_proj_bias[..d], bq, d, d);
     let dh = d / heads;
     let scale = 1.0 / (dh as f32).sqrt();
     let scores = &mut rest[..bq * s];

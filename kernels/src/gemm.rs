@@ -4,8 +4,9 @@
 //! caller's row-major slices, never copied, and every call is sequential:
 //! the result depends on the inputs alone.
 //!
-//! - `b` row-major `[k × n]` ([`gemm_nn_strided`], `linear_t*`: the linears
-//!   with weights transposed at load, attention's P·V): the register-tiled
+//! - `b` row-major `[k × n]` ([`gemm_nn_strided`]: attention's P·V and Q·Kᵀ;
+//!   the `linear_t*` kernels call the micro-kernel per 64-column panel of
+//!   their weights, transposed and panel-major since load): the register-tiled
 //!   micro-kernels of [`crate::microkernel`] (AVX-512F or AVX2+FMA, chosen
 //!   at run time), faer on other machines. `time_paths_at_engine_shapes` in
 //!   `kernels/tests/microkernel.rs` times both; one run on this machine (Zen 4

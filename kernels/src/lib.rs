@@ -49,7 +49,7 @@ pub use attention::{
 };
 pub use linear::{
     linear, linear_relu, linear_relu_t, linear_residual, linear_residual_t, linear_t,
-    linear_t_block, linear_t_cols, transpose,
+    linear_t_block, linear_t_cols, transpose, transpose_in_proj, PANEL,
 };
 pub use mlp::{mlp_residual, mlp_residual_t};
 pub use norm::{add_layer_norm, layer_norm};

@@ -7,8 +7,8 @@
 //! ([`crate::microkernel::Epilogue`]): `out` is written once, with the same
 //! arithmetic, element for element.
 
-use crate::gemm::{gemm_nt, nn_path};
-use crate::microkernel::{gemm_raw_epilogue, Epilogue};
+use crate::gemm::gemm_nt;
+use crate::microkernel::{gemm_raw_epilogue, selected, Epilogue};
 
 #[inline]
 pub(crate) fn check_linear(
@@ -133,7 +133,7 @@ pub fn linear_t(
     n: usize,
 ) {
     check_linear(out, a, wt, bias, m, k, n);
-    linear_t_fused(out, a, wt, n, bias, None, m, k, n, false);
+    linear_t_fused(out, a, wt, bias, None, m, k, n, false);
 }
 
 /// [`linear_relu`] with transposed weights `wt[k×n]`.
@@ -147,7 +147,7 @@ pub fn linear_relu_t(
     n: usize,
 ) {
     check_linear(out, a, wt, bias, m, k, n);
-    linear_t_fused(out, a, wt, n, bias, None, m, k, n, true);
+    linear_t_fused(out, a, wt, bias, None, m, k, n, true);
 }
 
 /// [`linear_residual`] with transposed weights `wt[k×n]`.
@@ -169,19 +169,21 @@ pub fn linear_residual_t(
         residual.len(),
         m * n
     );
-    linear_t_fused(out, a, wt, n, bias, Some(residual), m, k, n, false);
+    linear_t_fused(out, a, wt, bias, Some(residual), m, k, n, false);
 }
 
+/// Columns per panel of the transposed weight layout ([`transpose`]).
+pub const PANEL: usize = 64;
+
 /// `out[m×n] = [residual +] bias + a · wt` (then ReLU) through the
-/// micro-kernel's fused epilogue; `wt` is `[k × wt_rs]`, columns `0..n`
-/// used. The caller has checked `a`, `bias` and `residual`.
+/// micro-kernel's fused epilogue, `wt` a whole panel-major weight of `n`
+/// columns. The caller has checked `a`, `bias` and `residual`.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn linear_t_fused(
     out: &mut [f32],
     a: &[f32],
     wt: &[f32],
-    wt_rs: usize,
     bias: &[f32],
     residual: Option<&[f32]>,
     m: usize,
@@ -195,78 +197,141 @@ fn linear_t_fused(
         out.len(),
         m * n
     );
-    let ep = Epilogue {
-        bias: Some(bias),
-        residual: residual.map(|r| (r, n)),
-        relu,
-    };
     // SAFETY: `out` is exclusively borrowed and holds the m × n block
     // (checked), so it is valid, exclusive and disjoint from the inputs.
     unsafe {
-        gemm_raw_epilogue(
-            nn_path(n),
+        panel_gemm(
             out.as_mut_ptr(),
             n,
             a,
             k,
             wt,
-            wt_rs,
+            n,
+            0,
+            n,
             m,
             k,
-            n,
-            false,
-            &ep,
+            bias,
+            residual.map(|r| (r, n)),
+            relu,
         )
     };
 }
 
-/// `out[m×n] = a[m×k] · wt[.., cols] + bias[n]` where the weights are `n`
-/// columns of a wider transposed matrix with row stride `wt_rs` (the Q or
-/// K/V part of a transposed packed in-projection).
+/// `out[m × nc] (row stride out_rs) = [residual +] bias + a · wt[:, c0..c0 + nc]`
+/// (then ReLU), `wt` a panel-major transposed weight of `n` columns
+/// ([`transpose`]): one micro-kernel call per panel the columns touch, each
+/// reading its panel's contiguous `k × width` rows. Every element gets the
+/// arithmetic of one call over the whole row-major matrix.
+///
+/// # Safety
+///
+/// For i < m, j < nc, `out + i·out_rs + j` is valid, accessed by no other
+/// thread during the call, and overlaps no input.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn linear_t_strided(
+pub(crate) unsafe fn panel_gemm(
+    out: *mut f32,
+    out_rs: usize,
+    a: &[f32],
+    a_rs: usize,
+    wt: &[f32],
+    n: usize,
+    c0: usize,
+    nc: usize,
+    m: usize,
+    k: usize,
+    bias: &[f32],
+    residual: Option<(&[f32], usize)>,
+    relu: bool,
+) {
+    assert!(
+        c0 + nc <= n && wt.len() >= n * k && bias.len() >= nc,
+        "linear (panels): columns {c0}..+{nc} of {n}, wt {} for k={k}, bias {}",
+        wt.len(),
+        bias.len()
+    );
+    let mut c = c0;
+    while c < c0 + nc {
+        let (p, off) = (c / PANEL, c % PANEL);
+        let width = PANEL.min(n - p * PANEL);
+        let len = (width - off).min(c0 + nc - c);
+        let j = c - c0;
+        let ep = Epilogue {
+            bias: Some(&bias[j..j + len]),
+            residual: residual.map(|(r, rs)| (&r[j.min(r.len())..], rs)),
+            relu,
+        };
+        // SAFETY: columns j..j + len of the caller's block (its contract);
+        // `gemm_raw_epilogue` checks `a`, the panel and the epilogue slices.
+        unsafe {
+            gemm_raw_epilogue(
+                selected(),
+                out.add(j),
+                out_rs,
+                a,
+                a_rs,
+                &wt[p * PANEL * k + off..],
+                width,
+                m,
+                k,
+                len,
+                false,
+                &ep,
+            )
+        };
+        c += len;
+    }
+}
+
+/// `out[m×n] = a[m×k] · wt[:, c0..c0 + n] + bias[n]`: `n` columns from `c0`
+/// of a panel-major transposed weight of `n_total` columns (a column block
+/// of a layer, such as some of the keys).
+#[allow(clippy::too_many_arguments)]
+pub fn linear_t_cols(
     out: &mut [f32], // [m × n]
     a: &[f32],       // [m × k]
-    wt: &[f32],      // [k × wt_rs], columns 0..n used
-    wt_rs: usize,
+    wt: &[f32],      // [k × n_total], panel-major
+    n_total: usize,
+    c0: usize,
     bias: &[f32], // [n]
     m: usize,
     k: usize,
     n: usize,
 ) {
     assert!(
-        out.len() == m * n
-            && a.len() == m * k
-            && bias.len() == n
-            && n <= wt_rs
-            && (k == 0 || wt.len() >= (k - 1) * wt_rs + n),
-        "linear_t_strided: out {}, a {}, wt {}, bias {} for m={m} k={k} n={n} stride {wt_rs}",
+        out.len() == m * n && a.len() == m * k && bias.len() == n,
+        "linear_t_cols: out {}, a {}, bias {} for m={m} k={k} n={n}",
         out.len(),
         a.len(),
-        wt.len(),
         bias.len()
     );
-    linear_t_fused(out, a, wt, wt_rs, bias, None, m, k, n, false);
+    // SAFETY: `out` is exclusively borrowed and holds m × n (checked).
+    unsafe {
+        panel_gemm(
+            out.as_mut_ptr(),
+            n,
+            a,
+            k,
+            wt,
+            n_total,
+            c0,
+            n,
+            m,
+            k,
+            bias,
+            None,
+            false,
+        )
+    };
 }
 
-/// [`linear_t`] on `n` columns of a wider transposed weight:
-/// `out[m×n] = a[m×k] · wt[.., ..n] + bias[n]`, `wt` with row stride `wt_rs`
-/// (a column block of a layer, such as the keys of a packed in-projection).
-#[allow(clippy::too_many_arguments)]
-pub fn linear_t_cols(
-    out: &mut [f32], // [m × n]
-    a: &[f32],       // [m × k]
-    wt: &[f32],      // [k × wt_rs], columns 0..n used
-    wt_rs: usize,
-    bias: &[f32], // [n]
-    m: usize,
-    k: usize,
-    n: usize,
-) {
-    linear_t_strided(out, a, wt, wt_rs, bias, m, k, n);
-}
-
-/// `wt[k×n] = w[n×k]ᵀ`: the load-time layout change for the `_t` kernels.
+/// `wt = w[n×k]ᵀ` in the **panel-major** layout the `_t` kernels read:
+/// columns in panels of [`PANEL`] (64); panel `p` (columns `64p..64p + w`,
+/// `w = min(64, n - 64p)`) is a row-major `[k × w]` block at offset
+/// `64·p·k`. For `n ≤ 64` this is the plain row-major `wᵀ`. A micro-kernel
+/// strip (64 columns) then reads one contiguous block, `k × 256` bytes,
+/// instead of 256 bytes from each of `k` rows `4·n` bytes apart (a page
+/// apart for `n = 1024`, one TLB entry per row).
 pub fn transpose(wt: &mut [f32], w: &[f32], n: usize, k: usize) {
     assert!(
         wt.len() == n * k && w.len() == n * k,
@@ -275,9 +340,28 @@ pub fn transpose(wt: &mut [f32], w: &[f32], n: usize, k: usize) {
         w.len()
     );
     for (j, row) in w.chunks_exact(k.max(1)).enumerate().take(n) {
+        let (p, c) = (j / PANEL, j % PANEL);
+        let width = PANEL.min(n - p * PANEL);
+        let base = p * PANEL * k + c;
         for (i, &v) in row.iter().enumerate() {
-            wt[i * n + j] = v;
+            wt[base + i * width] = v;
         }
+    }
+}
+
+/// The packed in-projection `[Wq; Wk; Wv]` (`w[3d × d]`) in the layout
+/// [`AttentionWeightsT`](crate::AttentionWeightsT) takes: `Wqᵀ`, `Wkᵀ`,
+/// `Wvᵀ`, each `[d × d]` in the [`transpose`] layout, one after another.
+pub fn transpose_in_proj(wt: &mut [f32], w: &[f32], d: usize) {
+    assert!(
+        wt.len() == 3 * d * d && w.len() == 3 * d * d,
+        "transpose_in_proj: {} / {} elements for d={d}",
+        wt.len(),
+        w.len()
+    );
+    for i in 0..3 {
+        let r = i * d * d..(i + 1) * d * d;
+        transpose(&mut wt[r.clone()], &w[r], d, d);
     }
 }
 
@@ -307,12 +391,12 @@ fn linear_residual_any(
 
 /// One thread's block of a linear layer whose other blocks other threads
 /// write at the same time: the `m × n` block of `out` starting at element
-/// `start` (row stride `out_rs`) becomes `residual + bias + a · wt` (the
-/// residual optional, as `(slice, row stride)`), then `max(·, 0)` with
-/// `relu`. `a` is `[m × k]` (row stride `a_rs`), `wt` the block's `k × n`
-/// columns of a transposed weight (row stride `wt_rs`), `bias` its `n`
-/// entries. The same arithmetic as [`linear_t`] / [`linear_residual_t`] /
-/// [`linear_relu_t`], element for element.
+/// `start` (row stride `out_rs`) becomes `residual + bias + a · wt[:, c0..c0 + n]`
+/// (the residual optional, as `(slice, row stride)`), then `max(·, 0)` with
+/// `relu`. `a` is `[m × k]` (row stride `a_rs`), `wt` a panel-major
+/// transposed weight of `n_total` columns ([`transpose`]), `bias` the
+/// block's `n` entries. The same arithmetic as [`linear_t`] /
+/// [`linear_residual_t`] / [`linear_relu_t`], element for element.
 ///
 /// # Safety
 ///
@@ -326,7 +410,8 @@ pub unsafe fn linear_t_block(
     a: &[f32],
     a_rs: usize,
     wt: &[f32],
-    wt_rs: usize,
+    n_total: usize,
+    c0: usize,
     bias: &[f32],
     residual: Option<(&[f32], usize)>,
     m: usize,
@@ -352,27 +437,11 @@ pub unsafe fn linear_t_block(
     // SAFETY: the block's span is checked against `out`; the elements this
     // call touches are exclusive by the caller's contract.
     let o = unsafe { out.ptr_for(start, (m - 1) * out_rs + n) };
-    let ep = Epilogue {
-        bias: Some(bias),
-        residual,
-        relu,
-    };
     // SAFETY: the block lies in `out` (checked just above), is this call's
     // alone and overlaps no input (the caller's contract).
     unsafe {
-        gemm_raw_epilogue(
-            nn_path(n),
-            o,
-            out_rs,
-            a,
-            a_rs,
-            wt,
-            wt_rs,
-            m,
-            k,
-            n,
-            false,
-            &ep,
+        panel_gemm(
+            o, out_rs, a, a_rs, wt, n_total, c0, n, m, k, bias, residual, relu,
         )
     };
 }

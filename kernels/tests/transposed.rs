@@ -26,6 +26,53 @@ fn transpose_is_exact() {
 }
 
 #[test]
+fn transpose_is_panel_major_beyond_64_columns() {
+    // w[130 × 3]: columns of wᵀ in panels of 64, 64 and 2.
+    let (n, kk) = (130, 3);
+    let w: Vec<f32> = (0..n * kk).map(|v| v as f32).collect();
+    let mut wt = vec![0.0; n * kk];
+    k::transpose(&mut wt, &w, n, kk);
+    for j in 0..n {
+        let (p, c) = (j / k::PANEL, j % k::PANEL);
+        let width = k::PANEL.min(n - p * k::PANEL);
+        for i in 0..kk {
+            assert_eq!(
+                wt[p * k::PANEL * kk + i * width + c],
+                w[j * kk + i],
+                "w[{j}][{i}]"
+            );
+        }
+    }
+}
+
+#[test]
+fn column_blocks_give_the_bits_of_the_whole_product() {
+    // Any block of columns, inside a panel or across panel boundaries, is
+    // element for element the whole linear's result.
+    let mut rng = Rng::new(11);
+    let (m, kk, n) = (13, 40, 200);
+    let a = rng.vec(m * kk, 1.0);
+    let w = rng.vec(n * kk, 1.0);
+    let b = rng.vec(n, 1.0);
+    let wt = t(&w, n, kk);
+    let mut whole = vec![0.0; m * n];
+    k::linear_t(&mut whole, &a, &wt, &b, m, kk, n);
+    for (c0, nc) in [(0, 64), (5, 7), (60, 10), (64, 136), (100, 100), (199, 1)] {
+        let mut part = vec![0.0; m * nc];
+        k::linear_t_cols(&mut part, &a, &wt, n, c0, &b[c0..c0 + nc], m, kk, nc);
+        for i in 0..m {
+            for j in 0..nc {
+                assert_eq!(
+                    part[i * nc + j].to_bits(),
+                    whole[i * n + c0 + j].to_bits(),
+                    "columns {c0}..+{nc}: element ({i}, {j})"
+                );
+            }
+        }
+    }
+}
+
+#[test]
 fn transposed_linears_and_mlp_match_naive() {
     let mut rng = Rng::new(7);
     for &(m, kk, n) in &[
@@ -97,7 +144,9 @@ fn transposed_attention_matches_naive() {
             out_proj_weight: &out_w,
             out_proj_bias: &out_b,
         };
-        let (in_t, out_t) = (t(&in_w, 3 * d, d), t(&out_w, d, d));
+        let mut in_t = vec![0.0; 3 * d * d];
+        k::transpose_in_proj(&mut in_t, &in_w, d);
+        let out_t = t(&out_w, d, d);
         let wt = AttentionWeightsT {
             in_proj_t: &in_t,
             in_proj_bias: &in_b,

@@ -83,7 +83,7 @@ pub(crate) fn workspace_len(rows: usize, d: usize, f: usize) -> usize {
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct EncoderLayer {
     in_proj_weight: TensorRef, // [3D × D] as in the file (attention maps read it)
-    in_proj_t: TensorRef,      // [D × 3D] transposed at load, for the GEMMs
+    in_proj_t: TensorRef,      // Wqᵀ, Wkᵀ, Wvᵀ [D × D] each, panel-major (k::transpose_in_proj)
     in_proj_bias: TensorRef,   // [3D]
     out_proj_t: TensorRef,     // [D × D] transposed
     out_proj_bias: TensorRef,  // [D]
@@ -132,7 +132,7 @@ impl EncoderLayer {
         eps: f32,
     ) -> Result<Self> {
         let (in_proj_weight, in_proj_t) =
-            l.linear_transposed(&format!("{prefix}.self_attn.in_proj_weight"), 3 * d, d)?;
+            l.in_proj_transposed(&format!("{prefix}.self_attn.in_proj_weight"), d)?;
         let (_, out_proj_t) =
             l.linear_transposed(&format!("{prefix}.self_attn.out_proj.weight"), d, d)?;
         let (_, linear1_t) = l.linear_transposed(&format!("{prefix}.linear1.weight"), f, d)?;
@@ -346,8 +346,9 @@ impl EncoderLayer {
                         k::linear_t_cols(
                             kb,
                             &x[r0 * d..(r0 + rows) * d],
-                            &in_t[d + c0..],
-                            3 * d,
+                            &in_t[d * d..2 * d * d],
+                            d,
+                            c0,
                             &in_b[d + c0..d + c0 + nc],
                             rows,
                             d,
@@ -371,8 +372,9 @@ impl EncoderLayer {
                             2 * d,
                             &x[r0 * d..(r0 + rows) * d],
                             d,
-                            &in_t[d + c0..],
-                            3 * d,
+                            &in_t[2 * d * d..],
+                            d,
+                            c0 - d,
                             &in_b[d + c0..d + c0 + nc],
                             None,
                             rows,
@@ -393,8 +395,9 @@ impl EncoderLayer {
                             d,
                             &x[m * s * d..(m * s + q) * d],
                             d,
-                            &in_t[c0..],
-                            3 * d,
+                            &in_t[..d * d],
+                            d,
+                            c0,
                             &in_b[c0..c0 + nc],
                             None,
                             q,
@@ -445,8 +448,9 @@ impl EncoderLayer {
                         d,
                         ctx,
                         d,
-                        &wo[c0..],
+                        wo,
                         d,
+                        c0,
                         &bo[c0..c0 + nc],
                         Some((&x[m * s * d + c0..(m * s + q) * d], d)),
                         q,
@@ -490,8 +494,9 @@ impl EncoderLayer {
                         f,
                         mid,
                         d,
-                        &w1[c0..],
+                        w1,
                         f,
+                        c0,
                         &bias1[c0..c0 + nc],
                         None,
                         nq,
@@ -517,8 +522,9 @@ impl EncoderLayer {
                         d,
                         hid,
                         f,
-                        &w2[c0..],
+                        w2,
                         d,
+                        c0,
                         &bias2[c0..c0 + nc],
                         Some((&mid[c0..], d)),
                         nq,
