@@ -154,6 +154,18 @@ tm_status tm_session_new(const tm_model* model, size_t max_agents, tm_session** 
 tm_status tm_session_new_threads(const tm_model* model, size_t max_agents, size_t threads,
                                  tm_session** out);
 
+/* tm_session_new_threads with `n_cpus` threads, worker i (1 ..= n_cpus - 1)
+ * pinned to logical CPU cpus[i] (Linux). cpus[0] belongs to the thread that
+ * calls tm_predict, which the session does not own and does not pin: pin it
+ * yourself (tm_pin_current_thread). TM_ERR_INVALID_ARGUMENT if a CPU does not
+ * exist or this process may not use it, or off Linux. */
+tm_status tm_session_new_pinned(const tm_model* model, size_t max_agents, const size_t* cpus,
+                                size_t n_cpus, tm_session** out);
+
+/* Pins the calling thread to logical CPU `cpu` (Linux; elsewhere
+ * TM_ERR_INVALID_ARGUMENT). */
+tm_status tm_pin_current_thread(size_t cpu);
+
 /* Frees a session (NULL is ignored). */
 void tm_session_free(tm_session* session);
 

@@ -113,3 +113,30 @@ fn multi_threaded_sessions_still_match_the_reference() {
         }
     }
 }
+
+#[cfg(target_os = "linux")]
+#[test]
+fn pinned_sessions_give_the_same_bits_and_bad_cpus_are_clear_errors() {
+    let model = Model::load(fixtures_dir().join("jrdb-full.weights.safetensors")).unwrap();
+    let t_pred = model.config().t_pred;
+    let allowed = transmotion::allowed_cpus().unwrap();
+    let cpus: Vec<usize> = (0..2).map(|i| allowed[i % allowed.len()]).collect();
+    let mut plain = model.session(4).unwrap();
+    let mut pinned = model.session_pinned(4, &cpus).unwrap();
+    assert_eq!(pinned.threads(), 2);
+    for n in [1, 4] {
+        let scene = scene(&model, n);
+        let (mut a, mut b) = (vec![[0f32; 2]; t_pred], vec![[0f32; 2]; t_pred]);
+        plain.predict(&scene, &mut a).unwrap();
+        pinned.predict(&scene, &mut b).unwrap();
+        assert_eq!(a, b, "N={n}: a pinned session differs");
+    }
+    for bad in [[allowed[0], 1000], [allowed[0], 1_000_000]] {
+        let Err(err) = model.session_pinned(4, &bad) else {
+            panic!("pinning to CPU {} worked", bad[1]);
+        };
+        let err = err.to_string();
+        assert!(err.contains(&format!("CPU {}", bad[1])), "{err}");
+    }
+    assert!(model.session_pinned(4, &[]).is_err());
+}

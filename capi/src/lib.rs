@@ -362,6 +362,47 @@ pub unsafe extern "C" fn tm_session_new_threads(
 }
 
 #[no_mangle]
+pub unsafe extern "C" fn tm_session_new_pinned(
+    model: *const tm_model,
+    max_agents: usize,
+    cpus: *const usize,
+    n_cpus: usize,
+    out: *mut *mut tm_session,
+) -> tm_status {
+    boundary(|| {
+        let model = ptr_ref(model, "model")?;
+        non_null(cpus, "cpus")?;
+        let out = ptr_mut(out, "out")?;
+        if n_cpus == 0 || n_cpus > transmotion::MAX_THREADS {
+            return Err(invalid(format!(
+                "n_cpus must be 1..={}, got {n_cpus}",
+                transmotion::MAX_THREADS
+            )));
+        }
+        // SAFETY: the caller passes `n_cpus` readable values at `cpus`
+        // (checked non-null; the count is bounded above).
+        let cpus = std::slice::from_raw_parts(cpus, n_cpus);
+        let arc = Arc::clone(&model.model);
+        // SAFETY: as in `tm_session_new_threads`.
+        let borrowed: &'static Model = &*Arc::as_ptr(&arc);
+        let session = Session::pinned(borrowed, max_agents, cpus)?;
+        *out = Box::into_raw(Box::new(tm_session {
+            session,
+            _model: arc,
+        }));
+        Ok(())
+    })
+}
+
+#[no_mangle]
+pub extern "C" fn tm_pin_current_thread(cpu: usize) -> tm_status {
+    boundary(|| {
+        transmotion::pin_current_thread(cpu)
+            .map_err(|e| invalid(format!("cannot pin this thread to CPU {cpu}: {e}")))
+    })
+}
+
+#[no_mangle]
 pub unsafe extern "C" fn tm_session_free(session: *mut tm_session) {
     if !session.is_null() {
         let _ = catch_unwind(AssertUnwindSafe(|| drop(Box::from_raw(session))));

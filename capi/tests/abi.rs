@@ -256,6 +256,33 @@ fn a_model_is_shared_by_threads_and_sessions_outlive_it() {
         assert_eq!(out, want);
         tm_session_free(pooled);
 
+        // Pinned workers (Linux): the same bits; an impossible CPU is a clear error.
+        #[cfg(target_os = "linux")]
+        {
+            let allowed = transmotion::allowed_cpus().unwrap();
+            let cpus = [allowed[0], allowed[allowed.len() - 1]];
+            let mut pinned = null_mut();
+            assert_eq!(
+                tm_session_new_pinned(m, 2, cpus.as_ptr(), 2, &mut pinned),
+                TM_OK
+            );
+            let mut out = [0f32; 24];
+            assert_eq!(tm_predict(pinned, s, out.as_mut_ptr(), 24), TM_OK);
+            assert_eq!(out, want);
+            tm_session_free(pinned);
+            let bad = [allowed[0], 4000];
+            assert_eq!(
+                tm_session_new_pinned(m, 2, bad.as_ptr(), 2, &mut pinned),
+                TM_ERR_INVALID_ARGUMENT
+            );
+            assert!(last_error().contains("CPU 4000"), "{}", last_error());
+            assert_eq!(
+                tm_session_new_pinned(m, 2, null(), 2, &mut pinned),
+                TM_ERR_NULL
+            );
+            assert_eq!(tm_pin_current_thread(5000), TM_ERR_INVALID_ARGUMENT);
+        }
+
         // The session keeps the weights alive after the model handle is freed.
         tm_model_free(m);
         let mut again = [0f32; 24];

@@ -44,4 +44,7 @@ pub use error::{Error, Result};
 pub use model::Model;
 pub use scene::Scene;
 pub use session::{NoTrace, Session, TracePoint, Tracer, MAX_THREADS};
+/// Thread placement for [`Session::pinned`]: pin the calling thread, and
+/// list the CPUs this process may use (Linux; an error elsewhere).
+pub use transmotion_kernels::{allowed_cpus, pin_current_thread};
 pub use weights::{LoadMode, TensorInfo};

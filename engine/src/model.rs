@@ -107,4 +107,10 @@ impl Model {
     ) -> Result<crate::Session<'_>> {
         crate::Session::with_threads(self, max_agents, threads)
     }
+
+    /// [`crate::Session::pinned`]: `cpus.len()` threads, the workers pinned
+    /// to `cpus[1..]`.
+    pub fn session_pinned(&self, max_agents: usize, cpus: &[usize]) -> Result<crate::Session<'_>> {
+        crate::Session::pinned(self, max_agents, cpus)
+    }
 }

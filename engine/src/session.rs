@@ -85,6 +85,24 @@ impl<'m> Session<'m> {
         max_agents: usize,
         threads: usize,
     ) -> Result<Session<'m>> {
+        Session::build(model, max_agents, threads, None)
+    }
+
+    /// As [`Session::with_threads`] with `cpus.len()` threads, worker `i`
+    /// (`1..`) pinned to logical CPU `cpus[i]`. `cpus[0]` is for the thread
+    /// that calls `predict`, which the session does not own and so does not
+    /// pin: pin it with [`crate::pin_current_thread`]. An error if a CPU does
+    /// not exist, this process may not use it, or the OS is not Linux.
+    pub fn pinned(model: &'m Model, max_agents: usize, cpus: &[usize]) -> Result<Session<'m>> {
+        Session::build(model, max_agents, cpus.len(), Some(cpus))
+    }
+
+    fn build(
+        model: &'m Model,
+        max_agents: usize,
+        threads: usize,
+        cpus: Option<&[usize]>,
+    ) -> Result<Session<'m>> {
         let c = &model.config;
         if max_agents == 0 {
             return Err(Error::InvalidArgument(
@@ -105,14 +123,15 @@ impl<'m> Session<'m> {
         }
         let (s, t, d, f) = (c.seq_len(), c.t_total(), c.d_model, c.dim_feedforward);
         let chunk = max_agents.min(AGENT_CHUNK);
-        let pool =
-            if threads > 1 {
-                Some(Pool::new(threads).map_err(|e| {
-                    Error::InvalidArgument(format!("cannot start worker threads: {e}"))
-                })?)
-            } else {
-                None
-            };
+        let pool = match (threads > 1, cpus) {
+            (false, _) => None,
+            (true, None) => Some(Pool::new(threads).map_err(|e| {
+                Error::InvalidArgument(format!("cannot start worker threads: {e}"))
+            })?),
+            (true, Some(cpus)) => Some(Pool::new_pinned(cpus).map_err(|e| {
+                Error::InvalidArgument(format!("cannot start pinned worker threads: {e}"))
+            })?),
+        };
         k::warm_up_thread();
         Ok(Session {
             model,

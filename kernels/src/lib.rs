@@ -53,7 +53,9 @@ pub use linear::{
 };
 pub use mlp::{mlp_residual, mlp_residual_t};
 pub use norm::{add_layer_norm, layer_norm};
-pub use pool::{for_each_block, run_team, Pool, Team, TEAM_STEPS};
+pub use pool::{
+    allowed_cpus, for_each_block, pin_current_thread, run_team, Pool, Team, TEAM_STEPS,
+};
 pub use shared::SharedMut;
 
 /// The kernel path this process runs: `"avx512"`, `"avx2"` or `"portable"`

@@ -32,6 +32,8 @@ struct Shared {
     running: AtomicUsize,
     panicked: AtomicBool,
     shutdown: AtomicBool,
+    /// The first worker that could not pin itself: its CPU and the OS error.
+    pin_error: Mutex<Option<(usize, std::io::Error)>>,
 }
 
 #[derive(Clone, Copy)]
@@ -59,6 +61,39 @@ impl Pool {
     /// A pool that runs work on `threads` threads in all (the caller and
     /// `threads - 1` workers). Each worker warms up its GEMM buffers first.
     pub fn new(threads: usize) -> std::io::Result<Pool> {
+        Pool::start(threads, &[])
+    }
+
+    /// [`Pool::new`] with `cpus.len()` threads in all, worker `i` (`1..`)
+    /// pinned to logical CPU `cpus[i]` before it does anything else.
+    /// `cpus[0]` is the caller's: the pool does not change the affinity of a
+    /// thread it does not own; pin the thread that will run predictions with
+    /// [`pin_current_thread`]. Fails if a worker cannot be pinned (a CPU
+    /// that does not exist or that this process may not use; not Linux).
+    pub fn new_pinned(cpus: &[usize]) -> std::io::Result<Pool> {
+        if cpus.is_empty() {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                "no CPUs to pin to",
+            ));
+        }
+        let pool = Pool::start(cpus.len(), cpus)?;
+        let failed = pool
+            .shared
+            .pin_error
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .take();
+        match failed {
+            Some((cpu, e)) => Err(std::io::Error::new(
+                e.kind(),
+                format!("cannot pin a worker thread to CPU {cpu}: {e}"),
+            )),
+            None => Ok(pool),
+        }
+    }
+
+    fn start(threads: usize, cpus: &[usize]) -> std::io::Result<Pool> {
         let threads = threads.max(1);
         let shared = Arc::new(Shared {
             epoch: AtomicU64::new(0),
@@ -67,13 +102,15 @@ impl Pool {
             running: AtomicUsize::new(0),
             panicked: AtomicBool::new(false),
             shutdown: AtomicBool::new(false),
+            pin_error: Mutex::new(None),
         });
         let mut workers = Vec::with_capacity(threads - 1);
         for tid in 1..threads {
             let shared = Arc::clone(&shared);
+            let cpu = cpus.get(tid).copied();
             let handle = std::thread::Builder::new()
                 .name(format!("transmotion-worker-{tid}"))
-                .spawn(move || worker(&shared, tid))?;
+                .spawn(move || worker(&shared, tid, cpu))?;
             workers.push(handle);
         }
         let pool = Pool {
@@ -81,11 +118,11 @@ impl Pool {
             workers,
             threads,
         };
-        // Wait until every worker has started and warmed up (a no-op job runs
-        // only after `warm_up_thread`): otherwise a worker's start-up
-        // allocations could land after `new` returns, inside a prediction
-        // that does not happen to wait for that worker (seen as a flaky
-        // no-allocation test at N = 1).
+        // Wait until every worker has started, pinned itself and warmed up
+        // (a no-op job runs only after `warm_up_thread`): otherwise a worker's
+        // start-up allocations could land after `new` returns, inside a
+        // prediction that does not happen to wait for that worker (seen as a
+        // flaky no-allocation test at N = 1).
         pool.broadcast(&|_| {});
         Ok(pool)
     }
@@ -155,7 +192,13 @@ impl Drop for Pool {
     }
 }
 
-fn worker(s: &Shared, tid: usize) {
+fn worker(s: &Shared, tid: usize, cpu: Option<usize>) {
+    if let Some(cpu) = cpu {
+        if let Err(e) = pin_current_thread(cpu) {
+            let mut slot = s.pin_error.lock().unwrap_or_else(|e| e.into_inner());
+            slot.get_or_insert((cpu, e));
+        }
+    }
     crate::warm_up_thread();
     let mut seen = 0u64;
     loop {
@@ -184,6 +227,70 @@ fn worker(s: &Shared, tid: usize) {
             }
             s.running.fetch_sub(1, Ordering::Release);
         }
+    }
+}
+
+/// Pins the calling thread to logical CPU `cpu` (Linux `sched_setaffinity`;
+/// an `Unsupported` error elsewhere). An error for a CPU that does not exist
+/// or that this process may not use.
+pub fn pin_current_thread(cpu: usize) -> std::io::Result<()> {
+    #[cfg(target_os = "linux")]
+    {
+        // CPU_SETSIZE (1024): the CPUs a `cpu_set_t` can name.
+        let size = 8 * std::mem::size_of::<libc::cpu_set_t>();
+        if cpu >= size {
+            return Err(std::io::Error::new(
+                std::io::ErrorKind::InvalidInput,
+                format!("CPU {cpu} is beyond the {size} a CPU set can name"),
+            ));
+        }
+        // SAFETY: `cpu_set_t` is plain data, and all-zero is the empty set;
+        // `CPU_SET` sets bit `cpu` inside it (`cpu < size` checked above);
+        // `sched_setaffinity(0, ..)` applies to the calling thread and reads
+        // exactly `size_of::<cpu_set_t>()` bytes from `set`.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            libc::CPU_SET(cpu, &mut set);
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        if rc != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(())
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = cpu;
+        Err(std::io::Error::new(
+            std::io::ErrorKind::Unsupported,
+            "thread pinning is implemented on Linux only",
+        ))
+    }
+}
+
+/// The logical CPUs the calling thread may run on, ascending (Linux
+/// `sched_getaffinity`; an `Unsupported` error elsewhere).
+pub fn allowed_cpus() -> std::io::Result<Vec<usize>> {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: as in `pin_current_thread`; `sched_getaffinity` writes at
+        // most `size_of::<cpu_set_t>()` bytes into `set`, and `CPU_ISSET`
+        // reads bit `c < CPU_SETSIZE` of it.
+        unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            let size = 8 * std::mem::size_of::<libc::cpu_set_t>();
+            Ok((0..size).filter(|&c| libc::CPU_ISSET(c, &set)).collect())
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        Err(std::io::Error::new(
+            std::io::ErrorKind::Unsupported,
+            "CPU affinity is implemented on Linux only",
+        ))
     }
 }
 
@@ -553,6 +660,26 @@ mod tests {
             hits.fetch_add(1, Ordering::SeqCst);
         });
         assert_eq!(hits.load(Ordering::SeqCst), 2);
+    }
+
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn workers_pin_to_the_cpus_asked_or_the_pool_fails_clearly() {
+        let allowed = allowed_cpus().unwrap();
+        assert!(!allowed.is_empty());
+        // Every worker on an allowed CPU: the pool works.
+        let cpus: Vec<usize> = (0..3).map(|i| allowed[i % allowed.len()]).collect();
+        let pool = Pool::new_pinned(&cpus).unwrap();
+        let hits = AtomicUsize::new(0);
+        pool.broadcast(&|_| {
+            hits.fetch_add(1, Ordering::SeqCst);
+        });
+        assert_eq!(hits.load(Ordering::SeqCst), 3);
+        drop(pool);
+        // A CPU that cannot exist: a clear error, no hang.
+        let err = Pool::new_pinned(&[allowed[0], 5000]).unwrap_err();
+        assert!(err.to_string().contains("CPU 5000"), "{err}");
+        assert!(Pool::new_pinned(&[]).is_err());
     }
 
     #[test]
