@@ -583,23 +583,7 @@ fn block_core(
     project_q: impl FnOnce(&mut [f32]),
     project_out: impl FnOnce(&mut [f32], &[f32]),
 ) {
-    assert!(
-        heads > 0 && d % heads == 0 && bq <= ATTENTION_QUERY_BLOCK,
-        "attention block: need heads dividing d and bq <= {ATTENTION_QUERY_BLOCK}; got heads={heads} d={d} bq={bq}"
-    );
-    assert!(
-        out.len() == bq * d && xq.len() == bq * d && kv.len() >= s * 2 * d,
-        "attention block: out {} / xq {} / kv {} elements for bq={bq} s={s} d={d}",
-        out.len(),
-        xq.len(),
-        kv.len()
-    );
-    assert!(
-        scratch.len() >= attention_block_scratch_len(s, bq, d),
-        "attention block: scratch has {} elements, needs {}",
-        scratch.len(),
-        attention_block_scratch_len(s, bq, d)
-    );
+    check_block(out, xq, kv, s, bq, d, heads, scratch);
     if bq == 0 {
         return;
     }

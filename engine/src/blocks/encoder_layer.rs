@@ -72,6 +72,39 @@ unsafe fn scatter_keys(
     }
 }
 
+/// One tile-path norm step: `rows` rows of `x` (`[rows × d]`), in tasks of
+/// [`TILE_NORM_ROWS`] rows handed out over `team`.
+///
+/// # Safety
+///
+/// No thread accesses these rows of `x` during the step except through this
+/// call (each task's rows are its own).
+unsafe fn norm_rows(
+    team: &k::Team<'_>,
+    x: &k::SharedMut<'_>,
+    rows: usize,
+    d: usize,
+    gamma: &[f32],
+    beta: &[f32],
+    eps: f32,
+) {
+    for c in team.tasks(rows.div_ceil(TILE_NORM_ROWS)) {
+        let (r0, n) = (
+            c * TILE_NORM_ROWS,
+            TILE_NORM_ROWS.min(rows - c * TILE_NORM_ROWS),
+        );
+        // SAFETY: rows r0..r0 + n are this task's alone in this step.
+        k::layer_norm(
+            unsafe { x.slice_mut(r0 * d, n * d) },
+            gamma,
+            beta,
+            n,
+            d,
+            eps,
+        );
+    }
+}
+
 /// Elements of the per-call workspace (`kv`) a layer over `rows` stacked
 /// rows uses: K/V rows `[rows × 2D]`, transposed keys `[rows × D]`, and the
 /// tile path's queries, `[TILE_MAX_ROWS × D]` after the attention and
@@ -463,21 +496,8 @@ impl EncoderLayer {
             team.barrier();
 
             // 4. norm1, by rows.
-            for c in team.tasks(nq.div_ceil(TILE_NORM_ROWS)) {
-                let (r0, rows) = (
-                    c * TILE_NORM_ROWS,
-                    TILE_NORM_ROWS.min(nq - c * TILE_NORM_ROWS),
-                );
-                // SAFETY: rows r0..r0 + rows are this task's alone in this step.
-                k::layer_norm(
-                    unsafe { mid.slice_mut(r0 * d, rows * d) },
-                    g1,
-                    b1,
-                    rows,
-                    d,
-                    eps,
-                );
-            }
+            // SAFETY: each task normalises its own rows of `mid`.
+            unsafe { norm_rows(team, &mid, nq, d, g1, b1, eps) };
             team.barrier();
 
             // 5. hidden = relu(mid · W1ᵀ + b1).
@@ -537,21 +557,8 @@ impl EncoderLayer {
             team.barrier();
 
             // 7. norm2, by rows.
-            for c in team.tasks(nq.div_ceil(TILE_NORM_ROWS)) {
-                let (r0, rows) = (
-                    c * TILE_NORM_ROWS,
-                    TILE_NORM_ROWS.min(nq - c * TILE_NORM_ROWS),
-                );
-                // SAFETY: rows r0..r0 + rows are this task's alone in this step.
-                k::layer_norm(
-                    unsafe { out.slice_mut(r0 * d, rows * d) },
-                    g2,
-                    b2,
-                    rows,
-                    d,
-                    eps,
-                );
-            }
+            // SAFETY: each task normalises its own rows of `out`.
+            unsafe { norm_rows(team, &out, nq, d, g2, b2, eps) };
         });
     }
 }
