@@ -165,37 +165,19 @@ pub fn gemm_with(
     n: usize,
     accumulate: bool,
 ) {
-    assert!(
-        path.is_supported(),
-        "gemm: path {path:?} not supported here"
-    );
     if m == 0 || n == 0 {
         return;
     }
-    // The bounds every pointer offset below stays within.
+    // `gemm_raw_epilogue` checks the path, the strides, `a` and `b`; the
+    // output block is checked here, where it is a slice.
     assert!(
-        (m == 1 || (out_rs >= n && a_rs >= k)) && (k <= 1 || b_rs >= n),
-        "gemm: row strides out {out_rs}, a {a_rs}, b {b_rs} narrower than m={m} k={k} n={n}"
+        m == 1 || out_rs >= n,
+        "gemm: out row stride {out_rs} narrower than n={n}"
     );
     assert!(
         span(m, out_rs, n).is_some_and(|len| len <= out.len()),
         "gemm: out has {} elements, too few for m={m} n={n} stride {out_rs}",
         out.len()
-    );
-    if k == 0 {
-        if !accumulate {
-            for i in 0..m {
-                out[i * out_rs..i * out_rs + n].fill(0.0);
-            }
-        }
-        return;
-    }
-    assert!(
-        span(m, a_rs, k).is_some_and(|len| len <= a.len())
-            && span(k, b_rs, n).is_some_and(|len| len <= b.len()),
-        "gemm: a has {}, b {} elements, too few for m={m} k={k} n={n} strides {a_rs}, {b_rs}",
-        a.len(),
-        b.len()
     );
     // SAFETY: the span of `out` was checked above and `out` is exclusively
     // borrowed, so it is valid, exclusive and disjoint from `a` and `b`.

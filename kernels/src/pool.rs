@@ -6,6 +6,10 @@
 //! whose boundaries do not depend on the number of threads**; each block is
 //! computed by exactly one thread with the same code and shapes, so results
 //! are bit-identical whatever the thread count or the order blocks are taken.
+//! [`run_team`] runs one closure on every thread with a barrier between its
+//! steps, for work split differently from step to step (the engine's
+//! layers of at most 64 rows); the same rule holds for its tasks.
+//! [`Pool::new_pinned`] pins the workers to CPUs.
 
 use std::marker::PhantomData;
 use std::panic::{catch_unwind, AssertUnwindSafe};
