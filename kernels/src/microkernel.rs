@@ -2,17 +2,18 @@
 //! strided row-major slices, without packing.
 //!
 //! The engine's products are small (m ≤ 64 rows per call, k 16..1024,
-//! n 32..1024) and `b` is already row-major `[k × n]` (weights transposed at
-//! load, or the V slice of attention), so each `MR × NR` tile of `out` keeps
-//! its accumulators in registers for the whole depth: per step of `k` it
-//! loads one row segment `b[k, j..j + NR]` (contiguous) and broadcasts
-//! `a[i, k]` for each of the `MR` rows. Column strips of `b` are the outer
-//! loop, so a `k × NR` strip is read from memory once, by the first row
-//! tile, which also prefetches it `PF_DIST` (24) rows ahead (the weights of one
-//! layer after another come from L3 or DRAM, and the strip's rows are
-//! `b_rs` apart, a stride the hardware prefetchers do not follow); the other
-//! row tiles find it in L1/L2. No packing buffer, no allocation, no per-call
-//! set-up beyond a few comparisons.
+//! n 16..1024) and `b` is already row-major `[k × n]` (a 64-column panel of
+//! a weight packed at load, `crate::transpose`; the transposed keys or the
+//! V slice of attention), so each `MR × NR` tile of `out` keeps its
+//! accumulators in registers for the whole depth: per step of `k` it loads
+//! one row segment `b[k, j..j + NR]` (contiguous) and broadcasts `a[i, k]`
+//! for each of the `MR` rows. Column strips of `b` are the outer loop, so a
+//! `k × NR` strip is read from memory once, by the first row tile, which
+//! also prefetches it `PF_DIST` (24) rows ahead (the weights of one layer
+//! after another come from L3 or DRAM); the other row tiles find it in
+//! L1/L2. The epilogue ([`Epilogue`]: bias, residual, ReLU) is applied in
+//! the tile's stores. No packing buffer, no allocation, no per-call set-up
+//! beyond a few comparisons.
 //!
 //! Paths, picked once at run time (`is_x86_feature_detected!`, cached in an
 //! atomic, [`selected`]) and selectable for tests through [`gemm_with`]:
@@ -34,7 +35,8 @@
 //! Arithmetic, the same on both SIMD paths and for every tile and tail: each
 //! element is `acc = 0; for p in 0..k { acc = fma(a[i,p], b[p,j], acc) }`
 //! (ascending `p`, one rounding per step) and then `out = out + acc` (or
-//! `out = acc` without `accumulate`). An element's value therefore depends
+//! `out = acc` without `accumulate`, or the epilogue's `(residual + bias) +
+//! acc`). An element's value therefore depends
 //! only on its own row of `a` and column of `b`, never on the tile it falls
 //! in or on where the caller's row block starts: the AVX-512 and AVX2 paths
 //! give the same bits, and so does any split of the rows over threads.
