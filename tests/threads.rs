@@ -140,3 +140,22 @@ fn pinned_sessions_give_the_same_bits_and_bad_cpus_are_clear_errors() {
     }
     assert!(model.session_pinned(4, &[]).is_err());
 }
+
+#[test]
+fn predictions_after_idle_spells_give_the_same_bits() {
+    // Between predictions far apart the worker falls asleep; a prediction
+    // that starts before it is awake again runs its first steps on the
+    // caller alone. The bits must not change.
+    let model = Model::load(fixtures_dir().join("jrdb-full.weights.safetensors")).unwrap();
+    let t_pred = model.config().t_pred;
+    let mut one = model.session(4).unwrap();
+    let mut two = model.session_with_threads(4, 2).unwrap();
+    for (round, n) in [1usize, 4, 1, 4].into_iter().enumerate() {
+        let scene = scene(&model, n);
+        let (mut a, mut b) = (vec![[0f32; 2]; t_pred], vec![[0f32; 2]; t_pred]);
+        one.predict(&scene, &mut a).unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(30));
+        two.predict(&scene, &mut b).unwrap();
+        assert_eq!(a, b, "round {round}, N={n}: after an idle spell");
+    }
+}

@@ -13,7 +13,7 @@
 
 use std::marker::PhantomData;
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 
@@ -22,18 +22,51 @@ use std::thread::JoinHandle;
 /// keeps an idle session from burning a core.
 const SPIN_ITERATIONS: u32 = 1 << 16;
 
+/// A spinning worker yields its core once per this many spins.
+const YIELD_EVERY: u32 = 64;
+
 /// How long the caller spins on unfinished workers before it starts yielding.
 const CALLER_SPINS: u32 = 1 << 12;
 
-/// The job: a type-erased `&(dyn Fn(usize) + Sync)`, valid for one epoch.
-type Job = *const (dyn Fn(usize) + Sync + 'static);
+/// How long [`run_team`] waits for sleeping workers to join before it runs
+/// the step with the threads it has (a few microseconds; a spinning worker
+/// joins within a fraction of one).
+const TEAM_JOIN_SPINS: u32 = 256;
+
+/// The job: a type-erased `&(dyn Fn(tid, team size) + Sync)`, valid for one epoch.
+type Job = *const (dyn Fn(usize, usize) + Sync + 'static);
+
+/// `Shared::state`: the epoch in bits 16.., [`CLOSED`], and the number of
+/// workers that joined the epoch's job in the bits below.
+const CLOSED: u64 = 1 << 15;
+const JOINED: u64 = CLOSED - 1;
+
+/// Who runs a job ([`Pool::run`]).
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Mode {
+    /// Every worker (the caller waits for each to join).
+    All,
+    /// The caller, and the workers that join before the caller has finished
+    /// its own call; a worker that comes later skips the job. For work that
+    /// any thread may take, so that a sleeping worker costs no waiting.
+    Offer,
+    /// The caller and the workers that join within [`TEAM_JOIN_SPINS`]; then
+    /// the team is fixed and its size passed to every member.
+    Team,
+}
 
 struct Shared {
-    epoch: AtomicU64,
+    /// Epoch, closed flag and joined count (see [`CLOSED`]).
+    state: AtomicU64,
+    /// Joined workers that have finished the current job.
+    done: AtomicUsize,
+    /// The current job's [`Mode`], as `Mode as u8`.
+    mode: AtomicU8,
     job: Mutex<Option<SendJob>>,
     wake: Condvar,
-    /// Workers still running the current job.
-    running: AtomicUsize,
+    /// Workers waiting on `wake` (so that a job for spinning workers costs
+    /// no system call).
+    sleepers: AtomicUsize,
     panicked: AtomicBool,
     shutdown: AtomicBool,
     /// The first worker that could not pin itself: its CPU and the OS error.
@@ -43,7 +76,7 @@ struct Shared {
 #[derive(Clone, Copy)]
 struct SendJob(Job);
 // SAFETY: the pointee is `Sync` (shared calls from several threads are fine)
-// and `Pool::broadcast` keeps it alive until every worker has finished with it.
+// and `Pool::run` keeps it alive until every worker that joined has finished.
 unsafe impl Send for SendJob {}
 
 /// A pool of `threads - 1` worker threads; the caller is thread 0.
@@ -100,10 +133,12 @@ impl Pool {
     fn start(threads: usize, cpus: &[usize]) -> std::io::Result<Pool> {
         let threads = threads.max(1);
         let shared = Arc::new(Shared {
-            epoch: AtomicU64::new(0),
+            state: AtomicU64::new(0),
+            done: AtomicUsize::new(0),
+            mode: AtomicU8::new(Mode::All as u8),
             job: Mutex::new(None),
             wake: Condvar::new(),
-            running: AtomicUsize::new(0),
+            sleepers: AtomicUsize::new(0),
             panicked: AtomicBool::new(false),
             shutdown: AtomicBool::new(false),
             pin_error: Mutex::new(None),
@@ -114,7 +149,7 @@ impl Pool {
             let cpu = cpus.get(tid).copied();
             let handle = std::thread::Builder::new()
                 .name(format!("transmotion-worker-{tid}"))
-                .spawn(move || worker(&shared, tid, cpu))?;
+                .spawn(move || worker(&shared, threads, cpu))?;
             workers.push(handle);
         }
         let pool = Pool {
@@ -139,38 +174,62 @@ impl Pool {
     /// Runs `f(tid)` for every `tid in 0..threads` (0 on the calling thread)
     /// and returns when all have finished. Does not allocate.
     pub fn broadcast(&self, f: &(dyn Fn(usize) + Sync)) {
+        self.run(&|tid, _| f(tid), Mode::All);
+    }
+
+    /// Runs `f(tid, team)` on the caller (`tid` 0) and on the workers that
+    /// join as `mode` allows, each with a distinct `tid < team`; returns when
+    /// all of them have finished. Does not allocate.
+    fn run(&self, f: &(dyn Fn(usize, usize) + Sync), mode: Mode) {
         if self.threads == 1 {
-            f(0);
+            f(0, 1);
             return;
         }
         let s = &*self.shared;
+        let workers = (self.threads - 1) as u64;
         // SAFETY: only the lifetime is erased. The pointer is published for
-        // this epoch only, and this function does not return until `running`
-        // is 0, i.e. until every worker is done calling it.
-        let job: Job = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), Job>(f) };
-        s.running.store(self.threads - 1, Ordering::SeqCst);
+        // this epoch only, and this function does not return until every
+        // worker that joined the epoch has finished calling it; the epoch is
+        // closed before that, so no other worker can join.
+        let job: Job = unsafe { std::mem::transmute::<&(dyn Fn(usize, usize) + Sync), Job>(f) };
+        // No worker of the last epoch still counts: `run` waited for them.
+        s.done.store(0, Ordering::Relaxed);
         {
             let mut slot = s.job.lock().unwrap_or_else(|e| e.into_inner());
             *slot = Some(SendJob(job));
-            s.epoch.fetch_add(1, Ordering::SeqCst);
+            s.mode.store(mode as u8, Ordering::Relaxed);
+            let epoch = (s.state.load(Ordering::Relaxed) >> 16) + 1;
+            s.state.store(epoch << 16, Ordering::Release);
         }
-        s.wake.notify_all();
-        let mine = catch_unwind(AssertUnwindSafe(|| f(0)));
-        // Spin briefly (the workers usually finish within microseconds), then
-        // yield, so a worker preempted by another process gets the core back
-        // instead of the caller burning its time slice.
-        let mut spins = 0u32;
-        while s.running.load(Ordering::Acquire) != 0 {
-            if spins < CALLER_SPINS {
-                std::hint::spin_loop();
-                spins += 1;
-            } else {
-                std::thread::yield_now();
+        if s.sleepers.load(Ordering::SeqCst) > 0 {
+            s.wake.notify_all();
+        }
+        let close = || (s.state.fetch_or(CLOSED, Ordering::AcqRel) & JOINED) as usize;
+        let (mine, joined) = match mode {
+            Mode::Team => {
+                let mut spins = 0;
+                while s.state.load(Ordering::Acquire) & JOINED < workers && spins < TEAM_JOIN_SPINS
+                {
+                    std::hint::spin_loop();
+                    spins += 1;
+                }
+                let joined = close();
+                (catch_unwind(AssertUnwindSafe(|| f(0, 1 + joined))), joined)
             }
-        }
+            Mode::Offer => {
+                let mine = catch_unwind(AssertUnwindSafe(|| f(0, self.threads)));
+                (mine, close())
+            }
+            Mode::All => {
+                let mine = catch_unwind(AssertUnwindSafe(|| f(0, self.threads)));
+                wait_until(|| s.state.load(Ordering::Acquire) & JOINED == workers);
+                (mine, close())
+            }
+        };
+        wait_until(|| s.done.load(Ordering::Acquire) == joined);
         *s.job.lock().unwrap_or_else(|e| e.into_inner()) = None;
         // Clear the workers' flag first, so that a panic on both sides
-        // (a team's poisoned barrier) does not poison the next broadcast.
+        // (a team's poisoned barrier) does not poison the next job.
         let worker_panicked = s.panicked.swap(false, Ordering::SeqCst);
         if let Err(payload) = mine {
             std::panic::resume_unwind(payload);
@@ -181,13 +240,28 @@ impl Pool {
     }
 }
 
+/// Spins briefly on `ready`, then yields between checks, so that a worker
+/// preempted by another process gets the core back instead of the caller
+/// burning its time slice.
+fn wait_until(ready: impl Fn() -> bool) {
+    let mut spins = 0u32;
+    while !ready() {
+        if spins < CALLER_SPINS {
+            std::hint::spin_loop();
+            spins += 1;
+        } else {
+            std::thread::yield_now();
+        }
+    }
+}
+
 impl Drop for Pool {
     fn drop(&mut self) {
         let s = &*self.shared;
         {
             let _slot = s.job.lock().unwrap_or_else(|e| e.into_inner());
             s.shutdown.store(true, Ordering::SeqCst);
-            s.epoch.fetch_add(1, Ordering::SeqCst);
+            s.state.fetch_add(1 << 16, Ordering::SeqCst);
         }
         s.wake.notify_all();
         for w in self.workers.drain(..) {
@@ -196,7 +270,7 @@ impl Drop for Pool {
     }
 }
 
-fn worker(s: &Shared, tid: usize, cpu: Option<usize>) {
+fn worker(s: &Shared, threads: usize, cpu: Option<usize>) {
     if let Some(cpu) = cpu {
         if let Err(e) = pin_current_thread(cpu) {
             let mut slot = s.pin_error.lock().unwrap_or_else(|e| e.into_inner());
@@ -204,33 +278,77 @@ fn worker(s: &Shared, tid: usize, cpu: Option<usize>) {
         }
     }
     crate::warm_up_thread();
+    let epoch = || s.state.load(Ordering::Acquire) >> 16;
     let mut seen = 0u64;
     loop {
-        // Spin briefly, then sleep until the epoch moves.
+        // Spin briefly, then sleep until the epoch moves. The spin yields
+        // now and then: a worker woken after an idle spell may have been
+        // placed on the caller's core, where pure spinning would take the
+        // caller's time (measured: 2-thread predictions 20-100 ms apart went
+        // from 1.8 ms to 5-10 ms unpinned); yielding lets the caller run
+        // until the scheduler moves this thread to the free core.
         let mut spins = 0;
-        while s.epoch.load(Ordering::Acquire) == seen && spins < SPIN_ITERATIONS {
-            std::hint::spin_loop();
+        while epoch() == seen && spins < SPIN_ITERATIONS {
+            if spins % YIELD_EVERY == YIELD_EVERY - 1 {
+                std::thread::yield_now();
+            } else {
+                std::hint::spin_loop();
+            }
             spins += 1;
         }
-        let job = {
+        if epoch() == seen {
             let mut slot = s.job.lock().unwrap_or_else(|e| e.into_inner());
-            while s.epoch.load(Ordering::Acquire) == seen {
+            // Counted before the epoch is checked under the lock that `run`
+            // publishes under: `run` sees the count, or this sees the epoch.
+            s.sleepers.fetch_add(1, Ordering::SeqCst);
+            while epoch() == seen {
                 slot = s.wake.wait(slot).unwrap_or_else(|e| e.into_inner());
             }
-            seen = s.epoch.load(Ordering::Acquire);
-            if s.shutdown.load(Ordering::SeqCst) {
-                return;
+            s.sleepers.fetch_sub(1, Ordering::SeqCst);
+        }
+        if s.shutdown.load(Ordering::SeqCst) {
+            return;
+        }
+        // Join the newest job if it is still open; a closed one is skipped.
+        let mut state = s.state.load(Ordering::Acquire);
+        seen = state >> 16;
+        let index = loop {
+            if state >> 16 != seen || state & CLOSED != 0 {
+                break None;
             }
-            *slot
+            match s.state.compare_exchange_weak(
+                state,
+                state + 1,
+                Ordering::AcqRel,
+                Ordering::Acquire,
+            ) {
+                Ok(_) => break Some((state & JOINED) as usize),
+                Err(now) => state = now,
+            }
+        };
+        let Some(index) = index else { continue };
+        let job = *s.job.lock().unwrap_or_else(|e| e.into_inner());
+        let team = if s.mode.load(Ordering::Relaxed) == Mode::Team as u8 {
+            // The team is fixed when `run` closes the epoch.
+            loop {
+                let now = s.state.load(Ordering::Acquire);
+                if now & CLOSED != 0 {
+                    break 1 + (now & JOINED) as usize;
+                }
+                std::hint::spin_loop();
+            }
+        } else {
+            threads
         };
         if let Some(SendJob(job)) = job {
-            // SAFETY: `broadcast` keeps the closure alive until `running` drops to 0.
+            // SAFETY: `run` keeps the closure alive until every worker that
+            // joined (this one included) has counted itself done.
             let f = unsafe { &*job };
-            if catch_unwind(AssertUnwindSafe(|| f(tid))).is_err() {
+            if catch_unwind(AssertUnwindSafe(|| f(index + 1, team))).is_err() {
                 s.panicked.store(true, Ordering::SeqCst);
             }
-            s.running.fetch_sub(1, Ordering::Release);
         }
+        s.done.fetch_add(1, Ordering::Release);
     }
 }
 
@@ -385,7 +503,7 @@ pub fn for_each_block<S: Send, const K: usize>(
         _slice: PhantomData,
     };
     let next = AtomicUsize::new(0);
-    let job = |tid: usize| {
+    let job = |tid: usize, _team: usize| {
         if tid >= threads {
             return;
         }
@@ -407,7 +525,9 @@ pub fn for_each_block<S: Send, const K: usize>(
         }
     };
     if let Some(pool) = pool {
-        pool.broadcast(&job);
+        // Blocks are claimed, so a worker that is asleep when the job starts
+        // costs no waiting: the threads that are there take its share.
+        pool.run(&job, Mode::Offer);
     }
 }
 
@@ -545,14 +665,14 @@ pub fn run_team<S: Send>(
         len: states.len(),
         _slice: PhantomData,
     };
-    let job = |tid: usize| {
-        // SAFETY: `tid` is unique to this thread within the broadcast.
+    let job = |tid: usize, team_size: usize| {
+        // SAFETY: `tid` is unique to this thread within the job.
         let Some(state) = (unsafe { per_thread.get(tid) }) else {
             return;
         };
         let team = Team {
             tid,
-            threads,
+            threads: team_size,
             barrier: &barrier,
             counters: &counters,
         };
@@ -562,7 +682,10 @@ pub fn run_team<S: Send>(
         }
     };
     if let Some(pool) = pool {
-        pool.broadcast(&job);
+        // The team is whoever joins within a few microseconds: a worker
+        // asleep after an idle spell does not hold the step up (it joins
+        // the next one), and the results are the same with any team.
+        pool.run(&job, Mode::Team);
     }
 }
 
@@ -652,18 +775,75 @@ mod tests {
     fn a_panic_in_a_team_does_not_hang_the_others() {
         let pool = Pool::new(2).unwrap();
         let mut states = [0u8; 2];
-        let r = catch_unwind(AssertUnwindSafe(|| {
-            run_team(Some(&pool), &mut states, |team, _| {
-                assert!(team.tid() != 1, "boom");
-                team.barrier();
-            })
-        }));
-        assert!(r.is_err());
+        // The worker joins a team only if it is awake within a few
+        // microseconds: try until one team had both threads (the worker
+        // spins right after each job, so the second try almost always does).
+        let mut panicked = false;
+        for _ in 0..1000 {
+            let r = catch_unwind(AssertUnwindSafe(|| {
+                run_team(Some(&pool), &mut states, |team, _| {
+                    assert!(team.tid() != 1, "boom");
+                    team.barrier();
+                })
+            }));
+            if r.is_err() {
+                panicked = true;
+                break;
+            }
+        }
+        assert!(panicked, "no team of two formed in 1000 tries");
         let hits = AtomicUsize::new(0);
         pool.broadcast(&|_| {
             hits.fetch_add(1, Ordering::SeqCst);
         });
         assert_eq!(hits.load(Ordering::SeqCst), 2);
+    }
+
+    #[test]
+    fn all_the_work_is_done_when_the_worker_is_asleep() {
+        // After an idle spell the worker sleeps; blocks and team tasks it
+        // does not join in time are taken by the caller, each exactly once.
+        let pool = Pool::new(2).unwrap();
+        for round in 0..6 {
+            std::thread::sleep(std::time::Duration::from_millis(if round % 2 == 0 {
+                30
+            } else {
+                0
+            }));
+            let mut out = vec![0f32; 640];
+            let mut states = vec![0usize; 2];
+            for_each_block(
+                Some(&pool),
+                &mut states,
+                10,
+                [(&mut out[..], 64)],
+                |count, b, [o]| {
+                    *count += 1;
+                    o.fill(b as f32 + 1.0);
+                },
+            );
+            assert_eq!(states.iter().sum::<usize>(), 10);
+            assert!(out
+                .iter()
+                .enumerate()
+                .all(|(i, &v)| v == (i / 64) as f32 + 1.0));
+            std::thread::sleep(std::time::Duration::from_millis(if round % 2 == 0 {
+                30
+            } else {
+                0
+            }));
+            let hits: Vec<AtomicUsize> = (0..12).map(|_| AtomicUsize::new(0)).collect();
+            run_team(Some(&pool), &mut states, |team, _| {
+                for t in team.claim(0, 12) {
+                    hits[t].fetch_add(1, Ordering::SeqCst);
+                }
+                team.barrier();
+                for t in team.tasks(12) {
+                    hits[t].fetch_add(1, Ordering::SeqCst);
+                }
+            });
+            assert!(hits.iter().all(|h| h.load(Ordering::SeqCst) == 2));
+        }
     }
 
     #[cfg(target_os = "linux")]
