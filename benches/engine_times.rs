@@ -6,7 +6,14 @@
 //!
 //! ```sh
 //! cargo bench --bench engine_times -- --weights W --agents N [--threads T] [--iters K] [--warmup W]
+//!                                      [--gap-ms G] [--pin C0,C1,...]
 //! ```
+//!
+//! `--gap-ms G` sleeps G ms before each timed call (predictions spaced out,
+//! as every frame of a live system, instead of back to back: the pool's
+//! worker falls asleep in between). `--pin` makes the session with
+//! `Model::session_pinned` (one CPU per thread, the calling thread pinned to
+//! the first); `--threads` is then the number of CPUs given.
 //!
 //! Output lines:
 //! `threads_effective=<t>` (`Session::threads()`),
@@ -27,6 +34,7 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let (mut weights, mut agents, mut threads, mut iters, mut warmup) =
         (None, 1usize, 1usize, 100usize, None);
+    let (mut gap_ms, mut pin) = (0u64, None::<Vec<usize>>);
     while let Some(a) = args.next() {
         let mut value = || args.next().unwrap_or_else(|| panic!("{a} needs a value"));
         match a.as_str() {
@@ -35,6 +43,15 @@ fn main() {
             "--threads" => threads = value().parse().expect("--threads N"),
             "--iters" => iters = value().parse().expect("--iters K"),
             "--warmup" => warmup = Some(value().parse().expect("--warmup W")),
+            "--gap-ms" => gap_ms = value().parse().expect("--gap-ms G"),
+            "--pin" => {
+                pin = Some(
+                    value()
+                        .split(',')
+                        .map(|c| c.parse().expect("--pin C0,C1,..."))
+                        .collect(),
+                )
+            }
             "--bench" => {} // passed by `cargo bench`
             other => panic!("unknown argument {other}"),
         }
@@ -43,7 +60,15 @@ fn main() {
     let model = Model::load(&weights).unwrap_or_else(|e| panic!("{weights}: {e}"));
     let c = model.config();
     let scene = synthetic_scene(c, agents);
-    let mut session = session(&model, agents, threads);
+    let mut session = match &pin {
+        None => session(&model, agents, threads),
+        Some(cpus) => {
+            transmotion::pin_current_thread(cpus[0]).unwrap_or_else(|e| panic!("--pin: {e}"));
+            model
+                .session_pinned(agents, cpus)
+                .unwrap_or_else(|e| panic!("--pin: {e}"))
+        }
+    };
     let effective = session.threads();
     let mut future = vec![[0f32; 2]; c.t_pred];
     // The printed prediction: always computed, also with --iters 0 --warmup 0.
@@ -54,6 +79,9 @@ fn main() {
     let mut times = Vec::with_capacity(iters);
     let mut cpu = Vec::with_capacity(iters);
     for _ in 0..iters {
+        if gap_ms > 0 {
+            std::thread::sleep(std::time::Duration::from_millis(gap_ms));
+        }
         let c0 = thread_cpu_ns();
         let start = Instant::now();
         session.predict(black_box(&scene), &mut future).unwrap();
