@@ -28,10 +28,10 @@ const YIELD_EVERY: u32 = 64;
 /// How long the caller spins on unfinished workers before it starts yielding.
 const CALLER_SPINS: u32 = 1 << 12;
 
-/// How long [`run_team`] waits for sleeping workers to join before it runs
-/// the step with the threads it has (a few microseconds; a spinning worker
-/// joins within a fraction of one).
-const TEAM_JOIN_SPINS: u32 = 256;
+/// How long [`run_team`] waits for workers to join before it runs the step
+/// with the threads it has: a spinning worker joins within a fraction of a
+/// microsecond (or one `yield` later), a sleeping one takes milliseconds.
+const TEAM_JOIN: std::time::Duration = std::time::Duration::from_micros(5);
 
 /// The job: a type-erased `&(dyn Fn(tid, team size) + Sync)`, valid for one epoch.
 type Job = *const (dyn Fn(usize, usize) + Sync + 'static);
@@ -50,7 +50,7 @@ enum Mode {
     /// its own call; a worker that comes later skips the job. For work that
     /// any thread may take, so that a sleeping worker costs no waiting.
     Offer,
-    /// The caller and the workers that join within [`TEAM_JOIN_SPINS`]; then
+    /// The caller and the workers that join within [`TEAM_JOIN`]; then
     /// the team is fixed and its size passed to every member.
     Team,
 }
@@ -207,9 +207,13 @@ impl Pool {
         let close = || (s.state.fetch_or(CLOSED, Ordering::AcqRel) & JOINED) as usize;
         let (mine, joined) = match mode {
             Mode::Team => {
-                let mut spins = 0;
-                while s.state.load(Ordering::Acquire) & JOINED < workers && spins < TEAM_JOIN_SPINS
-                {
+                let start = std::time::Instant::now();
+                let mut spins = 0u32;
+                while s.state.load(Ordering::Acquire) & JOINED < workers {
+                    // The clock is read every 16 spins (about 20 ns a read).
+                    if spins % 16 == 15 && start.elapsed() >= TEAM_JOIN {
+                        break;
+                    }
                     std::hint::spin_loop();
                     spins += 1;
                 }
