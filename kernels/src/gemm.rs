@@ -121,16 +121,17 @@ pub(crate) fn gemm_nt_strided(
 }
 
 /// `out (+)= a · b` over strided row-major blocks (`b` is `[k × n]`, not
-/// transposed): the linear layers with transposed weights (the
-/// Q and K/V projections) and the probabilities-times-values product of
-/// attention. Runs the register-tiled micro-kernel of [`crate::microkernel`]
-/// where the CPU has AVX-512F or AVX2+FMA, faer elsewhere.
+/// transposed): attention's Q·Kᵀ (against the transposed keys) and P·V; the
+/// `linear_t*` kernels call the micro-kernel per weight panel instead. Runs
+/// the register-tiled micro-kernel of [`crate::microkernel`] where the CPU
+/// has AVX-512F or AVX2+FMA, faer elsewhere.
 ///
-/// On the AVX2 path, products wider than [`AVX2_MAX_N`] columns go to faer:
-/// with the AVX2 path forced on this machine its 16-column strips ran the
-/// FFN up-projection (n = 1024, rows 4 KiB apart) at 45-60 GFLOPS against
-/// faer's 100 (faer there runs its AVX-512 kernels, so an AVX2-only machine
-/// may differ; none was available to measure).
+/// On the AVX2 path, products wider than [`AVX2_MAX_N`] columns go to faer.
+/// The rule was measured on the FFN up-projection before the weights were
+/// packed into panels (16-column strips of rows 4 KiB apart: 45-60 GFLOPS
+/// against faer's 100); since then only Q·Kᵀ over more than 256 keys takes
+/// it, and whether it still pays there was not measured (no AVX2-only
+/// machine here; the forced AVX2 path on this Zen 4 was too noisy to tell).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub(crate) fn gemm_nn_strided(
