@@ -1,7 +1,7 @@
 //! Multi-head self-attention (`torch.nn.MultiheadAttention`, no mask, no
 //! dropout) with the residual fused into the out-projection.
 
-use crate::exp::exp_nonpositive;
+use crate::exp::{exp_nonpositive, exp_nonpositive_fma};
 use crate::gemm::{gemm_nn_strided, gemm_nt_strided};
 use crate::linear::{linear, linear_residual, linear_residual_t, linear_t, panel_gemm};
 use crate::reduce;
@@ -376,9 +376,11 @@ pub fn attention_head(
 }
 
 /// `row = exp(scale·row − scale·max(row))` and `sums[r] = Σ row` for each
-/// row of `scores[rows × s]`, in AVX-512 or AVX2 code where the CPU has it
-/// (the same source and the same operations, so the same bits, as the
-/// baseline build: Rust never contracts `a·b + c` into an FMA).
+/// row of `scores[rows × s]`. On the SIMD kernel paths the exponential is
+/// evaluated with FMAs ([`exp_nonpositive_fma`], about half the
+/// operations; the AVX-512 and AVX2 code give the same bits); the portable
+/// path keeps the unfused [`exp_nonpositive`], since a CPU without FMA
+/// would emulate each fused operation.
 fn softmax_rows(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     match crate::microkernel::selected() {
@@ -392,12 +394,12 @@ fn softmax_rows(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
         }
         crate::microkernel::Path::Faer => {}
     }
-    softmax_rows_generic(scores, s, scale, sums);
+    softmax_rows_generic(scores, s, scale, sums, exp_nonpositive);
 }
 
 /// The AVX-512 softmax rows: 16 lanes with masked tails, the same bits as
-/// [`softmax_rows_generic`] (the same operations per element, without
-/// FMA; the sum in `reduce::sum`'s order: eight lane accumulators fed eight
+/// [`softmax_rows_generic`] with [`exp_nonpositive_fma`] (the same
+/// operations per element; the sum in `reduce::sum`'s order: eight lane accumulators fed eight
 /// elements at a time, combined as there, then the last `s % 8` one by
 /// one). Written out because the compiler's version of the generic loops
 /// ran rows of 20-30 scores mostly in scalar tails.
@@ -473,8 +475,8 @@ unsafe fn softmax_avx512(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f
     }
 }
 
-/// [`exp_nonpositive`] on 16 lanes: the same operations in the same order
-/// (multiplies and adds rounded separately, never fused), so the same bits.
+/// [`exp_nonpositive_fma`] on 16 lanes: the same operations in the same
+/// order, so the same bits.
 ///
 /// # Safety
 /// AVX-512F available.
@@ -488,27 +490,24 @@ unsafe fn exp_nonpositive_avx512(x: core::arch::x86_64::__m512) -> core::arch::x
     // xc = if x < LO { LO } else { x } (NaN compares false and passes).
     let xc = _mm512_mask_mov_ps(x, _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, lo), lo);
     let magic = _mm512_set1_ps(ROUND_MAGIC);
-    let t = _mm512_add_ps(_mm512_mul_ps(xc, _mm512_set1_ps(LOG2E)), magic);
-    let n = _mm512_sub_epi32(
-        _mm512_castps_si512(t),
-        _mm512_set1_epi32(ROUND_MAGIC.to_bits() as i32),
-    );
+    let t = _mm512_fmadd_ps(xc, _mm512_set1_ps(LOG2E), magic);
     let fx = _mm512_sub_ps(t, magic);
-    let r = _mm512_sub_ps(
-        _mm512_sub_ps(xc, _mm512_mul_ps(fx, _mm512_set1_ps(LN2_HI))),
-        _mm512_mul_ps(fx, _mm512_set1_ps(LN2_LO)),
+    let r = _mm512_fmadd_ps(
+        fx,
+        _mm512_set1_ps(-LN2_LO),
+        _mm512_fmadd_ps(fx, _mm512_set1_ps(-LN2_HI), xc),
     );
     let mut p = _mm512_set1_ps(P[0]);
     for &c in &P[1..] {
-        p = _mm512_add_ps(_mm512_mul_ps(p, r), _mm512_set1_ps(c));
+        p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
     }
-    // er = p·r·r + r + 1
+    // er = fma(p, r·r, r) + 1
     let er = _mm512_add_ps(
-        _mm512_add_ps(_mm512_mul_ps(_mm512_mul_ps(p, r), r), r),
+        _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), r),
         _mm512_set1_ps(1.0),
     );
     let two_n = _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_add_epi32(
-        n,
+        _mm512_castps_si512(t),
         _mm512_set1_epi32(127),
     )));
     _mm512_mul_ps(er, two_n)
@@ -519,11 +518,19 @@ unsafe fn exp_nonpositive_avx512(x: core::arch::x86_64::__m512) -> core::arch::x
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn softmax_avx2(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
-    softmax_rows_generic(scores, s, scale, sums);
+    softmax_rows_generic(scores, s, scale, sums, exp_nonpositive_fma);
 }
 
+/// The softmax rows with the exponential `exp` (inlined into the caller's
+/// target features: `f32::mul_add` is an FMA instruction only there).
 #[inline(always)]
-fn softmax_rows_generic(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
+fn softmax_rows_generic(
+    scores: &mut [f32],
+    s: usize,
+    scale: f32,
+    sums: &mut [f32],
+    exp: impl Fn(f32) -> f32,
+) {
     if s == 0 {
         return;
     }
@@ -531,7 +538,7 @@ fn softmax_rows_generic(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f3
         // max(scale·x) = scale·max(x) exactly for scale > 0 (monotone rounding).
         let m = reduce::max(row) * scale;
         for v in row.iter_mut() {
-            *v = exp_nonpositive(*v * scale - m);
+            *v = exp(*v * scale - m);
         }
         *sum = reduce::sum(row);
     }
@@ -678,18 +685,28 @@ mod tests {
                 let x = scores(rows * s, seed + s as u64, spread);
                 let mut want = x.clone();
                 let mut want_sums = [0.0f32; 3];
-                softmax_rows_generic(&mut want, s, scale, &mut want_sums);
+                softmax_rows_generic(&mut want, s, scale, &mut want_sums, exp_nonpositive_fma);
+                let same =
+                    |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+                // The dispatched rows: the generic code with the exponential
+                // of the path this process runs.
+                let mut path_want = x.clone();
+                let mut path_sums = [0.0f32; 3];
+                if crate::microkernel::selected() == crate::microkernel::Path::Faer {
+                    softmax_rows_generic(&mut path_want, s, scale, &mut path_sums, exp_nonpositive);
+                } else {
+                    path_want.copy_from_slice(&want);
+                    path_sums = want_sums;
+                }
                 let mut got = x.clone();
                 let mut got_sums = [0.0f32; 3];
                 softmax_rows(&mut got, s, scale, &mut got_sums);
-                let same =
-                    |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
                 assert!(
-                    same(&got, &want),
+                    same(&got, &path_want),
                     "s={s} spread={spread}: exponentials differ"
                 );
                 assert!(
-                    same(&got_sums, &want_sums),
+                    same(&got_sums, &path_sums),
                     "s={s} spread={spread}: sums differ"
                 );
                 #[cfg(target_arch = "x86_64")]
@@ -712,6 +729,29 @@ mod tests {
                     assert!(
                         same(&got, &want) && same(&got_sums, &want_sums),
                         "s={s}: AVX-512 differs"
+                    );
+                }
+            }
+        }
+    }
+
+    /// The portable (unfused) and FMA softmax rows differ only in last
+    /// places: each exponential within 2 ulp-sized relative steps.
+    #[test]
+    fn fused_and_unfused_softmax_rows_agree_closely() {
+        let scale = 0.25;
+        for s in [1, 7, 30, 435] {
+            for (seed, spread) in [(5, 1.0), (6, 30.0), (7, 400.0)] {
+                let x = scores(2 * s, seed + s as u64, spread);
+                let (mut a, mut b) = (x.clone(), x.clone());
+                let (mut sa, mut sb) = ([0.0f32; 2], [0.0f32; 2]);
+                softmax_rows_generic(&mut a, s, scale, &mut sa, exp_nonpositive);
+                softmax_rows_generic(&mut b, s, scale, &mut sb, exp_nonpositive_fma);
+                for (u, v) in a.iter().zip(&b).chain(sa.iter().zip(&sb)) {
+                    let tol = 2.0 * f32::EPSILON * u.abs().max(v.abs()) + f32::MIN_POSITIVE;
+                    assert!(
+                        (u - v).abs() <= tol,
+                        "s={s} spread={spread}: {u:e} vs {v:e}"
                     );
                 }
             }

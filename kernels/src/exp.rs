@@ -60,6 +60,38 @@ pub(crate) fn exp_nonpositive(x: f32) -> f32 {
     er * two_n
 }
 
+/// [`exp_nonpositive`] evaluated with fused multiply-adds, for the kernel
+/// paths whose CPUs have FMA (AVX2+FMA and AVX-512; the AVX-512 softmax has
+/// a hand-written copy with the same operations). The same scheme and
+/// constants with fewer roundings and about half the operations: the
+/// reduction `x·log2 e + magic` and `r = x - n·ln 2` (two steps) and each
+/// Horner step are one FMA each, and `e^r = p·r² + r + 1` is one FMA and
+/// an add. Relative error under 1 ulp, as the unfused version (tested
+/// against f64 below); the bits differ from it in some last places, so a
+/// kernel path uses one version or the other, never both.
+///
+/// `f32::mul_add` is always the fused operation: inlined into code built
+/// for FMA (`#[target_feature(enable = "fma")]`) it is one instruction;
+/// elsewhere it is a (correct, slow) library call, used only by the tests.
+#[inline(always)]
+pub(crate) fn exp_nonpositive_fma(x: f32) -> f32 {
+    debug_assert!(x <= 0.0 || x.is_nan(), "exp_nonpositive_fma({x})");
+    let xc = if x < LO { LO } else { x };
+    let t = xc.mul_add(LOG2E, ROUND_MAGIC);
+    let fx = t - ROUND_MAGIC; // round(xc / ln 2), exactly
+    let r = fx.mul_add(-LN2_LO, fx.mul_add(-LN2_HI, xc));
+    let mut p = P[0];
+    for &c in &P[1..] {
+        p = p.mul_add(r, c);
+    }
+    let er = p.mul_add(r * r, r) + 1.0;
+    // 2ⁿ by building the exponent field: the low bits of `t` hold n (see
+    // ROUND_MAGIC), and the magic's own low 9 bits are zero, so
+    // `(bits(t) + 127) << 23` is `(n + 127) << 23`; n = -127 gives 0.0.
+    let two_n = f32::from_bits(t.to_bits().wrapping_add(127) << 23);
+    er * two_n
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -70,6 +102,11 @@ mod tests {
 
     #[test]
     fn exp_matches_f64_over_the_softmax_range() {
+        check_against_f64("unfused", exp_nonpositive);
+        check_against_f64("fma", exp_nonpositive_fma);
+    }
+
+    fn check_against_f64(name: &str, exp: fn(f32) -> f32) {
         let mut worst = (0.0f64, 0.0f32);
         // Every 5e-5 from -87.3 (smallest normal result) to 0: 1.7 million points.
         let mut i = 0;
@@ -79,19 +116,19 @@ mod tests {
                 break;
             }
             let want = (x as f64).exp();
-            let err = ((exp_nonpositive(x) as f64 - want) / want).abs();
+            let err = ((exp(x) as f64 - want) / want).abs();
             if err > worst.0 {
                 worst = (err, x);
             }
             i += 1;
         }
         println!(
-            "fast exp worst relative error {:e} at x = {}",
+            "{name} exp worst relative error {:e} at x = {}",
             worst.0, worst.1
         );
         assert!(
             worst.0 <= EXP_CLOSE,
-            "exp worst relative error {:e} at x = {}",
+            "{name} exp worst relative error {:e} at x = {}",
             worst.0,
             worst.1
         );
@@ -99,6 +136,21 @@ mod tests {
 
     #[test]
     fn exp_edges() {
+        edges(exp_nonpositive);
+        edges(exp_nonpositive_fma);
+    }
+
+    #[test]
+    fn the_fma_bits_trick_builds_every_power() {
+        // (bits(t) + 127) << 23 against n built the long way, every n.
+        for n in -127i32..=0 {
+            let t = n as f32 + ROUND_MAGIC;
+            let want = ((n + 127) as u32) << 23;
+            assert_eq!(t.to_bits().wrapping_add(127) << 23, want, "n = {n}");
+        }
+    }
+
+    fn edges(exp_nonpositive: fn(f32) -> f32) {
         assert_eq!(exp_nonpositive(0.0), 1.0);
         assert_eq!(exp_nonpositive(-0.0), 1.0);
         assert_eq!(exp_nonpositive(-87.7), 0.0);
