@@ -91,7 +91,8 @@ def flops(cfg, n: int) -> int:
     Encoder layer with q query rows over r key/value rows:
         K,V 2*r*D*2D + Q 2*q*D*D + QK^T 2*q*r*D + PV 2*q*r*D + out 2*q*D*D + FF 2*q*D*F*2.
     CMT: per agent (L_cmt - 1) layers (r = q = S) + last layer (r = S, q = T).
-    ST:  (L_st - 1) layers (r = q = N*T) + last layer (r = N*T, q = T).
+    ST:  (L_st - 1) layers (r = q = N*T) + last layer (r = N*T, q = T_pred:
+         the primary's predicted frames, all the head reads).
     Head: fc_out_traj on the T_pred query rows, 2*T_pred*D*2.
     """
     d, f = cfg.d_model, cfg.dim_feedforward
@@ -103,7 +104,7 @@ def flops(cfg, n: int) -> int:
         return 2 * r * d * 2 * d + 2 * q * d * d + 2 * q * r * d * 2 + 2 * q * d * d + 2 * q * d * f * 2
 
     cmt = n * ((cfg.num_layers_local - 1) * layer(s, s) + layer(s, t))
-    st = (cfg.num_layers_global - 1) * layer(n * t, n * t) + layer(n * t, t)
+    st = (cfg.num_layers_global - 1) * layer(n * t, n * t) + layer(n * t, cfg.t_pred)
     head = 2 * cfg.t_pred * d * 2
     return n * embed + cmt + st + head
 
@@ -637,7 +638,10 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
              "            + 2·q·D·F·2         FF1 and FF2\n"
              "embed       = Σ_cues 2·tokens·channels·D   (per agent)\n"
              "FLOPs = N·embed + N·((L_cmt−1)·layer(S, S) + layer(S, T))\n"
-             "      + (L_st−1)·layer(N·T, N·T) + layer(N·T, T) + 2·T_pred·D·2\n```\n")
+             "      + (L_st−1)·layer(N·T, N·T) + layer(N·T, T_pred) + 2·T_pred·D·2\n```\n\n"
+             "The last CMT layer computes only each agent's T trajectory rows (the ones the ST reads), the last "
+             "ST layer only the primary's T_pred rows of the predicted frames (the ones the head reads); keys "
+             "and values still come from every row.\n")
     L.append("Excluded: softmax (max, exp, sum, divide), layer norm, bias / residual / table adds, ReLU, "
              "the 1/sqrt(d_h) scaling and the scene normalisation. PyTorch and ONNX Runtime do more work than "
              "this (no last-layer pruning); GFLOPS are given for the engine only.\n")

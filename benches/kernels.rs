@@ -2,9 +2,10 @@
 //! the engine's real shapes (D 128, 4 heads, F 1024):
 //!
 //! - rows 435 (one jta agent's CMT sequence), 336 (ST of 16 jrdb agents,
-//!   16 x 21) and 21 (a pruned last layer's query rows);
+//!   16 x 21) and 21 (the pruned last CMT layer's query rows);
 //! - attention at s=435/nq=435, s=435/nq=21 (pruned last CMT layer),
-//!   s=336/nq=336 and s=336/nq=21 (pruned last ST layer).
+//!   s=336/nq=336 and s=336/nq=12 (pruned last ST layer: the primary's
+//!   12 predicted frames).
 //!
 //! Every pair computes the same thing: `fused` is the kernel the engine
 //! calls (the `_t` kernels, on weights transposed once as the engine keeps
@@ -31,12 +32,12 @@ const D: usize = 128;
 const F: usize = 1024;
 const HEADS: usize = 4;
 const EPS: f32 = 1e-5;
-/// Row counts: jta CMT sequence, jrdb ST of 16 agents (16 x 21), pruned last layer.
+/// Row counts: jta CMT sequence, jrdb ST of 16 agents (16 x 21), pruned last CMT layer.
 const ROWS: &[usize] = &[435, 336, 21];
 /// Query rows per block in the engine's encoder layer.
 const QUERY_BLOCK: usize = 64;
 /// (s, nq) attention shapes.
-const ATTENTION: &[(usize, usize)] = &[(435, 435), (435, 21), (336, 336), (336, 21)];
+const ATTENTION: &[(usize, usize)] = &[(435, 435), (435, 21), (336, 336), (336, 12)];
 
 /// Deterministic values in [-0.5, 0.5) (scaled), no RNG crate needed.
 fn values(len: usize, seed: u32, scale: f32) -> Vec<f32> {

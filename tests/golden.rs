@@ -74,6 +74,13 @@ fn check_intermediates(
     for layer in 0..config.num_layers_global {
         let name = format!("{c}.st.{layer}");
         let (_, want) = f.expect(&name);
+        // The pruned last layer computes only the primary's rows of the
+        // predicted frames, T_obs..T (the primary's rows come first).
+        let want = if layer + 1 == config.num_layers_global {
+            &want[config.t_obs * d..t * d]
+        } else {
+            want
+        };
         check(
             name,
             &traced.tensors[&format!("st.{layer}")],

@@ -44,7 +44,8 @@ pub fn flops(c: &Config, n: usize) -> u64 {
     };
     let (lc, ls) = (c.num_layers_local as u64, c.num_layers_global as u64);
     let cmt = n * ((lc - 1) * layer(s, s) + layer(s, t));
-    let st = (ls - 1) * layer(n * t, n * t) + layer(n * t, t);
+    // The last ST layer: only the primary's T_pred predicted-frame rows.
+    let st = (ls - 1) * layer(n * t, n * t) + layer(n * t, tp);
     let head = 2 * tp * d * 2;
     n * embed + cmt + st + head
 }

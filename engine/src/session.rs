@@ -28,9 +28,11 @@ pub enum TracePoint {
     Cmt { layer: usize },
     /// `[N × T × D]` after the CMT outer residual.
     CmtOut,
-    /// After ST layer `layer` (`[N·T × D]`, or the primary's `[T × D]` for the pruned last layer).
+    /// After ST layer `layer` (`[N·T × D]`, or for the pruned last layer the
+    /// primary's `[T_pred × D]` rows of the predicted frames, `T_obs .. T`).
     St { layer: usize },
-    /// `[T × D]` the primary's tokens after the ST outer residual.
+    /// `[T_pred × D]` the primary's predicted-frame tokens after the ST outer
+    /// residual (the rows the head reads).
     StOut,
     /// `[T_pred × 2]` the prediction in the normalised frame.
     PredictionNormalised,
@@ -67,7 +69,7 @@ pub struct Session<'m> {
     pub(crate) kv: Vec<f32>, // [max(chunk·S, max_agents·T) × 3D] K and V rows, then Kᵀ
     pub(crate) h: Vec<f32>, // [max_agents·T × D] CMT outputs, ST input
     pub(crate) h_tmp: Vec<f32>, // [max_agents·T × D]
-    pub(crate) g: Vec<f32>, // [T × D] the primary after the ST
+    pub(crate) g: Vec<f32>, // [T_pred × D] the primary's predicted frames after the ST
     pub(crate) pred: Vec<f32>, // [T_pred × 2]
 }
 
@@ -153,7 +155,7 @@ impl<'m> Session<'m> {
             ],
             h: vec![0.0; max_agents * t * d],
             h_tmp: vec![0.0; max_agents * t * d],
-            g: vec![0.0; t * d],
+            g: vec![0.0; c.t_pred * d],
             pred: vec![0.0; c.t_pred * 2],
         })
     }

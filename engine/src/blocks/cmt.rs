@@ -62,7 +62,7 @@ impl Cmt {
         let (x, tmp) = (&mut x[..agents * s * d], &mut tmp[..agents * s * d]);
         let out = self
             .stack
-            .forward(w, x, tmp, agents, s, self.t, kv, pool, blocks, on_layer);
+            .forward(w, x, tmp, agents, s, 0..self.t, kv, pool, blocks, on_layer);
         outer_residual(&mut h[..agents * td], out, self.output_scale);
     }
 }

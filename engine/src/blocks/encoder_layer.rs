@@ -190,8 +190,8 @@ impl EncoderLayer {
     }
 
     /// The layer over `seqs` independent sequences of `s` rows each, stacked
-    /// in `x[seqs·s × D]` (the CMT's agents; the ST is one sequence). Only the
-    /// first `q` rows of each sequence are computed (`q < s`: the exact
+    /// in `x[seqs·s × D]` (the CMT's agents; the ST is one sequence). Only
+    /// rows `q0 .. q0 + q` of each sequence are computed (`q < s`: the exact
     /// pruning of a last layer; keys and values still come from all `s`
     /// rows), into `out[seqs·q × D]`. `kv` is the layer's workspace
     /// ([`workspace_len`]: K/V rows, transposed keys, the tile path's
@@ -210,12 +210,13 @@ impl EncoderLayer {
         x: &[f32],
         seqs: usize,
         s: usize,
-        q: usize,
+        (q0, q): (usize, usize),
         kv: &mut [f32],
         pool: Option<&Pool>,
         blocks: &mut [BlockScratch],
     ) {
         let (d, f, heads, eps) = (self.d, self.f, self.heads, self.eps);
+        assert!(q0 + q <= s, "query rows {q0}..{} of {s}", q0 + q);
         let attn = k::AttentionWeightsT {
             in_proj_t: w.get(self.in_proj_t),
             in_proj_bias: w.get(self.in_proj_bias),
@@ -224,7 +225,7 @@ impl EncoderLayer {
         };
         let rows_in = seqs * s;
         if seqs * q <= TILE_MAX_ROWS {
-            return self.forward_tiles(w, out, x, seqs, s, q, kv, pool, blocks);
+            return self.forward_tiles(w, out, x, seqs, s, (q0, q), kv, pool, blocks);
         }
         let (kv, rest) = kv[..rows_in * 3 * d].split_at_mut(rows_in * 2 * d);
         let kv_block = row_block(rows_in);
@@ -266,7 +267,8 @@ impl EncoderLayer {
                 while c < c0 + rows {
                     let (m, t0) = (c / q, c % q);
                     let len = (q - t0).min(c0 + rows - c);
-                    let xq = &x[(m * s + t0) * d..(m * s + t0 + len) * d];
+                    let r = m * s + q0 + t0;
+                    let xq = &x[r * d..(r + len) * d];
                     let kv_m = &kv[m * s * 2 * d..(m + 1) * s * 2 * d];
                     let kt_m = &kt[m * s * d..(m + 1) * s * d];
                     let mid = &mut scr.mid[(c - c0) * d..(c - c0 + len) * d];
@@ -327,14 +329,14 @@ impl EncoderLayer {
         x: &[f32],
         seqs: usize,
         s: usize,
-        q: usize,
+        (q0, q): (usize, usize),
         ws: &mut [f32],
         pool: Option<&Pool>,
         blocks: &mut [BlockScratch],
     ) {
         let (d, f, heads, eps) = (self.d, self.f, self.heads, self.eps);
         let (rows_in, nq) = (seqs * s, seqs * q);
-        assert!(nq <= TILE_MAX_ROWS && q <= s && x.len() >= rows_in * d);
+        assert!(nq <= TILE_MAX_ROWS && q0 + q <= s && x.len() >= rows_in * d);
         let (in_t, in_b) = (w.get(self.in_proj_t), w.get(self.in_proj_bias));
         let (wo, bo) = (w.get(self.out_proj_t), w.get(self.out_proj_bias));
         let (g1, b1) = (w.get(self.norm1.weight), w.get(self.norm1.bias));
@@ -426,7 +428,7 @@ impl EncoderLayer {
                             &qb,
                             m * q * d + c0,
                             d,
-                            &x[m * s * d..(m * s + q) * d],
+                            &x[(m * s + q0) * d..(m * s + q0 + q) * d],
                             d,
                             &in_t[..d * d],
                             d,
@@ -485,7 +487,7 @@ impl EncoderLayer {
                         d,
                         c0,
                         &bo[c0..c0 + nc],
-                        Some((&x[m * s * d + c0..(m * s + q) * d], d)),
+                        Some((&x[(m * s + q0) * d + c0..(m * s + q0 + q) * d], d)),
                         q,
                         d,
                         nc,
@@ -592,9 +594,10 @@ impl EncoderStack {
     }
 
     /// Runs every layer on the `seqs` sequences of `s` rows stacked in `a`,
-    /// ping-ponging between `a` and `b`; the last layer computes only the first
-    /// `keep` rows of each sequence. `on_layer(i, rows)` sees each layer's
-    /// output (`[seqs·s × D]`, the last `[seqs·keep × D]`), which is returned.
+    /// ping-ponging between `a` and `b`; the last layer computes only rows
+    /// `keep.start .. keep.end` of each sequence. `on_layer(i, rows)` sees
+    /// each layer's output (`[seqs·s × D]`, the last `[seqs·keep.len() ×
+    /// D]`), which is returned.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward<'a>(
         &self,
@@ -603,7 +606,7 @@ impl EncoderStack {
         b: &'a mut [f32],
         seqs: usize,
         s: usize,
-        keep: usize,
+        keep: std::ops::Range<usize>,
         kv: &mut [f32],
         pool: Option<&Pool>,
         blocks: &mut [BlockScratch],
@@ -612,11 +615,15 @@ impl EncoderStack {
         let last = self.layers.len() - 1;
         let (mut cur, mut next) = (a, b);
         for (i, layer) in self.layers.iter().enumerate() {
-            let q = if i == last { keep } else { s };
-            layer.forward(w, next, cur, seqs, s, q, kv, pool, blocks);
+            let (q0, q) = if i == last {
+                (keep.start, keep.len())
+            } else {
+                (0, s)
+            };
+            layer.forward(w, next, cur, seqs, s, (q0, q), kv, pool, blocks);
             on_layer(i, &next[..seqs * q * self.d]);
             std::mem::swap(&mut cur, &mut next);
         }
-        &cur[..seqs * keep * self.d]
+        &cur[..seqs * keep.len() * self.d]
     }
 }

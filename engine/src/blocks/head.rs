@@ -1,5 +1,6 @@
 //! The output head (`fc_out_traj`, model.md §5.3): the primary's last
-//! `T_pred` tokens of `g` to 2D positions in the normalised frame.
+//! `T_pred` tokens of `g` (all that the ST computes of it) to 2D positions
+//! in the normalised frame.
 
 use super::Linear;
 use crate::config::Config;
@@ -10,7 +11,6 @@ use transmotion_kernels as k;
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Head {
     fc_out: Linear, // [2 × D]
-    t_obs: usize,
     t_pred: usize,
     d: usize,
 }
@@ -19,15 +19,14 @@ impl Head {
     pub(crate) fn load(l: &mut Loader, c: &Config) -> Result<Self> {
         Ok(Head {
             fc_out: Linear::load(l, "fc_out_traj", 2, c.d_model)?,
-            t_obs: c.t_obs,
             t_pred: c.t_pred,
             d: c.d_model,
         })
     }
 
-    /// `out[T_pred × 2]` from the primary's `g[T × D]`.
+    /// `out[T_pred × 2]` from the primary's predicted-frame rows `g[T_pred × D]`.
     pub(crate) fn forward(&self, w: &Weights, out: &mut [f32], g: &[f32]) {
-        let queries = &g[self.t_obs * self.d..(self.t_obs + self.t_pred) * self.d];
+        let queries = &g[..self.t_pred * self.d];
         k::linear(
             out,
             queries,
