@@ -396,13 +396,17 @@ impl TileEpilogue {
 const PF_DIST: usize = 24;
 
 /// Prefetches (into L1) row `p + PF_DIST` of the `width`-column strip at
-/// `b`, or once that is past the depth, row `p + PF_DIST - k` of the next
-/// strip, so the stream runs on from one strip into the next.
+/// `b`. Once that is past the depth: row `p + PF_DIST - k` of the next
+/// strip, so the stream runs on from one strip into the next; or, in the
+/// call's last strip (`last`), row `p + PF_DIST` all the same, the memory
+/// right below the strip. For a weight panel (`b_rs` = its width) that is
+/// the next panel, which the next call reads (`linear`'s calls go panel by
+/// panel); for keys or values, the next head's or sequence's rows.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-fn prefetch_ahead(b: *const f32, p: usize, d: &Dims, width: usize) {
+fn prefetch_ahead(b: *const f32, p: usize, d: &Dims, width: usize, last: bool) {
     let q = p + PF_DIST;
-    let ahead = if q < d.k {
+    let ahead = if q < d.k || last {
         b.wrapping_add(q * d.b_rs)
     } else {
         b.wrapping_add((q - d.k) * d.b_rs + width)
@@ -504,7 +508,8 @@ mod avx512 {
                     let o = out.add(i0 * d.out_rs + j0);
                     let ap = a.add(i0 * d.a_rs);
                     let bp = b.add(j0);
-                    let pf = i0 == 0;
+                    // The strip's first tile prefetches (see `prefetch_ahead`).
+                    let pf = (i0 == 0, j0 + cols >= n);
                     let ep = super::TileEpilogue::at(d, i0, j0);
                     // The tile for this strip width (in vectors) and tail.
                     macro_rules! go {
@@ -554,13 +559,13 @@ mod avx512 {
         b: *const f32,
         d: &Dims,
         mask: __mmask16,
-        prefetch: bool,
+        (prefetch, last_strip): (bool, bool),
         ep: super::TileEpilogue,
     ) {
         let mut acc = [[_mm512_setzero_ps(); V]; R];
         for p in 0..d.k {
             if prefetch {
-                super::prefetch_ahead(b, p, d, NV * L);
+                super::prefetch_ahead(b, p, d, NV * L, last_strip);
             }
             // SAFETY: p < k; the offsets are of in-bounds elements (see the
             // contract); masked-off lanes are not accessed (AVX-512 masked
@@ -714,7 +719,7 @@ mod avx2 {
         let mut acc = [[_mm256_setzero_ps(); V]; R];
         for p in 0..d.k {
             if prefetch {
-                super::prefetch_ahead(b, p, d, NV * L);
+                super::prefetch_ahead(b, p, d, NV * L, false);
             }
             // SAFETY: p < k; in-bounds offsets per the contract; `vmaskmovps`
             // does not access (or fault on) masked-off lanes.
