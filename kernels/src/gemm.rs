@@ -126,12 +126,12 @@ pub(crate) fn gemm_nt_strided(
 /// the register-tiled micro-kernel of [`crate::microkernel`] where the CPU
 /// has AVX-512F or AVX2+FMA, faer elsewhere.
 ///
-/// On the AVX2 path, products wider than [`AVX2_MAX_N`] columns go to faer.
-/// The rule was measured on the FFN up-projection before the weights were
-/// packed into panels (16-column strips of rows 4 KiB apart: 45-60 GFLOPS
-/// against faer's 100); since then only Q·Kᵀ over more than 256 keys takes
-/// it, and whether it still pays there was not measured (no AVX2-only
-/// machine here; the forced AVX2 path on this Zen 4 was too noisy to tell).
+/// Every width goes to the micro-kernel, on the AVX2 path too. (Products
+/// wider than 256 columns used to go to faer on AVX2, a rule measured on
+/// the FFN up-projection before the weights were packed into panels. Timed
+/// again on attention's shapes, forced AVX2 on this Zen 4, hot in cache:
+/// Q·Kᵀ 55×32×435 at 98 GFLOPS against faer's 94, 21×32×435 at 93 against
+/// 85, 64×32×1344 at 100 against 95.)
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub(crate) fn gemm_nn_strided(
@@ -147,7 +147,7 @@ pub(crate) fn gemm_nn_strided(
     accumulate: bool,
 ) {
     microkernel::gemm_with(
-        nn_path(n),
+        microkernel::selected(),
         out,
         out_rs,
         a,
@@ -160,21 +160,6 @@ pub(crate) fn gemm_nn_strided(
         accumulate,
     );
 }
-
-/// The path a product with `b` row-major `[k × n]` takes: the selected
-/// micro-kernel, except faer for AVX2 products wider than [`AVX2_MAX_N`].
-#[inline]
-pub(crate) fn nn_path(n: usize) -> microkernel::Path {
-    match microkernel::selected() {
-        microkernel::Path::Avx2Fma if n > AVX2_MAX_N => microkernel::Path::Faer,
-        path => path,
-    }
-}
-
-/// The widest product the AVX2 micro-kernel takes (see [`gemm_nn_strided`]).
-/// A function of `n` alone, so whether a product goes to faer never depends
-/// on how its rows are split.
-const AVX2_MAX_N: usize = 256;
 
 /// `out (+)= a · b` through faer (`b` row-major `[k × n]`), writing through
 /// a raw pointer: the portable path of [`microkernel::gemm_raw_epilogue`].
