@@ -49,10 +49,19 @@ pub enum LoadMode {
     Memory,
 }
 
+/// Floats per cache line: every owned tensor starts on a 64-byte boundary.
+const LINE: usize = 16;
+
 /// The loaded bytes plus the aligned copies of misaligned tensors.
 pub(crate) struct Weights {
     storage: Storage,
+    /// The owned tensors (transposed weights, aligned copies), from
+    /// `owned[owned_base]` on, which [`Loader::finish`] puts on a 64-byte
+    /// boundary (an allocation is only 16-byte aligned, and a weight panel
+    /// row of 64 floats off a line boundary is five lines for four, each of
+    /// the micro-kernel's 64-byte loads split across two).
     owned: Vec<f32>,
+    owned_base: usize,
     /// Number of tensors served by the aligned copy (reported by `inspect`).
     pub(crate) copied_tensors: usize,
     /// Values in the load-time transposed copies of the encoder layers' linear weights.
@@ -69,7 +78,10 @@ impl Weights {
                 // Alignment and length were checked when the reference was made.
                 bytemuck::cast_slice(bytes)
             }
-            TensorRef::Owned { start, len } => &self.owned[start..start + len],
+            TensorRef::Owned { start, len } => {
+                let start = self.owned_base + start;
+                &self.owned[start..start + len]
+            }
         }
     }
 
@@ -144,6 +156,7 @@ impl Loader {
         let weights = Weights {
             storage,
             owned: Vec::new(),
+            owned_base: 0,
             copied_tensors: 0,
             transposed_values: 0,
         };
@@ -190,7 +203,8 @@ impl Loader {
             }
             Err(_) => {
                 // Misaligned data: the one aligned copy.
-                let start = self.weights.owned.len();
+                let start = self.weights.owned.len().next_multiple_of(LINE);
+                self.weights.owned.resize(start, 0.0);
                 self.weights.owned.extend(
                     bytes
                         .chunks_exact(4)
@@ -247,9 +261,10 @@ impl Loader {
         Ok((original, TensorRef::Owned { start, len }))
     }
 
-    /// Appends `len` zeros to the owned buffer; returns where they start.
+    /// Appends `len` zeros to the owned buffer, from the next multiple of
+    /// [`LINE`] floats on; returns where they start.
     fn owned_slot(&mut self, len: usize) -> usize {
-        let start = self.weights.owned.len();
+        let start = self.weights.owned.len().next_multiple_of(LINE);
         self.weights.owned.resize(start + len, 0.0);
         start
     }
@@ -267,7 +282,21 @@ impl Loader {
                 name: (*name).clone(),
             });
         }
-        Ok((self.weights, self.table))
+        let mut weights = self.weights;
+        // The final home of the owned tensors: a buffer that is not resized
+        // again, with the first of them on a 64-byte boundary (each later one
+        // starts a multiple of LINE floats after it, see `owned_slot`).
+        if !weights.owned.is_empty() {
+            let mut home = Vec::with_capacity(weights.owned.len() + LINE - 1);
+            let misalign = home.as_ptr() as usize % (4 * LINE);
+            let base = (4 * LINE - misalign) % (4 * LINE) / 4;
+            home.resize(base, 0.0);
+            home.extend_from_slice(&weights.owned);
+            debug_assert!((home.as_ptr().wrapping_add(base) as usize).is_multiple_of(4 * LINE));
+            weights.owned = home;
+            weights.owned_base = base;
+        }
+        Ok((weights, self.table))
     }
 }
 
@@ -409,4 +438,34 @@ fn find_tensor_problem(bytes: &[u8]) -> Option<TableProblem> {
         problem: None,
         data_end: Some(start),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::Model;
+
+    /// Every panel row of every transposed weight starts on a cache line:
+    /// the tensors start on 64-byte boundaries and the rows of a 64-column
+    /// panel are 256 bytes long.
+    #[test]
+    fn transposed_weights_start_on_cache_lines() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures");
+        for name in ["jrdb-full", "jta-tiny", "traj-full"] {
+            let model = Model::load(dir.join(format!("{name}.weights.safetensors"))).unwrap();
+            let layers = model
+                .cmt
+                .stack
+                .layers()
+                .iter()
+                .chain(model.st.stack.layers());
+            let mut checked = 0;
+            for layer in layers {
+                for t in layer.transposed(&model.weights) {
+                    assert_eq!(t.as_ptr() as usize % 64, 0, "{name}: a transposed weight");
+                    checked += 1;
+                }
+            }
+            assert!(checked >= 8, "{name}: {checked} tensors");
+        }
+    }
 }

@@ -156,6 +156,18 @@ impl EncoderLayer {
         (w.get(self.in_proj_weight), w.get(self.in_proj_bias))
     }
 
+    /// The load-time transposed weights the micro-kernel reads (tests).
+    #[cfg(test)]
+    pub(crate) fn transposed<'w>(&self, w: &'w Weights) -> [&'w [f32]; 4] {
+        [
+            self.in_proj_t,
+            self.out_proj_t,
+            self.linear1_t,
+            self.linear2_t,
+        ]
+        .map(|r| w.get(r))
+    }
+
     pub(crate) fn load(
         l: &mut Loader,
         prefix: &str,
