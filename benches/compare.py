@@ -396,7 +396,9 @@ def main() -> int:
                     help="cap per implementation per workload and thread count: fewer than --min-iters iterations "
                          "(but at least 5) where one call is slower than max-seconds / min-iters (default 30)")
     ap.add_argument("--max-iters", type=int, default=400)
-    ap.add_argument("--rounds", type=int, default=3, help="interleaved chunks per implementation (default 3)")
+    ap.add_argument("--rounds", type=int, default=6,
+                    help="interleaved chunks per implementation (default 6: the host has slow spells of seconds, "
+                         "and more, shorter chunks spread each implementation over more of them)")
     ap.add_argument("--quick", action="store_true", help="a few workloads, 1 s budget: a smoke test")
     ap.add_argument("--no-build", action="store_true", help="use the binaries already built")
     ap.add_argument("--label", default="", help="a line put at the top of BENCHMARKS.md")
