@@ -399,10 +399,10 @@ fn softmax_rows(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
 
 /// The AVX-512 softmax rows: 16 lanes with masked tails, the same bits as
 /// [`softmax_rows_generic`] with [`exp_nonpositive_fma`] (the same
-/// operations per element; the sum in `reduce::sum`'s order: eight lane accumulators fed eight
-/// elements at a time, combined as there, then the last `s % 8` one by
-/// one). Written out because the compiler's version of the generic loops
-/// ran rows of 20-30 scores mostly in scalar tails.
+/// operations per element; the sum in `reduce::sum16`'s order: one vector
+/// of sixteen lane accumulators, the masked tail included). Written out
+/// because the compiler's version of the generic loops ran rows of 20-30
+/// scores mostly in scalar tails.
 ///
 /// # Safety
 /// AVX-512F available.
@@ -437,18 +437,13 @@ unsafe fn softmax_avx512(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f
                 );
             }
             let m = _mm512_set1_ps(_mm512_reduce_max_ps(mv) * scale);
-            let mut acc = _mm256_setzero_ps();
+            let mut acc = _mm512_setzero_ps();
             for i in 0..full {
                 let x = _mm512_sub_ps(_mm512_mul_ps(_mm512_loadu_ps(p.add(16 * i)), vscale), m);
                 let e = exp_nonpositive_avx512(x);
                 _mm512_storeu_ps(p.add(16 * i), e);
-                acc = _mm256_add_ps(acc, _mm512_castps512_ps256(e));
-                acc = _mm256_add_ps(
-                    acc,
-                    _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(e))),
-                );
+                acc = _mm512_add_ps(acc, e);
             }
-            let mut tail = [0.0f32; 16];
             if rem > 0 {
                 let x = _mm512_sub_ps(
                     _mm512_mul_ps(
@@ -457,20 +452,21 @@ unsafe fn softmax_avx512(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f
                     ),
                     m,
                 );
+                // The masked-off lanes were -inf, so their exponentials are
+                // exactly +0 and adding them leaves those accumulators as
+                // they are (all partial sums are ≥ +0).
                 let e = exp_nonpositive_avx512(x);
                 _mm512_mask_storeu_ps(p.add(16 * full), tail_mask, e);
-                if rem >= 8 {
-                    acc = _mm256_add_ps(acc, _mm512_castps512_ps256(e));
-                }
-                _mm512_storeu_ps(tail.as_mut_ptr(), e);
+                acc = _mm512_add_ps(acc, e);
             }
+            // Lanes l and l + 8 together, then `reduce::combine`.
+            let half = _mm256_add_ps(
+                _mm512_castps512_ps256(acc),
+                _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(acc))),
+            );
             let mut lanes = [0.0f32; 8];
-            _mm256_storeu_ps(lanes.as_mut_ptr(), acc);
-            let mut total = reduce::combine(lanes);
-            for &v in &tail[rem / 8 * 8..rem] {
-                total += v;
-            }
-            *sum = total;
+            _mm256_storeu_ps(lanes.as_mut_ptr(), half);
+            *sum = reduce::combine(lanes);
         }
     }
 }
@@ -487,8 +483,9 @@ unsafe fn exp_nonpositive_avx512(x: core::arch::x86_64::__m512) -> core::arch::x
     use crate::exp::consts::*;
     use core::arch::x86_64::*;
     let lo = _mm512_set1_ps(LO);
-    // xc = if x < LO { LO } else { x } (NaN compares false and passes).
-    let xc = _mm512_mask_mov_ps(x, _mm512_cmp_ps_mask::<_CMP_LT_OQ>(x, lo), lo);
+    // xc = if x < LO { LO } else { x }: `vmaxps` returns its second operand
+    // when either is NaN, so NaN passes.
+    let xc = _mm512_max_ps(lo, x);
     let magic = _mm512_set1_ps(ROUND_MAGIC);
     let t = _mm512_fmadd_ps(xc, _mm512_set1_ps(LOG2E), magic);
     let fx = _mm512_sub_ps(t, magic);
@@ -501,11 +498,9 @@ unsafe fn exp_nonpositive_avx512(x: core::arch::x86_64::__m512) -> core::arch::x
     for &c in &P[1..] {
         p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
     }
-    // er = fma(p, r·r, r) + 1
-    let er = _mm512_add_ps(
-        _mm512_fmadd_ps(p, _mm512_mul_ps(r, r), r),
-        _mm512_set1_ps(1.0),
-    );
+    // er = (p·r + 1)·r + 1
+    let one = _mm512_set1_ps(1.0);
+    let er = _mm512_fmadd_ps(_mm512_fmadd_ps(p, r, one), r, one);
     let two_n = _mm512_castsi512_ps(_mm512_slli_epi32::<23>(_mm512_add_epi32(
         _mm512_castps_si512(t),
         _mm512_set1_epi32(127),
@@ -540,7 +535,7 @@ fn softmax_rows_generic(
         for v in row.iter_mut() {
             *v = exp(*v * scale - m);
         }
-        *sum = reduce::sum(row);
+        *sum = reduce::sum16(row);
     }
 }
 

@@ -24,6 +24,26 @@ pub(crate) fn sum(x: &[f32]) -> f32 {
     s
 }
 
+/// `Σ x[i]` with sixteen lane accumulators (one AVX-512 vector; two AVX2
+/// ones), the last `len % 16` elements going into the first lanes, then
+/// lanes `l` and `l + 8` added and [`combine`]d. The softmax's sum, whose
+/// AVX-512 code adds one vector of exponentials per step.
+#[inline(always)]
+pub(crate) fn sum16(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 2 * LANES];
+    let chunks = x.chunks_exact(2 * LANES);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for l in 0..2 * LANES {
+            acc[l] += c[l];
+        }
+    }
+    for (a, &v) in acc.iter_mut().zip(tail) {
+        *a += v;
+    }
+    combine(core::array::from_fn(|l| acc[l] + acc[l + LANES]))
+}
+
 /// `Σ (x[i] - mean)²`
 #[inline(always)]
 pub(crate) fn sum_sq_dev(x: &[f32], mean: f32) -> f32 {
