@@ -21,8 +21,8 @@ fn check_norm(x_len: usize, gamma: &[f32], beta: &[f32], rows: usize, d: usize, 
 fn normalize_row(row: &mut [f32], gamma: &[f32], beta: &[f32], eps: f32) {
     let d = row.len();
     let inv_d = 1.0 / d as f32;
-    let mean = reduce::sum(row) * inv_d;
-    let var = reduce::sum_sq_dev(row, mean) * inv_d;
+    let mean = reduce::sum16(row) * inv_d;
+    let var = reduce::sum_sq_dev16(row, mean) * inv_d;
     let rstd = 1.0 / (var + eps).sqrt();
     for ((v, &g), &b) in row.iter_mut().zip(gamma).zip(beta) {
         *v = (*v - mean) * rstd * g + b;

@@ -1,7 +1,8 @@
-//! Lane-parallel reductions. Eight independent accumulators let the
-//! compiler keep the loop in SIMD registers (it may not reassociate a
-//! single float accumulator) and, as a pairwise-like sum, keep the rounding
-//! error closer to PyTorch's vectorised reductions than a serial sum does.
+//! Lane-parallel reductions. Independent accumulators (eight, or sixteen
+//! for the `*16` versions: one AVX-512 vector) let the compiler keep the
+//! loop in SIMD registers (it may not reassociate a single float
+//! accumulator) and, as a pairwise-like sum, keep the rounding error closer
+//! to PyTorch's vectorised reductions than a serial sum does.
 
 /// Number of independent accumulators.
 pub(crate) const LANES: usize = 8;
@@ -44,24 +45,23 @@ pub(crate) fn sum16(x: &[f32]) -> f32 {
     combine(core::array::from_fn(|l| acc[l] + acc[l + LANES]))
 }
 
-/// `Σ (x[i] - mean)²`
+/// `Σ (x[i] - mean)²` in [`sum16`]'s order.
 #[inline(always)]
-pub(crate) fn sum_sq_dev(x: &[f32], mean: f32) -> f32 {
-    let mut acc = [0.0f32; LANES];
-    let chunks = x.chunks_exact(LANES);
+pub(crate) fn sum_sq_dev16(x: &[f32], mean: f32) -> f32 {
+    let mut acc = [0.0f32; 2 * LANES];
+    let chunks = x.chunks_exact(2 * LANES);
     let tail = chunks.remainder();
     for c in chunks {
-        for l in 0..LANES {
+        for l in 0..2 * LANES {
             let d = c[l] - mean;
             acc[l] += d * d;
         }
     }
-    let mut s = combine(acc);
-    for &v in tail {
+    for (a, &v) in acc.iter_mut().zip(tail) {
         let d = v - mean;
-        s += d * d;
+        *a += d * d;
     }
-    s
+    combine(core::array::from_fn(|l| acc[l] + acc[l + LANES]))
 }
 
 /// `max x[i]`, `-inf` for an empty slice. NaNs are skipped (as `f32::max`).

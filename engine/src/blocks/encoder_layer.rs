@@ -57,15 +57,18 @@ unsafe fn scatter_keys(
     s: usize,
     d: usize,
 ) {
+    assert!(rows == 0 || src.len() >= (rows - 1) * src_rs + nc);
     let mut r = r0;
     while r < r0 + rows {
         let (m, t0) = (r / s, r % s);
         let len = (s - t0).min(r0 + rows - r);
+        let block = &src[(r - r0) * src_rs..];
         for c in 0..nc {
             // SAFETY: features c0 + c of rows r..r + len, ours by the contract.
             let dst = unsafe { kt.slice_mut(m * s * d + (c0 + c) * s + t0, len) };
-            for (i, v) in dst.iter_mut().enumerate() {
-                *v = src[(r - r0 + i) * src_rs + c];
+            // Column c of the run's rows (strided; the block is in L1).
+            for (v, &x) in dst.iter_mut().zip(block[c..].iter().step_by(src_rs)) {
+                *v = x;
             }
         }
         r += len;
