@@ -55,13 +55,21 @@ const LINE: usize = 16;
 /// The loaded bytes plus the aligned copies of misaligned tensors.
 pub(crate) struct Weights {
     storage: Storage,
-    /// The owned tensors (transposed weights, aligned copies), from
-    /// `owned[owned_base]` on, which [`Loader::finish`] puts on a 64-byte
-    /// boundary (an allocation is only 16-byte aligned, and a weight panel
-    /// row of 64 floats off a line boundary is five lines for four, each of
-    /// the micro-kernel's 64-byte loads split across two).
+    /// The owned tensors (transposed weights, aligned copies), built here
+    /// while loading. [`Loader::finish`] moves them to `owned_map` or, if
+    /// that fails, re-homes them here from `owned[owned_base]` on, on a
+    /// 64-byte boundary (an allocation is only 16-byte aligned, and a weight
+    /// panel row of 64 floats off a line boundary is five lines for four,
+    /// each of the micro-kernel's 64-byte loads split across two).
     owned: Vec<f32>,
     owned_base: usize,
+    /// The owned tensors' final home, from float `.1` on: an anonymous
+    /// mapping whose data starts on a 2 MiB boundary, advised for
+    /// transparent huge pages (Linux). The transposed weights are 11.8 MB,
+    /// some 2900 pages of 4 KiB, about the whole second-level TLB of a
+    /// core, and every prediction streams all of them; in 2 MiB pages they
+    /// are six.
+    owned_map: Option<(memmap2::MmapMut, usize)>,
     /// Number of tensors served by the aligned copy (reported by `inspect`).
     pub(crate) copied_tensors: usize,
     /// Values in the load-time transposed copies of the encoder layers' linear weights.
@@ -78,10 +86,16 @@ impl Weights {
                 // Alignment and length were checked when the reference was made.
                 bytemuck::cast_slice(bytes)
             }
-            TensorRef::Owned { start, len } => {
-                let start = self.owned_base + start;
-                &self.owned[start..start + len]
-            }
+            TensorRef::Owned { start, len } => match &self.owned_map {
+                Some((map, base)) => {
+                    let start = base + start;
+                    &bytemuck::cast_slice::<u8, f32>(&map[..])[start..start + len]
+                }
+                None => {
+                    let start = self.owned_base + start;
+                    &self.owned[start..start + len]
+                }
+            },
         }
     }
 
@@ -157,6 +171,7 @@ impl Loader {
             storage,
             owned: Vec::new(),
             owned_base: 0,
+            owned_map: None,
             copied_tensors: 0,
             transposed_values: 0,
         };
@@ -283,21 +298,60 @@ impl Loader {
             });
         }
         let mut weights = self.weights;
-        // The final home of the owned tensors: a buffer that is not resized
-        // again, with the first of them on a 64-byte boundary (each later one
-        // starts a multiple of LINE floats after it, see `owned_slot`).
-        if !weights.owned.is_empty() {
-            let mut home = Vec::with_capacity(weights.owned.len() + LINE - 1);
-            let misalign = home.as_ptr() as usize % (4 * LINE);
-            let base = (4 * LINE - misalign) % (4 * LINE) / 4;
-            home.resize(base, 0.0);
-            home.extend_from_slice(&weights.owned);
-            debug_assert!((home.as_ptr().wrapping_add(base) as usize).is_multiple_of(4 * LINE));
-            weights.owned = home;
-            weights.owned_base = base;
+        if weights.owned.is_empty() {
+            return Ok((weights, self.table));
         }
+        #[cfg(test)]
+        let forced = FORCE_VEC_HOME.with(|f| f.get());
+        #[cfg(not(test))]
+        let forced = false;
+        if let Some(home) = huge_page_home(&weights.owned).filter(|_| !forced) {
+            weights.owned_map = Some(home);
+            weights.owned = Vec::new();
+            return Ok((weights, self.table));
+        }
+        // Otherwise a buffer that is not resized again, with the first of
+        // them on a 64-byte boundary (each later one starts a multiple of
+        // LINE floats after it, see `owned_slot`).
+        let mut home = Vec::with_capacity(weights.owned.len() + LINE - 1);
+        let misalign = home.as_ptr() as usize % (4 * LINE);
+        let base = (4 * LINE - misalign) % (4 * LINE) / 4;
+        home.resize(base, 0.0);
+        home.extend_from_slice(&weights.owned);
+        debug_assert!((home.as_ptr().wrapping_add(base) as usize).is_multiple_of(4 * LINE));
+        weights.owned = home;
+        weights.owned_base = base;
         Ok((weights, self.table))
     }
+}
+
+#[cfg(test)]
+thread_local! {
+    /// Tests: make `Loader::finish` take the fallback home.
+    static FORCE_VEC_HOME: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Transparent huge pages are this large (x86-64, and the usual aarch64 configuration).
+const HUGE_PAGE: usize = 2 << 20;
+
+/// `values` copied into an anonymous mapping, starting on a [`HUGE_PAGE`]
+/// boundary (the mapping is one huge page longer than the data; the pages
+/// before the start are never touched, so never backed), advised for huge
+/// pages on Linux: the mapping and the float offset of the data in it.
+/// None if the mapping cannot be made; the advice is only a hint (the
+/// kernel may have THP off, or no huge page free), so its failure is not
+/// one. Measured here (jrdb N=1, 1 thread, alternating processes, 5 rounds):
+/// back to back 1702 -> 1560 µs, with 20 ms between predictions 2382 ->
+/// 2168 µs (medians of the rounds' medians).
+fn huge_page_home(values: &[f32]) -> Option<(memmap2::MmapMut, usize)> {
+    let bytes = 4 * values.len();
+    let mut map = memmap2::MmapMut::map_anon(bytes + HUGE_PAGE).ok()?;
+    #[cfg(target_os = "linux")]
+    let _ = map.advise(memmap2::Advice::HugePage);
+    let skip = (HUGE_PAGE - map.as_ptr() as usize % HUGE_PAGE) % HUGE_PAGE;
+    let data = bytemuck::try_cast_slice_mut::<u8, f32>(&mut map[skip..skip + bytes]).ok()?;
+    data.copy_from_slice(values);
+    Some((map, skip / 4))
 }
 
 /// A tensor's dtype, shape and data offsets as the header gives them.
@@ -466,6 +520,50 @@ mod tests {
                 }
             }
             assert!(checked >= 8, "{name}: {checked} tensors");
+            // On Linux (anonymous mappings always work there) the owned
+            // tensors live in the mapping, from a 2 MiB boundary on.
+            #[cfg(target_os = "linux")]
+            {
+                let (map, base) = model.weights.owned_map.as_ref().expect("the mapped home");
+                assert_eq!((map.as_ptr() as usize + 4 * base) % super::HUGE_PAGE, 0);
+            }
         }
+    }
+
+    /// Where no mapping can be made, the fallback home keeps the alignment.
+    #[test]
+    fn the_fallback_home_is_line_aligned_too() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures");
+        let path = dir.join("jrdb-full.weights.safetensors");
+        let mapped = Model::load(&path).unwrap();
+        super::FORCE_VEC_HOME.with(|f| f.set(true));
+        let fallback = Model::load(&path).unwrap();
+        super::FORCE_VEC_HOME.with(|f| f.set(false));
+        assert!(fallback.weights.owned_map.is_none());
+        let layers = |m: &Model| {
+            m.cmt
+                .stack
+                .layers()
+                .iter()
+                .chain(m.st.stack.layers())
+                .flat_map(|l| l.transposed(&m.weights))
+                .map(|t| t.to_vec())
+                .collect::<Vec<_>>()
+        };
+        for layer in fallback
+            .cmt
+            .stack
+            .layers()
+            .iter()
+            .chain(fallback.st.stack.layers())
+        {
+            for t in layer.transposed(&fallback.weights) {
+                assert_eq!(t.as_ptr() as usize % 64, 0);
+            }
+        }
+        assert!(
+            layers(&mapped) == layers(&fallback),
+            "same values in both homes"
+        );
     }
 }
