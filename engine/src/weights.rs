@@ -340,9 +340,9 @@ const HUGE_PAGE: usize = 2 << 20;
 /// pages on Linux: the mapping and the float offset of the data in it.
 /// None if the mapping cannot be made; the advice is only a hint (the
 /// kernel may have THP off, or no huge page free), so its failure is not
-/// one. Measured here (jrdb N=1, 1 thread, alternating processes, 5 rounds):
-/// back to back 1702 -> 1560 µs, with 20 ms between predictions 2382 ->
-/// 2168 µs (medians of the rounds' medians).
+/// one. Measured here (jrdb N=1, 1 thread, processes alternating, 6
+/// rounds, medians of the rounds' medians): with 20 ms between predictions
+/// 2040 -> 1770 µs, back to back 1466 -> 1446 µs.
 fn huge_page_home(values: &[f32]) -> Option<(memmap2::MmapMut, usize)> {
     let bytes = 4 * values.len();
     let mut map = memmap2::MmapMut::map_anon(bytes + HUGE_PAGE).ok()?;
