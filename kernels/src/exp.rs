@@ -67,8 +67,9 @@ pub(crate) fn exp_nonpositive(x: f32) -> f32 {
 /// reduction `x·log2 e + magic` and `r = x - n·ln 2` (two steps) and each
 /// Horner step are one FMA each, and `e^r = p·r² + r + 1` is two more
 /// Horner steps, `(p·r + 1)·r + 1`. Relative error under 1 ulp, as the
-/// unfused version (tested against f64 below: worst 7.3e-8 against 8.3e-8); the bits differ from it in some last places, so a
-/// kernel path uses one version or the other, never both.
+/// unfused version (tested against f64 below: worst 7.3e-8 against
+/// 8.3e-8); the bits differ from it in some last places, so a kernel path
+/// uses one version or the other, never both.
 ///
 /// `f32::mul_add` is always the fused operation: inlined into code built
 /// for FMA (`#[target_feature(enable = "fma")]`) it is one instruction;
