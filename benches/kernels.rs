@@ -392,6 +392,7 @@ fn bench_attention(c: &mut Criterion) {
                             D,
                             HEADS,
                             &mut block_scratch,
+                            None,
                         );
                     }
                 })

@@ -3,7 +3,7 @@
 //!
 //! For every layer and head, the softmax probabilities
 //! `softmax(Q Kᵀ / sqrt(D/H))` of the primary's T trajectory / latent-query
-//! tokens (model.md §3-5):
+//! tokens (docs/model.md §15):
 //!
 //! - **CMT** (`local_former`): each of the primary's T rows over the S tokens
 //!   of its own sequence (trajectory T, then 3D box T_obs, 2D box T_obs,
@@ -13,12 +13,13 @@
 //! - **ST** (`global_former`): each of the primary's T rows over all N·T
 //!   tokens of the scene, and summed per agent.
 //!
-//! The default prediction path is untouched: [`Session::predict_with_attention`]
-//! runs the ordinary forward with a tracer that receives every layer's input
-//! (`TracePoint::Embed`, `Cmt`, `CmtOut`, `St`) and recomputes the primary's
-//! query and all key projections from the layer's `in_proj` weights. Every
-//! buffer lives in [`AttentionMaps`], sized once from the model and the most
-//! agents, so this path does not allocate either.
+//! They are the probabilities the forward pass itself computes: when
+//! [`Session::predict_with_attention`](crate::Session::predict_with_attention)
+//! asks for them, each attention kernel also writes out the primary's rows of
+//! its softmax (and the last ST layer computes all T of the primary's rows
+//! instead of only the T_pred the head reads; those come out the same).
+//! Every buffer lives in [`AttentionMaps`], sized once from the model and the
+//! most agents, so this path does not allocate either.
 //!
 //! ST columns and per-agent sums are in **scene order** (agent `a`'s tokens
 //! are columns `a·T .. (a+1)·T`), not in the model order where the primary
@@ -27,11 +28,7 @@
 use crate::config::{Config, Cue};
 use crate::error::{Error, Result};
 use crate::model::Model;
-use crate::normalise::scene_agent;
-use crate::scene::Scene;
-use crate::session::{Session, TracePoint, Tracer};
 use std::ops::Range;
-use transmotion_kernels as k;
 
 /// The primary agent's attention probabilities of one prediction, every layer
 /// and head of both transformers. Make one per thread with
@@ -53,9 +50,6 @@ pub struct AttentionMaps {
     cmt: Vec<f32>,                  // [L_cmt × H × T × S]
     st: Vec<f32>,                   // [L_st × H × T × N·T], N of the last prediction
     st_agents: Vec<f32>,            // [L_st × H × T × N]
-    q: Vec<f32>,                    // [T × D] the primary's queries of one layer
-    keys: Vec<f32>,                 // [max(S, max_agents·T) × D]
-    row: Vec<f64>,                  // [max(S, max_agents·T)] one row of scores
 }
 
 impl AttentionMaps {
@@ -67,13 +61,7 @@ impl AttentionMaps {
                 "attention maps need room for at least 1 agent".into(),
             ));
         }
-        if max_agents > c.person_rows {
-            return Err(Error::TooManyAgents {
-                agents: max_agents,
-                max: c.person_rows,
-                limit: "rows of the model's person table",
-            });
-        }
+        c.check_person_rows(max_agents)?;
         let (t, s, d, h) = (c.t_total(), c.seq_len(), c.d_model, c.num_heads);
         let mut cues = Vec::with_capacity(c.cues.len());
         let mut start = 0;
@@ -82,7 +70,6 @@ impl AttentionMaps {
             cues.push((cue, start..start + n));
             start += n;
         }
-        let rows = s.max(max_agents * t);
         Ok(AttentionMaps {
             t,
             t_obs: c.t_obs,
@@ -99,9 +86,6 @@ impl AttentionMaps {
             cmt: vec![0.0; c.num_layers_local * h * t * s],
             st: vec![0.0; c.num_layers_global * h * t * max_agents * t],
             st_agents: vec![0.0; c.num_layers_global * h * t * max_agents],
-            q: vec![0.0; t * d],
-            keys: vec![0.0; rows * d],
-            row: vec![0.0; rows],
         })
     }
 
@@ -252,256 +236,63 @@ impl AttentionMaps {
         Ok(())
     }
 
-    fn fits(&self, c: &Config) -> bool {
-        self.t == c.t_total()
+    /// Checks that the maps fit a model of config `c` and a scene of `agents` agents.
+    pub(crate) fn check(&self, c: &Config, agents: usize) -> Result<()> {
+        let fits = self.t == c.t_total()
             && self.s == c.seq_len()
             && self.d == c.d_model
             && self.heads == c.num_heads
             && self.layers_cmt == c.num_layers_local
-            && self.layers_st == c.num_layers_global
-    }
-
-    /// Writes the maps of the last prediction as one JSON object: the
-    /// primary's id, the CMT token ranges, `cmt[layer][head][row][token]`,
-    /// `st[layer][head][row][token]` (scene order), `st_agents[layer][head][row][agent]`,
-    /// and the last CMT layer's `temporal` summary. `scene` is the scene predicted.
-    pub fn write_json(&self, out: &mut String, scene: &Scene) {
-        use std::fmt::Write;
-        let ids: Vec<String> = (0..self.agents).map(|a| json_string(scene.id(a))).collect();
-        let _ = write!(
-            out,
-            "{{\"id\":{},\"agent\":{},\"t_obs\":{},\"t_pred\":{},\"heads\":{},\"agents\":[{}],\"cmt_tokens\":[",
-            json_string(scene.id(self.primary)),
-            self.primary,
-            self.t_obs,
-            self.t - self.t_obs,
-            self.heads,
-            ids.join(",")
-        );
-        for (i, (cue, r)) in self.cue_ranges().enumerate() {
-            let sep = if i > 0 { "," } else { "" };
-            let _ = write!(
-                out,
-                "{sep}{{\"cue\":\"{}\",\"start\":{},\"count\":{}}}",
-                cue.json_key(),
-                r.start,
-                r.len()
-            );
-        }
-        out.push_str("],\"cmt\":");
-        self.write_stack(out, self.layers_cmt, self.s, |l, h| self.cmt(l, h));
-        out.push_str(",\"st\":");
-        self.write_stack(out, self.layers_st, self.agents * self.t, |l, h| {
-            self.st(l, h)
-        });
-        out.push_str(",\"st_agents\":");
-        self.write_stack(out, self.layers_st, self.agents, |l, h| {
-            self.st_agents(l, h)
-        });
-        let mut temporal = vec![0f32; self.t_obs];
-        if self.temporal(self.layers_cmt - 1, &mut temporal).is_ok() {
-            out.push_str(",\"temporal\":");
-            write_row(out, &temporal);
-        }
-        out.push('}');
-    }
-
-    fn write_stack<'a>(
-        &'a self,
-        out: &mut String,
-        layers: usize,
-        width: usize,
-        get: impl Fn(usize, usize) -> Option<&'a [f32]>,
-    ) {
-        out.push('[');
-        for l in 0..layers {
-            out.push_str(if l > 0 { ",[" } else { "[" });
-            for h in 0..self.heads {
-                out.push_str(if h > 0 { ",[" } else { "[" });
-                let map = get(l, h).unwrap_or(&[]);
-                for (i, row) in map.chunks_exact(width.max(1)).enumerate() {
-                    if i > 0 {
-                        out.push(',');
-                    }
-                    write_row(out, row);
-                }
-                out.push(']');
-            }
-            out.push(']');
-        }
-        out.push(']');
-    }
-}
-
-fn write_row(out: &mut String, row: &[f32]) {
-    use std::fmt::Write;
-    out.push('[');
-    for (i, v) in row.iter().enumerate() {
-        let sep = if i > 0 { "," } else { "" };
-        let _ = write!(out, "{sep}{v}");
-    }
-    out.push(']');
-}
-
-fn json_string(s: &str) -> String {
-    serde_json::Value::String(s.to_string()).to_string()
-}
-
-/// Receives each layer's input during the forward pass and computes the
-/// primary's attention rows of that layer into the maps.
-struct AttentionTracer<'a> {
-    model: &'a Model,
-    maps: &'a mut AttentionMaps,
-    primary: usize,
-}
-
-impl Tracer for AttentionTracer<'_> {
-    fn record(&mut self, point: TracePoint, values: &[f32]) {
-        let (lc, ls) = (self.maps.layers_cmt, self.maps.layers_st);
-        match point {
-            // CMT layer 0's input is the primary's embedding (model index 0);
-            // layer l + 1's input is layer l's output.
-            TracePoint::Embed { agent: 0 } => self.cmt_layer(0, values),
-            TracePoint::Cmt { layer } if layer + 1 < lc => self.cmt_layer(layer + 1, values),
-            TracePoint::CmtOut => self.st_layer(0, values),
-            TracePoint::St { layer } if layer + 1 < ls => self.st_layer(layer + 1, values),
-            _ => {}
-        }
-    }
-}
-
-impl AttentionTracer<'_> {
-    /// Query projections of the first T rows and key projections of every row
-    /// of `x[rows × D]` with layer `layer`'s `in_proj` weights.
-    fn project(&mut self, layer: &crate::blocks::encoder_layer::EncoderLayer, x: &[f32]) -> usize {
-        let m = &mut *self.maps;
-        let (t, d) = (m.t, m.d);
-        let rows = x.len() / d;
-        let (w, b) = layer.in_proj(&self.model.weights);
-        k::linear(&mut m.q, &x[..t * d], &w[..d * d], &b[..d], t, d, d);
-        k::linear(
-            &mut m.keys[..rows * d],
-            x,
-            &w[d * d..2 * d * d],
-            &b[d..2 * d],
-            rows,
-            d,
-            d,
-        );
-        rows
-    }
-
-    fn cmt_layer(&mut self, layer: usize, x: &[f32]) {
-        let model = self.model;
-        let enc = &model.cmt.stack.layers()[layer];
-        let rows = self.project(enc, x);
-        let m = &mut *self.maps;
-        debug_assert_eq!(rows, m.s);
-        let (t, s, heads) = (m.t, m.s, m.heads);
-        for h in 0..heads {
-            for i in 0..t {
-                m.softmax_row(h, i, rows);
-                let at = ((layer * heads + h) * t + i) * s;
-                for (dst, &p) in m.cmt[at..at + s].iter_mut().zip(&m.row) {
-                    *dst = p as f32;
-                }
-            }
-        }
-    }
-
-    fn st_layer(&mut self, layer: usize, x: &[f32]) {
-        let model = self.model;
-        let enc = &model.st.stack.layers()[layer];
-        let rows = self.project(enc, x);
-        let primary = self.primary;
-        let m = &mut *self.maps;
-        let (t, heads) = (m.t, m.heads);
-        let n = rows / t;
-        m.agents = n;
-        let width = n * t;
-        for h in 0..heads {
-            for i in 0..t {
-                m.softmax_row(h, i, rows);
-                let at = ((layer * heads + h) * t + i) * width;
-                let at_agents = ((layer * heads + h) * t + i) * n;
-                for model_agent in 0..n {
-                    let a = scene_agent(model_agent, primary);
-                    let src = &m.row[model_agent * t..(model_agent + 1) * t];
-                    let dst = &mut m.st[at + a * t..at + (a + 1) * t];
-                    let mut sum = 0f64;
-                    for (d, &p) in dst.iter_mut().zip(src) {
-                        *d = p as f32;
-                        sum += p;
-                    }
-                    m.st_agents[at_agents + a] = sum as f32;
-                }
-            }
-        }
-    }
-}
-
-impl AttentionMaps {
-    /// `row[..cols]` = softmax over the keys of query `i`, head `h`
-    /// (float64 dot products and normalisation, as the kernels' naive twin).
-    fn softmax_row(&mut self, h: usize, i: usize, cols: usize) {
-        let (d, dh) = (self.d, self.d / self.heads);
-        let scale = 1.0 / (dh as f64).sqrt();
-        let q = &self.q[i * d + h * dh..i * d + (h + 1) * dh];
-        let row = &mut self.row[..cols];
-        let mut max = f64::NEG_INFINITY;
-        for (j, r) in row.iter_mut().enumerate() {
-            let kj = &self.keys[j * d + h * dh..j * d + (h + 1) * dh];
-            let dot: f64 = q.iter().zip(kj).map(|(&a, &b)| a as f64 * b as f64).sum();
-            *r = dot * scale;
-            max = max.max(*r);
-        }
-        let mut sum = 0f64;
-        for r in row.iter_mut() {
-            *r = (*r - max).exp();
-            sum += *r;
-        }
-        for r in row.iter_mut() {
-            *r /= sum;
-        }
-    }
-}
-
-impl Session<'_> {
-    /// [`Session::predict_agent`], also filling `maps` with the primary's
-    /// attention probabilities of every layer and head (module docs). The
-    /// prediction is exactly the one `predict_agent` gives; `maps` must come
-    /// from this model and have room for the scene's agents. Does not allocate.
-    pub fn predict_with_attention(
-        &mut self,
-        scene: &Scene,
-        agent: usize,
-        out: &mut [[f32; 2]],
-        maps: &mut AttentionMaps,
-    ) -> Result<()> {
-        let model = self.model();
-        if !maps.fits(model.config()) {
+            && self.layers_st == c.num_layers_global;
+        if !fits {
             return Err(Error::InvalidArgument(
                 "the attention maps were made for a model of another shape".into(),
             ));
         }
-        if scene.agents() > maps.max_agents {
+        if agents > self.max_agents {
             return Err(Error::TooManyAgents {
-                agents: scene.agents(),
-                max: maps.max_agents,
+                agents,
+                max: self.max_agents,
                 limit: "attention maps",
             });
         }
-        maps.agents = 0;
-        maps.primary = agent;
-        let mut tracer = AttentionTracer {
-            model,
-            maps,
-            primary: agent,
-        };
-        let result = self.predict_traced(scene, agent, out, &mut tracer);
-        if result.is_err() {
-            maps.agents = 0;
+        Ok(())
+    }
+
+    /// Forgets the last prediction (before a new one, or after a failed one).
+    pub(crate) fn clear(&mut self) {
+        self.agents = 0;
+    }
+
+    /// Where the forward pass writes the CMT probabilities: `[L_cmt × H × T × S]`.
+    pub(crate) fn cmt_probs(&mut self) -> &mut [f32] {
+        &mut self.cmt
+    }
+
+    /// Where the forward pass writes the ST probabilities of a scene of `n`
+    /// agents: `[L_st × H × T × n·T]`, columns in model order until
+    /// [`AttentionMaps::finish`].
+    pub(crate) fn st_probs(&mut self, n: usize) -> &mut [f32] {
+        &mut self.st[..self.layers_st * self.heads * self.t * n * self.t]
+    }
+
+    /// After the forward pass: puts the ST columns in scene order (model
+    /// order has `primary` first, so scene order is the first `primary + 1`
+    /// agents' blocks rotated by one) and sums them per agent.
+    pub(crate) fn finish(&mut self, n: usize, primary: usize) {
+        let t = self.t;
+        for (row, sums) in self
+            .st
+            .chunks_exact_mut(n * t)
+            .zip(self.st_agents.chunks_exact_mut(n))
+            .take(self.layers_st * self.heads * t)
+        {
+            row[..(primary + 1) * t].rotate_left(t);
+            for (sum, agent) in sums.iter_mut().zip(row.chunks_exact(t)) {
+                *sum = agent.iter().map(|&p| p as f64).sum::<f64>() as f32;
+            }
         }
-        result
+        self.agents = n;
+        self.primary = primary;
     }
 }

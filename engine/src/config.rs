@@ -114,6 +114,19 @@ const MAX_JOINTS: usize = 256;
 const MAX_PERSON_ROWS: usize = 100_000;
 
 impl Config {
+    /// Checks that `agents` fit the person table (each agent's index in the
+    /// scene picks a row of it, docs/model.md §3).
+    pub fn check_person_rows(&self, agents: usize) -> crate::Result<()> {
+        if agents > self.person_rows {
+            return Err(crate::Error::TooManyAgents {
+                agents,
+                max: self.person_rows,
+                limit: "rows of the model's person table",
+            });
+        }
+        Ok(())
+    }
+
     /// Total frames `T = t_obs + t_pred`.
     pub fn t_total(&self) -> usize {
         self.t_obs + self.t_pred

@@ -23,19 +23,23 @@
 //! # Ok::<(), transmotion::Error>(())
 //! ```
 //!
-//! The computation is `shared/docs/model.md`; each block lives in `blocks/`.
+//! How to read it: `forward.rs` is one prediction top to bottom (normalise
+//! → embeddings → CMT → ST → head → de-normalise) over the named buffers of
+//! its workspace; each block it calls lives in `blocks/`, one file each; the
+//! computation itself is specified in `docs/model.md`. `session.rs` is the
+//! public entry points, `model.rs` and `weights.rs` the loading.
 
 pub mod attention;
 mod blocks;
 pub mod config;
 pub mod error;
+mod forward;
 pub mod json;
 mod model;
 mod normalise;
 pub mod plot;
 pub mod scene;
 mod session;
-mod synthetic;
 mod weights;
 
 pub use attention::AttentionMaps;
@@ -43,7 +47,8 @@ pub use config::{Config, Cue};
 pub use error::{Error, Result};
 pub use model::Model;
 pub use scene::Scene;
-pub use session::{NoTrace, Session, TracePoint, Tracer, MAX_THREADS};
+pub use forward::{NoTrace, TracePoint, Tracer};
+pub use session::{Session, MAX_THREADS};
 /// Thread placement for [`Session::pinned`]: pin the calling thread, and
 /// list the CPUs this process may use (Linux; an error elsewhere).
 pub use transmotion_kernels::{allowed_cpus, pin_current_thread};

@@ -1,6 +1,7 @@
 //! `Model`: the immutable, shareable half (config + weights + blocks), backed
 //! by the file mapping. Per-run state lives in [`crate::Session`].
 
+use crate::blocks::encoder_layer::LayerShape;
 use crate::blocks::{cmt::Cmt, embeddings::Embeddings, head::Head, st::St};
 use crate::config::Config;
 use crate::error::{Error, Result};
@@ -43,9 +44,15 @@ impl Model {
             ));
         }
         let config = Config::from_metadata(&metadata)?;
+        let shape = LayerShape {
+            d: config.d_model,
+            f: config.dim_feedforward,
+            heads: config.num_heads,
+            eps: config.layer_norm_eps,
+        };
         let embeddings = Embeddings::load(&mut loader, &config)?;
-        let cmt = Cmt::load(&mut loader, &config)?;
-        let st = St::load(&mut loader, &config)?;
+        let cmt = Cmt::load(&mut loader, &config, shape)?;
+        let st = St::load(&mut loader, &config, shape)?;
         let head = Head::load(&mut loader, &config)?;
         let (weights, mut tensors) = loader.finish()?;
         tensors.sort_by(|a, b| a.name.cmp(&b.name));
@@ -93,7 +100,7 @@ impl Model {
             .sum()
     }
 
-    /// A session with room for scenes of up to `max_agents` agents.
+    /// A session with room for scenes of up to `max_agents` agents, on one thread.
     pub fn session(&self, max_agents: usize) -> Result<crate::Session<'_>> {
         crate::Session::new(self, max_agents)
     }

@@ -1,4 +1,4 @@
-//! Normalisation (model.md §2), bit for bit as `converter/normalise.py`:
+//! Normalisation (docs/model.md §2), bit for bit as `converter/normalise.py`:
 //! float64 arithmetic, then a cast to float32.
 //!
 //! - trajectory: `f32(v - origin)` where present, 0 where missing; origin is
@@ -104,6 +104,23 @@ pub(crate) fn scene_agent(m: usize, primary: usize) -> usize {
     } else {
         m
     }
+}
+
+/// De-normalisation: `out[i] = f32(pred[i] + origin)` in float64, for the
+/// `[T_pred × 2]` prediction `pred` in the normalised frame. False (and
+/// `out` written only up to it) at the first non-finite position.
+pub(crate) fn to_world(out: &mut [[f32; 2]], pred: &[f32], origin: [f64; 2]) -> bool {
+    for (o, p) in out.iter_mut().zip(pred.chunks_exact(2)) {
+        let world = [
+            (p[0] as f64 + origin[0]) as f32,
+            (p[1] as f64 + origin[1]) as f32,
+        ];
+        if !(world[0].is_finite() && world[1].is_finite()) {
+            return false;
+        }
+        *o = world;
+    }
+    true
 }
 
 fn normalise_cue(dst: &mut [f32], scene: &Scene, cue: Cue, agent: usize, config: &Config) {

@@ -1,76 +1,56 @@
-//! `Session`: the per-run workspace. Every buffer a prediction needs is
-//! allocated in `Session::new`; `predict*` never allocate.
+//! `Session`: the per-run half. It holds the model, the workspace of
+//! `crate::forward` (every buffer a prediction needs, allocated when the
+//! session is made) and the session's threads; `predict*` never allocate.
 
-use crate::blocks::encoder_layer::BlockScratch;
-use crate::config::Cue;
+use crate::attention::AttentionMaps;
 use crate::error::{Error, Result};
+use crate::forward::{forward, NoTrace, Tracer, Workspace};
 use crate::model::Model;
-use crate::normalise::NormInputs;
 use crate::scene::Scene;
+use std::sync::Arc;
 use transmotion_kernels::{self as k, Pool};
 
 /// Most threads a session may use.
 pub const MAX_THREADS: usize = 64;
 
-/// The CMT runs on at most this many agents' stacked sequences at once: bounds
-/// the workspace (jta: 64 × 435 rows) whatever `max_agents` is. A fixed
-/// number, so a scene's arithmetic never depends on the session's size.
-const AGENT_CHUNK: usize = 64;
-
-/// Where in the forward pass a traced tensor comes from (for golden tests and debugging).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TracePoint {
-    /// Normalised inputs of one cue, all agents in model order.
-    Normalised(Cue),
-    /// `[S × D]` CMT input tokens of the agent at this model index.
-    Embed { agent: usize },
-    /// The primary agent after CMT layer `layer` (`[S × D]`, or `[T × D]` for the pruned last layer).
-    Cmt { layer: usize },
-    /// `[N × T × D]` after the CMT outer residual.
-    CmtOut,
-    /// After ST layer `layer` (`[N·T × D]`, or for the pruned last layer the
-    /// primary's `[T_pred × D]` rows of the predicted frames, `T_obs .. T`).
-    St { layer: usize },
-    /// `[T_pred × D]` the primary's predicted-frame tokens after the ST outer
-    /// residual (the rows the head reads).
-    StOut,
-    /// `[T_pred × 2]` the prediction in the normalised frame.
-    PredictionNormalised,
+/// How a session holds its model: borrowed ([`Model::session`]), or shared
+/// by reference count ([`Session::owning`]), for callers such as the C API
+/// that cannot tie a session to a borrow.
+enum ModelRef<'m> {
+    Borrowed(&'m Model),
+    Shared(Arc<Model>),
 }
 
-/// Receives intermediate tensors. The default prediction path uses [`NoTrace`],
-/// which compiles to nothing.
-pub trait Tracer {
-    /// False only for tracers that record nothing: lets the forward pass run
-    /// agents on worker threads, where a tracer (not `Sync`) cannot be called.
-    const ACTIVE: bool = true;
-    fn record(&mut self, point: TracePoint, values: &[f32]);
-}
-
-/// A tracer that records nothing.
-pub struct NoTrace;
-impl Tracer for NoTrace {
-    const ACTIVE: bool = false;
-    #[inline(always)]
-    fn record(&mut self, _: TracePoint, _: &[f32]) {}
+impl std::ops::Deref for ModelRef<'_> {
+    type Target = Model;
+    fn deref(&self) -> &Model {
+        match self {
+            ModelRef::Borrowed(m) => m,
+            ModelRef::Shared(m) => m,
+        }
+    }
 }
 
 /// Per-run state for one model: the workspace, sized for `max_agents`, and
 /// the session's threads. One session per thread of the caller; sessions of
 /// one model share its weights.
 pub struct Session<'m> {
-    pub(crate) model: &'m Model,
-    pub(crate) max_agents: usize,
-    pub(crate) pool: Option<Pool>,
-    pub(crate) inputs: NormInputs,
-    pub(crate) x: Vec<f32>, // [chunk·S × D] CMT tokens of up to AGENT_CHUNK agents
-    pub(crate) x_tmp: Vec<f32>, // [chunk·S × D]
-    pub(crate) blocks: Vec<BlockScratch>, // one per thread (attention over up to max(S, N·T) keys)
-    pub(crate) kv: Vec<f32>, // [max(chunk·S, max_agents·T) × 3D] K and V rows, then Kᵀ
-    pub(crate) h: Vec<f32>, // [max_agents·T × D] CMT outputs, ST input
-    pub(crate) h_tmp: Vec<f32>, // [max_agents·T × D]
-    pub(crate) g: Vec<f32>, // [T_pred × D] the primary's predicted frames after the ST
-    pub(crate) pred: Vec<f32>, // [T_pred × 2]
+    model: ModelRef<'m>,
+    pool: Option<Pool>,
+    ws: Workspace,
+}
+
+impl Session<'static> {
+    /// As [`Session::with_threads`], holding the model by reference count
+    /// instead of borrowing it: the session keeps the model alive.
+    pub fn owning(model: Arc<Model>, max_agents: usize, threads: usize) -> Result<Self> {
+        Session::build(ModelRef::Shared(model), max_agents, threads, None)
+    }
+
+    /// As [`Session::pinned`], holding the model by reference count.
+    pub fn owning_pinned(model: Arc<Model>, max_agents: usize, cpus: &[usize]) -> Result<Self> {
+        Session::build(ModelRef::Shared(model), max_agents, cpus.len(), Some(cpus))
+    }
 }
 
 impl<'m> Session<'m> {
@@ -87,7 +67,7 @@ impl<'m> Session<'m> {
         max_agents: usize,
         threads: usize,
     ) -> Result<Session<'m>> {
-        Session::build(model, max_agents, threads, None)
+        Session::build(ModelRef::Borrowed(model), max_agents, threads, None)
     }
 
     /// As [`Session::with_threads`] with `cpus.len()` threads, worker `i`
@@ -96,35 +76,26 @@ impl<'m> Session<'m> {
     /// pin: pin it with [`crate::pin_current_thread`]. An error if a CPU does
     /// not exist, this process may not use it, or the OS is not Linux.
     pub fn pinned(model: &'m Model, max_agents: usize, cpus: &[usize]) -> Result<Session<'m>> {
-        Session::build(model, max_agents, cpus.len(), Some(cpus))
+        Session::build(ModelRef::Borrowed(model), max_agents, cpus.len(), Some(cpus))
     }
 
     fn build(
-        model: &'m Model,
+        model: ModelRef<'m>,
         max_agents: usize,
         threads: usize,
         cpus: Option<&[usize]>,
     ) -> Result<Session<'m>> {
-        let c = &model.config;
         if max_agents == 0 {
             return Err(Error::InvalidArgument(
                 "max_agents must be at least 1".into(),
             ));
         }
-        if max_agents > c.person_rows {
-            return Err(Error::TooManyAgents {
-                agents: max_agents,
-                max: c.person_rows,
-                limit: "rows of the model's person table",
-            });
-        }
+        model.config.check_person_rows(max_agents)?;
         if !(1..=MAX_THREADS).contains(&threads) {
             return Err(Error::InvalidArgument(format!(
                 "threads must be 1..={MAX_THREADS}, got {threads}"
             )));
         }
-        let (s, t, d, f) = (c.seq_len(), c.t_total(), c.d_model, c.dim_feedforward);
-        let chunk = max_agents.min(AGENT_CHUNK);
         let pool = match (threads > 1, cpus) {
             (false, _) => None,
             (true, None) => Some(Pool::new(threads).map_err(|e| {
@@ -135,29 +106,8 @@ impl<'m> Session<'m> {
             })?),
         };
         k::warm_up_thread();
-        Ok(Session {
-            model,
-            max_agents,
-            pool,
-            inputs: NormInputs::new(c, max_agents),
-            x: vec![0.0; chunk * s * d],
-            x_tmp: vec![0.0; chunk * s * d],
-            blocks: (0..threads)
-                .map(|_| BlockScratch::new(s.max(max_agents * t), d, f))
-                .collect(),
-            kv: vec![
-                0.0;
-                crate::blocks::encoder_layer::workspace_len(
-                    (chunk * s).max(max_agents * t),
-                    d,
-                    f
-                )
-            ],
-            h: vec![0.0; max_agents * t * d],
-            h_tmp: vec![0.0; max_agents * t * d],
-            g: vec![0.0; c.t_pred * d],
-            pred: vec![0.0; c.t_pred * 2],
-        })
+        let ws = Workspace::new(&model.config, max_agents, threads);
+        Ok(Session { model, pool, ws })
     }
 
     /// Number of threads predictions run on.
@@ -165,12 +115,12 @@ impl<'m> Session<'m> {
         self.pool.as_ref().map_or(1, Pool::threads)
     }
 
-    pub fn model(&self) -> &'m Model {
-        self.model
+    pub fn model(&self) -> &Model {
+        &self.model
     }
 
     pub fn max_agents(&self) -> usize {
-        self.max_agents
+        self.ws.max_agents
     }
 
     /// Predicts the scene's primary agent: `out[T_pred]` world positions.
@@ -185,7 +135,7 @@ impl<'m> Session<'m> {
         agent: usize,
         out: &mut [[f32; 2]],
     ) -> Result<()> {
-        self.predict_traced(scene, agent, out, &mut NoTrace)
+        self.run(scene, agent, out, None, &mut NoTrace)
     }
 
     /// Predicts every agent in turn as the primary: `out[N × T_pred]`, agent-major.
@@ -221,6 +171,64 @@ impl<'m> Session<'m> {
         Ok(())
     }
 
+    /// [`Session::predict_agent`], also filling `maps` with the primary's
+    /// attention probabilities of every layer and head, as the forward pass
+    /// computes them ([`AttentionMaps`]). The prediction is exactly the one
+    /// `predict_agent` gives; `maps` must come from this model and have room
+    /// for the scene's agents. Does not allocate.
+    pub fn predict_with_attention(
+        &mut self,
+        scene: &Scene,
+        agent: usize,
+        out: &mut [[f32; 2]],
+        maps: &mut AttentionMaps,
+    ) -> Result<()> {
+        maps.clear();
+        maps.check(self.model.config(), scene.agents())?;
+        self.run(scene, agent, out, Some(maps), &mut NoTrace)
+    }
+
+    /// [`Session::predict_agent`], handing every intermediate tensor to
+    /// `tracer` (golden tests, debugging).
+    pub fn predict_traced<T: Tracer>(
+        &mut self,
+        scene: &Scene,
+        agent: usize,
+        out: &mut [[f32; 2]],
+        tracer: &mut T,
+    ) -> Result<()> {
+        self.run(scene, agent, out, None, tracer)
+    }
+
+    fn run<T: Tracer>(
+        &mut self,
+        scene: &Scene,
+        agent: usize,
+        out: &mut [[f32; 2]],
+        maps: Option<&mut AttentionMaps>,
+        tracer: &mut T,
+    ) -> Result<()> {
+        self.check_scene(scene, agent)?;
+        let t_pred = self.model.config.t_pred;
+        if out.len() < t_pred {
+            return Err(Error::InvalidArgument(format!(
+                "output holds {} positions, the model predicts {t_pred}",
+                out.len()
+            )));
+        }
+        let pool = self.pool.as_ref();
+        forward(
+            &self.model,
+            &mut self.ws,
+            pool,
+            scene,
+            agent,
+            out,
+            maps,
+            tracer,
+        )
+    }
+
     /// Checks that `scene` fits this model and session and `agent` can be the primary.
     pub fn check_scene(&self, scene: &Scene, agent: usize) -> Result<()> {
         let c = &self.model.config;
@@ -245,17 +253,11 @@ impl<'m> Session<'m> {
         if scene.agents() == 0 {
             return Err(Error::scene("agents", "the scene has no agents"));
         }
-        if scene.agents() > c.person_rows {
+        c.check_person_rows(scene.agents())?;
+        if scene.agents() > self.ws.max_agents {
             return Err(Error::TooManyAgents {
                 agents: scene.agents(),
-                max: c.person_rows,
-                limit: "rows of the model's person table",
-            });
-        }
-        if scene.agents() > self.max_agents {
-            return Err(Error::TooManyAgents {
-                agents: scene.agents(),
-                max: self.max_agents,
+                max: self.ws.max_agents,
                 limit: "session",
             });
         }
@@ -273,92 +275,6 @@ impl<'m> Session<'m> {
                 format!("agents[{agent}].trajectory[{}]", c.t_obs - 1),
                 "the primary agent's last observed position is missing",
             ));
-        }
-        Ok(())
-    }
-
-    /// [`Session::predict_agent`], handing every intermediate tensor to `tracer`.
-    pub fn predict_traced<T: Tracer>(
-        &mut self,
-        scene: &Scene,
-        agent: usize,
-        out: &mut [[f32; 2]],
-        tracer: &mut T,
-    ) -> Result<()> {
-        self.check_scene(scene, agent)?;
-        let model = self.model;
-        let c = &model.config;
-        let w = &model.weights;
-        if out.len() < c.t_pred {
-            return Err(Error::InvalidArgument(format!(
-                "output holds {} positions, the model predicts {}",
-                out.len(),
-                c.t_pred
-            )));
-        }
-        let (n, t, d) = (scene.agents(), c.t_total(), c.d_model);
-
-        let origin = self.inputs.fill(c, scene, agent);
-        for &cue in &c.cues {
-            tracer.record(TracePoint::Normalised(cue), self.inputs.all(cue, n));
-        }
-
-        let pool = self.pool.as_ref();
-        let (s_len, last) = (c.seq_len(), c.num_layers_local - 1);
-        // The CMT over chunks of agents: their rows stacked, so the linear
-        // layers see one tall matrix; attention stays within each agent.
-        for c0 in (0..n).step_by(AGENT_CHUNK) {
-            let agents = AGENT_CHUNK.min(n - c0);
-            for m in c0..c0 + agents {
-                let x = &mut self.x[(m - c0) * s_len * d..(m - c0 + 1) * s_len * d];
-                model.embeddings.forward(w, x, &self.inputs, m);
-                tracer.record(TracePoint::Embed { agent: m }, x);
-            }
-            let h = &mut self.h[c0 * t * d..(c0 + agents) * t * d];
-            model.cmt.forward(
-                w,
-                h,
-                &mut self.x,
-                &mut self.x_tmp,
-                agents,
-                &mut self.kv,
-                pool,
-                &mut self.blocks,
-                |layer, rows| {
-                    if c0 == 0 {
-                        let primary_rows = if layer == last { t } else { s_len };
-                        tracer.record(TracePoint::Cmt { layer }, &rows[..primary_rows * d]);
-                    }
-                },
-            );
-        }
-        tracer.record(TracePoint::CmtOut, &self.h[..n * t * d]);
-
-        model.st.forward(
-            w,
-            &mut self.g,
-            &mut self.h,
-            &mut self.h_tmp,
-            n,
-            &mut self.kv,
-            pool,
-            &mut self.blocks,
-            |layer, rows| tracer.record(TracePoint::St { layer }, rows),
-        );
-        tracer.record(TracePoint::StOut, &self.g);
-
-        model.head.forward(w, &mut self.pred, &self.g);
-        tracer.record(TracePoint::PredictionNormalised, &self.pred);
-
-        for (o, p) in out.iter_mut().zip(self.pred.chunks_exact(2)) {
-            let world = [
-                (p[0] as f64 + origin[0]) as f32,
-                (p[1] as f64 + origin[1]) as f32,
-            ];
-            if !(world[0].is_finite() && world[1].is_finite()) {
-                return Err(Error::NonFiniteOutput { agent });
-            }
-            *o = world;
         }
         Ok(())
     }

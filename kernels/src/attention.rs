@@ -299,6 +299,7 @@ pub fn attention_block_residual_t(
     d: usize,
     heads: usize,
     scratch: &mut [f32], // >= attention_block_scratch_len(s, bq, d)
+    probs: Option<Probs<'_, '_>>,
 ) {
     check_weights_t(&w, d);
     check_block(out, xq, kv, s, bq, d, heads, scratch);
@@ -318,7 +319,24 @@ pub fn attention_block_residual_t(
     let scores = &mut rest[..bq * s];
     for h in 0..heads {
         let col = h * dh;
-        attention_head(&mut q[col..], d, kv, kt, scores, col, s, bq, d, dh, scale);
+        let probs = probs.map(|p| Probs {
+            start: p.start + h * p.head_stride,
+            ..p
+        });
+        attention_head(
+            &mut q[col..],
+            d,
+            kv,
+            kt,
+            scores,
+            col,
+            s,
+            bq,
+            d,
+            dh,
+            scale,
+            probs,
+        );
     }
     linear_residual_t(out, q, w.out_proj_t, w.out_proj_bias, xq, bq, d, d);
 }
@@ -329,7 +347,9 @@ pub fn attention_block_residual_t(
 /// `softmax(Q_h Kᵀ_h / sqrt(dh)) V_h`, with `col = h·dh` the head's first
 /// feature, `kv[s × 2d]` and `kt[d × s]` the sequence's values and
 /// transposed keys. `scores` is `[bq × s]` scratch. Heads are independent,
-/// so the caller may run them on different threads.
+/// so the caller may run them on different threads. With `probs`, the
+/// softmax probabilities of the first `probs.rows` query rows are also
+/// written out ([`Probs`]).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn attention_head(
@@ -344,6 +364,7 @@ pub fn attention_head(
     d: usize,
     dh: usize,
     scale: f32,
+    probs: Option<Probs<'_, '_>>,
 ) {
     assert!(
         bq <= ATTENTION_QUERY_BLOCK && scores.len() >= bq * s && col + dh <= d,
@@ -373,6 +394,37 @@ pub fn attention_head(
             *v *= inv;
         }
     }
+    if let Some(p) = probs {
+        let rows = p.rows.min(bq);
+        // SAFETY: `Probs`' contract: these rows of `p.buf` are this call's alone.
+        let dst = unsafe { p.buf.slice_mut(p.start, rows * s) };
+        for ((dst, src), &sum) in dst
+            .chunks_exact_mut(s)
+            .zip(scores.chunks_exact(s))
+            .zip(&row_sums)
+        {
+            let inv = 1.0 / sum;
+            for (o, &e) in dst.iter_mut().zip(src) {
+                *o = e * inv;
+            }
+        }
+    }
+}
+
+/// Where [`attention_head`] (and [`attention_block_residual_t`], per head)
+/// also writes the softmax probabilities of its first `rows` query rows:
+/// `[rows × s]` at `buf[start..]`, head `h` of a block call at
+/// `start + h · head_stride`. For attention maps; the prediction does not
+/// read them.
+///
+/// The caller guarantees that no other thread accesses those elements of
+/// `buf` during the call.
+#[derive(Clone, Copy)]
+pub struct Probs<'s, 'a> {
+    pub buf: &'s crate::SharedMut<'a>,
+    pub start: usize,
+    pub rows: usize,
+    pub head_stride: usize,
 }
 
 /// `row = exp(scale·row − scale·max(row))` and `sums[r] = Σ row` for each

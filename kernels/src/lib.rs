@@ -30,6 +30,7 @@
 //!   doc comment states the formula; the tests compare the two.
 
 mod attention;
+mod encoder;
 mod exp;
 mod gemm;
 mod linear;
@@ -45,11 +46,16 @@ mod shared;
 pub use attention::{
     attention_block_residual, attention_block_residual_t, attention_block_scratch_len,
     attention_head, attention_kv, attention_kv_t, attention_residual, attention_scratch_len,
-    transpose_keys, AttentionWeights, AttentionWeightsT, ATTENTION_QUERY_BLOCK,
+    transpose_keys, AttentionWeights, AttentionWeightsT, Probs, ATTENTION_QUERY_BLOCK,
+};
+pub use encoder::{
+    encoder_layer, encoder_workspace_len, AttentionProbe, EncoderScratch, EncoderWeights,
+    Sequences, TILE_MAX_ROWS,
 };
 pub use linear::{
     linear, linear_relu, linear_relu_t, linear_residual, linear_residual_t, linear_t,
-    linear_t_block, linear_t_cols, transpose, transpose_in_proj, PANEL,
+    linear_t_block, linear_t_cols, transpose, transpose_in_proj, Fuse, OutBlock, PanelCols, Rows,
+    PANEL,
 };
 pub use mlp::{mlp_residual, mlp_residual_t};
 pub use norm::{add_layer_norm, layer_norm};

@@ -389,59 +389,91 @@ fn linear_residual_any(
     gemm_nt(out, a, w, m, k, n, true);
 }
 
-/// One thread's block of a linear layer whose other blocks other threads
-/// write at the same time: the `m × n` block of `out` starting at element
-/// `start` (row stride `out_rs`) becomes `residual + bias + a · wt[:, c0..c0 + n]`
-/// (the residual optional, as `(slice, row stride)`), then `max(·, 0)` with
-/// `relu`. `a` is `[m × k]` (row stride `a_rs`), `wt` a panel-major
-/// transposed weight of `n_total` columns ([`transpose`]), `bias` the
-/// block's `n` entries. The same arithmetic as [`linear_t`] /
+/// Rows of a row-major matrix: row `i` starts at `data[i · rs]`.
+#[derive(Clone, Copy, Debug)]
+pub struct Rows<'a> {
+    pub data: &'a [f32],
+    pub rs: usize,
+}
+
+/// Columns `c0 .. c0 + n` of a panel-major transposed weight of `n_total`
+/// columns ([`transpose`]), with the bias of those columns (`[n]`).
+#[derive(Clone, Copy, Debug)]
+pub struct PanelCols<'a> {
+    pub wt: &'a [f32],
+    pub n_total: usize,
+    pub c0: usize,
+    pub n: usize,
+    pub bias: &'a [f32],
+}
+
+/// What [`linear_t_block`] does to `bias + a · w` before storing it: nothing,
+/// `max(·, 0)` (NaN kept), or add the residual's rows first (the sum formed as
+/// `(residual + bias) + a · w`, as [`linear_residual_t`]).
+#[derive(Clone, Copy, Debug)]
+pub enum Fuse<'a> {
+    None,
+    Relu,
+    Residual(Rows<'a>),
+}
+
+/// A block of a matrix that other threads write other blocks of: the
+/// elements from `start` of `buf`, row stride `rs`.
+#[derive(Clone, Copy)]
+pub struct OutBlock<'s, 'a> {
+    pub buf: &'s crate::SharedMut<'a>,
+    pub start: usize,
+    pub rs: usize,
+}
+
+/// One thread's `m × w.n` block of a linear layer whose other blocks other
+/// threads write at the same time: `out = fuse(bias + a · w)` for `a` of `m`
+/// rows and `k` columns. The same arithmetic as [`linear_t`] /
 /// [`linear_residual_t`] / [`linear_relu_t`], element for element.
 ///
 /// # Safety
 ///
 /// No other thread accesses the block's elements during the call, and
-/// `a`, `wt`, `bias` and `residual` do not overlap them.
-#[allow(clippy::too_many_arguments)]
+/// `a`, `w` and the residual do not overlap them.
 pub unsafe fn linear_t_block(
-    out: &crate::SharedMut<'_>,
-    start: usize,
-    out_rs: usize,
-    a: &[f32],
-    a_rs: usize,
-    wt: &[f32],
-    n_total: usize,
-    c0: usize,
-    bias: &[f32],
-    residual: Option<(&[f32], usize)>,
+    out: OutBlock<'_, '_>,
+    a: Rows<'_>,
+    w: PanelCols<'_>,
+    fuse: Fuse<'_>,
     m: usize,
     k: usize,
-    n: usize,
-    relu: bool,
 ) {
+    let n = w.n;
     if m == 0 || n == 0 {
         return;
     }
     assert!(
-        bias.len() == n && out_rs >= n,
-        "linear_t_block: bias {} for n={n}, out stride {out_rs}",
-        bias.len()
+        w.bias.len() == n && out.rs >= n,
+        "linear_t_block: bias {} for n={n}, out stride {}",
+        w.bias.len(),
+        out.rs
     );
-    if let Some((r, r_rs)) = residual {
-        assert!(
-            r_rs >= n && (m - 1) * r_rs + n <= r.len(),
-            "linear_t_block: residual {} elements, stride {r_rs}, for m={m} n={n}",
-            r.len()
-        );
-    }
+    let (residual, relu) = match fuse {
+        Fuse::None => (None, false),
+        Fuse::Relu => (None, true),
+        Fuse::Residual(r) => {
+            assert!(
+                r.rs >= n && (m - 1) * r.rs + n <= r.data.len(),
+                "linear_t_block: residual {} elements, stride {}, for m={m} n={n}",
+                r.data.len(),
+                r.rs
+            );
+            (Some((r.data, r.rs)), false)
+        }
+    };
     // SAFETY: the block's span is checked against `out`; the elements this
     // call touches are exclusive by the caller's contract.
-    let o = unsafe { out.ptr_for(start, (m - 1) * out_rs + n) };
+    let o = unsafe { out.buf.ptr_for(out.start, (m - 1) * out.rs + n) };
     // SAFETY: the block lies in `out` (checked just above), is this call's
     // alone and overlaps no input (the caller's contract).
     unsafe {
         panel_gemm(
-            o, out_rs, a, a_rs, wt, n_total, c0, n, m, k, bias, residual, relu,
+            o, out.rs, a.data, a.rs, w.wt, w.n_total, w.c0, n, m, k, w.bias, residual, relu,
         )
     };
 }

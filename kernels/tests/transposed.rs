@@ -172,6 +172,7 @@ fn transposed_attention_matches_naive() {
                 d,
                 heads,
                 &mut scratch,
+                None,
             );
         }
         let mut want = vec![0.0; nq * d];

@@ -1,10 +1,10 @@
-//! Token embeddings (model.md §3): per cue a linear layer to D, plus learned
+//! Token embeddings (docs/model.md §5): per cue a linear layer to D, plus learned
 //! tables. Trajectory tokens get the temporal table on even channels and the
 //! person table (row = the agent's index in model order) on odd channels,
 //! interleaved; box and pose tokens get their table row on all channels. The
 //! tables were max-norm renormalised by the converter, so they are used as is.
 
-use super::Linear;
+use super::{Linear, Scope};
 use crate::config::{Config, Cue};
 use crate::error::Result;
 use crate::normalise::NormInputs;
@@ -42,7 +42,8 @@ fn names(cue: Cue) -> (&'static str, &'static str) {
 impl Embeddings {
     pub(crate) fn load(l: &mut Loader, c: &Config) -> Result<Self> {
         let (t, d) = (c.t_total(), c.d_model);
-        let traj = Linear::load(l, "fc_in_traj", d, 2)?;
+        let mut l = Scope::new(l, "");
+        let traj = l.linear("fc_in_traj", d, 2)?;
         let temporal = l.tensor("double_id_encoder.learned_encoding.weight", &[t, d / 2])?;
         let person = l.tensor(
             "double_id_encoder.person_encoding.weight",
@@ -54,7 +55,7 @@ impl Embeddings {
             let tokens = c.tokens_of(cue);
             cues.push(CueEmbedding {
                 cue,
-                linear: Linear::load(l, fc, d, cue.channels())?,
+                linear: l.linear(fc, d, cue.channels())?,
                 table: l.tensor(&format!("{table}.learned_encoding.weight"), &[tokens, d])?,
                 tokens,
             });

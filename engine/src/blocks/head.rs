@@ -1,8 +1,8 @@
-//! The output head (`fc_out_traj`, model.md §5.3): the primary's last
+//! The output head (`fc_out_traj`, docs/model.md §9): the primary's last
 //! `T_pred` tokens of `g` (all that the ST computes of it) to 2D positions
 //! in the normalised frame.
 
-use super::Linear;
+use super::{Linear, Scope};
 use crate::config::Config;
 use crate::error::Result;
 use crate::weights::{Loader, Weights};
@@ -18,7 +18,7 @@ pub(crate) struct Head {
 impl Head {
     pub(crate) fn load(l: &mut Loader, c: &Config) -> Result<Self> {
         Ok(Head {
-            fc_out: Linear::load(l, "fc_out_traj", 2, c.d_model)?,
+            fc_out: Scope::new(l, "").linear("fc_out_traj", 2, c.d_model)?,
             t_pred: c.t_pred,
             d: c.d_model,
         })

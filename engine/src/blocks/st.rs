@@ -1,21 +1,20 @@
-//! The social transformer (`global_former`, model.md §5.2): runs on all
-//! agents' T tokens together, agent-major, with the outer residual
-//! `g = ST(h) * output_scale + h`. Only the primary agent's rows of the
-//! predicted frames (rows `T_obs .. T`, the primary going first) reach the
-//! head, so the last layer computes only those `T_pred` rows (model.md §5
-//! names the primary's T rows; the head then reads only the last `T_pred`
-//! of them, so the first `T_obs` are not needed either).
+//! The social transformer (`global_former`, docs/model.md §7): runs on all
+//! agents' T tokens together, agent-major with the primary first, with the
+//! outer residual `g = ST(h) · output_scale + h`. Only the primary's rows of
+//! the predicted frames (rows `T_obs .. T`) reach the head, so the last layer
+//! computes only those `T_pred` rows; with attention maps asked for, all of
+//! the primary's T rows (the maps show them; the predicted rows come out the
+//! same).
 
-use super::cmt::outer_residual;
-use super::encoder_layer::{BlockScratch, EncoderStack};
+use super::encoder_layer::{EncoderStack, LayerRun, LayerShape};
+use super::outer_residual;
 use crate::config::Config;
 use crate::error::Result;
 use crate::weights::{Loader, Weights};
-use transmotion_kernels::Pool;
 
 #[derive(Debug, Clone)]
 pub(crate) struct St {
-    pub(crate) stack: EncoderStack,
+    stack: EncoderStack,
     output_scale: f32,
     t_obs: usize,
     t: usize,
@@ -23,17 +22,9 @@ pub(crate) struct St {
 }
 
 impl St {
-    pub(crate) fn load(l: &mut Loader, c: &Config) -> Result<Self> {
+    pub(crate) fn load(l: &mut Loader, c: &Config, shape: LayerShape) -> Result<Self> {
         Ok(St {
-            stack: EncoderStack::load(
-                l,
-                "global_former",
-                c.num_layers_global,
-                c.d_model,
-                c.dim_feedforward,
-                c.num_heads,
-                c.layer_norm_eps,
-            )?,
+            stack: EncoderStack::load(l, "global_former", c.num_layers_global, shape)?,
             output_scale: c.output_scale,
             t_obs: c.t_obs,
             t: c.t_total(),
@@ -41,9 +32,16 @@ impl St {
         })
     }
 
-    /// `g[T_pred × D]`, the primary agent's predicted-frame rows, from
-    /// `h[N·T × D]`; `h` and `tmp` (both at least `N·T × D`) are
-    /// overwritten; `kv` holds `[N·T × 3D]`.
+    #[cfg(test)]
+    pub(crate) fn stack(&self) -> &EncoderStack {
+        &self.stack
+    }
+
+    /// `g[T_pred × D]`, the primary's predicted-frame rows, from
+    /// `h[agents·T × D]`; `h` and `tmp` (both at least `agents·T × D`) are
+    /// overwritten. With `probs` (`[L_st × H × T × agents·T]`), the primary's
+    /// attention probabilities, columns in model order. `on_layer(i, out)`
+    /// sees each layer's output, the last one's as its `T_pred` rows.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
         &self,
@@ -52,19 +50,23 @@ impl St {
         h: &mut [f32],
         tmp: &mut [f32],
         agents: usize,
-        kv: &mut [f32],
-        pool: Option<&Pool>,
-        blocks: &mut [BlockScratch],
-        on_layer: impl FnMut(usize, &[f32]),
+        run: &mut LayerRun<'_>,
+        probs: Option<&mut [f32]>,
+        mut on_layer: impl FnMut(usize, &[f32]),
     ) {
-        let (keep, d) = (self.t_obs..self.t, self.d);
-        let g = &mut g[..keep.len() * d];
-        g.copy_from_slice(&h[keep.start * d..keep.end * d]);
+        let (predicted, d) = (self.t_obs..self.t, self.d);
+        let g = &mut g[..predicted.len() * d];
+        g.copy_from_slice(&h[predicted.start * d..predicted.end * d]);
+        let keep = if probs.is_some() { 0..self.t } else { predicted.clone() };
+        // Rows of the last layer's output before the predicted frames.
+        let skip = (predicted.start - keep.start) * d;
         let rows = agents * self.t;
         let (h, tmp) = (&mut h[..rows * d], &mut tmp[..rows * d]);
-        let out = self
-            .stack
-            .forward(w, h, tmp, 1, rows, keep, kv, pool, blocks, on_layer);
-        outer_residual(g, out, self.output_scale);
+        let last = self.stack.len() - 1;
+        let probs = probs.map(|p| (p, self.t));
+        let out = self.stack.forward(w, h, tmp, 1, rows, keep, run, probs, |i, out| {
+            on_layer(i, if i == last { &out[skip..] } else { out })
+        });
+        outer_residual(g, &out[skip..], self.output_scale);
     }
 }

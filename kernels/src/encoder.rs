@@ -1,0 +1,576 @@
+//! One post-norm transformer encoder layer (`torch.nn.TransformerEncoderLayer`
+//! with ReLU, no dropout) over stacked independent sequences, and how its work
+//! is spread over threads:
+//!
+//! ```text
+//! a = x + MHA(x)          # in_proj [Wq; Wk; Wv], softmax(Q Kᵀ / sqrt(dh)) V per head, out_proj
+//! m = LayerNorm1(a)
+//! y = LayerNorm2(m + linear2(relu(linear1(m))))
+//! ```
+//!
+//! [`encoder_layer`] computes it for `seqs` sequences of `s` rows stacked in
+//! one matrix (attention stays within each sequence; the linear layers see
+//! all rows at once), optionally only for a range of query rows of each
+//! sequence (keys and values still come from every row). It picks one of two
+//! schedules from the shapes alone, never from the thread count:
+//!
+//! - **Row blocks** (more than [`TILE_MAX_ROWS`] query rows): K and V of
+//!   every row in row blocks, then each block of query rows through
+//!   attention, norm1, the feed-forward and norm2, blocks spread over the
+//!   pool ([`for_each_block`]).
+//! - **Tiles** (short layers): one team of threads runs the layer in steps
+//!   with a barrier after each, each step split over columns, heads or rows
+//!   ([`run_team`]), so that a layer of a few rows still uses every thread.
+//!
+//! Both compute every output element with the same kernels, operands and
+//! summation order, so the results are bit-identical whatever the schedule
+//! and the thread count.
+
+use crate::attention::{attention_block_scratch_len, attention_head, Probs};
+use crate::linear::{linear_t_block, linear_t_cols, Fuse, OutBlock, PanelCols, Rows};
+use crate::{
+    attention_block_residual_t, attention_kv_t, for_each_block, layer_norm, mlp_residual_t,
+    run_team, AttentionWeightsT, Pool, SharedMut, Team,
+};
+use std::ops::Range;
+
+/// The most rows per work block of the row-block schedule (K/V projection,
+/// then each block of query rows through the layer). At most
+/// [`crate::ATTENTION_QUERY_BLOCK`].
+const ROW_BLOCK: usize = 64;
+
+/// A layer with at most this many query rows (all sequences together) runs
+/// on the tile schedule: too short to split by rows.
+pub const TILE_MAX_ROWS: usize = ROW_BLOCK;
+
+/// Columns per task of the tile schedule's K/V, Q, out-projection and FF2 steps.
+const TILE_COLS: usize = 64;
+/// Rows per task of the tile schedule's layer norms.
+const TILE_NORM_ROWS: usize = 4;
+/// Columns per task of the tile schedule's FF1 step (`F` wide).
+const TILE_FF_COLS: usize = 128;
+
+/// The weights of one encoder layer, linear weights transposed into panels
+/// ([`crate::transpose`]).
+#[derive(Clone, Copy, Debug)]
+pub struct EncoderWeights<'a> {
+    pub attention: AttentionWeightsT<'a>,
+    /// `[D × F]` panel-major `linear1.weightᵀ`, and its bias `[F]`.
+    pub linear1_t: &'a [f32],
+    pub linear1_bias: &'a [f32],
+    /// `[F × D]` panel-major `linear2.weightᵀ`, and its bias `[D]`.
+    pub linear2_t: &'a [f32],
+    pub linear2_bias: &'a [f32],
+    /// LayerNorm1 and LayerNorm2 weight and bias, `[D]` each.
+    pub norm1: (&'a [f32], &'a [f32]),
+    pub norm2: (&'a [f32], &'a [f32]),
+    pub heads: usize,
+    pub eps: f32,
+}
+
+impl EncoderWeights<'_> {
+    /// `(D, F)`, from the norm and feed-forward bias lengths.
+    fn dims(&self) -> (usize, usize) {
+        (self.norm1.0.len(), self.linear1_bias.len())
+    }
+}
+
+/// The shape of one call: `count` sequences of `len` rows each, stacked;
+/// only the query rows `queries` of each sequence are computed.
+#[derive(Clone, Debug)]
+pub struct Sequences {
+    pub count: usize,
+    pub len: usize,
+    pub queries: Range<usize>,
+}
+
+/// Elements of the shared layer workspace a call over `rows` stacked rows
+/// needs: K/V rows `[rows × 2D]`, transposed keys `[rows × D]`, and the tile
+/// schedule's queries `[TILE_MAX_ROWS × D]`, attention outputs
+/// `[TILE_MAX_ROWS × D]` and hidden activations `[TILE_MAX_ROWS × F]`.
+pub fn encoder_workspace_len(rows: usize, d: usize, f: usize) -> usize {
+    rows * 3 * d + TILE_MAX_ROWS * (2 * d + f)
+}
+
+/// One thread's scratch for [`encoder_layer`], sized for sequences of up to
+/// `s_max` rows.
+pub struct EncoderScratch {
+    attn: Vec<f32>,   // attention_block_scratch_len(s_max, ROW_BLOCK, D)
+    mid: Vec<f32>,    // [ROW_BLOCK × D] after the attention sub-block
+    hidden: Vec<f32>, // [ROW_BLOCK × F]
+}
+
+impl EncoderScratch {
+    pub fn new(s_max: usize, d: usize, f: usize) -> Self {
+        EncoderScratch {
+            attn: vec![0.0; attention_block_scratch_len(s_max, ROW_BLOCK, d)],
+            mid: vec![0.0; ROW_BLOCK * d],
+            hidden: vec![0.0; ROW_BLOCK * f],
+        }
+    }
+}
+
+/// Where [`encoder_layer`] writes the attention probabilities of the first
+/// `rows` query rows of sequence 0, every head: `[heads × rows × len]` in
+/// `probs`. Needs `queries.start == 0`.
+pub struct AttentionProbe<'p> {
+    pub probs: &'p mut [f32],
+    pub rows: usize,
+}
+
+/// The layer over `seq.count` sequences of `seq.len` rows stacked in
+/// `x[count·len × D]`: `out[count·q × D]` holds rows `seq.queries` (`q` of
+/// them) of each sequence. `ws` is the shared workspace
+/// ([`encoder_workspace_len`]), `scratch` one [`EncoderScratch`] per thread
+/// of `pool`. Schedules: module docs.
+#[allow(clippy::too_many_arguments)]
+pub fn encoder_layer(
+    out: &mut [f32],
+    x: &[f32],
+    seq: &Sequences,
+    w: &EncoderWeights<'_>,
+    ws: &mut [f32],
+    pool: Option<&Pool>,
+    scratch: &mut [EncoderScratch],
+    probe: Option<AttentionProbe<'_>>,
+) {
+    let (d, f) = w.dims();
+    let (seqs, s, q) = (seq.count, seq.len, seq.queries.len());
+    assert!(
+        seq.queries.end <= s && x.len() >= seqs * s * d && out.len() >= seqs * q * d,
+        "encoder_layer: query rows {:?} of {s}, x {} and out {} elements for {seqs} sequences, d={d}",
+        seq.queries,
+        x.len(),
+        out.len()
+    );
+    assert!(
+        ws.len() >= encoder_workspace_len(seqs * s, d, f) && f > 0 && d > 0,
+        "encoder_layer: workspace {} elements, needs {}",
+        ws.len(),
+        encoder_workspace_len(seqs * s, d, f)
+    );
+    let probe = probe.map(|p| {
+        let rows = p.rows.min(q);
+        assert!(
+            seq.queries.start == 0 && seqs > 0 && p.probs.len() >= w.heads * rows * s,
+            "encoder_layer: attention probe of {} elements for {rows} rows of {s}",
+            p.probs.len()
+        );
+        (SharedMut::new(p.probs), rows)
+    });
+    let probe = probe.as_ref().map(|(buf, rows)| Probs {
+        buf,
+        start: 0,
+        rows: *rows,
+        head_stride: rows * s,
+    });
+    if seqs * q <= TILE_MAX_ROWS {
+        tiles(out, x, seq, w, ws, pool, scratch, probe);
+    } else {
+        row_blocks(out, x, seq, w, ws, pool, scratch, probe);
+    }
+}
+
+/// Rows per block for `rows` rows: blocks of at most `ROW_BLOCK`, their
+/// count rounded up to even so that two threads get equal shares (435 rows:
+/// 8 blocks of 55 rather than 6 of 64 and one of 51). Every kernel computes
+/// each row independently of the block it falls in, so the block size
+/// changes no result.
+fn row_block(rows: usize) -> usize {
+    let n = rows.div_ceil(ROW_BLOCK).max(1);
+    let n = if n > 1 && n % 2 == 1 { n + 1 } else { n };
+    rows.div_ceil(n).max(1)
+}
+
+/// Splits the layer workspace into K/V rows `[rows × 2D]`, transposed keys
+/// `[rows × D]` and the rest.
+fn split_kv(ws: &mut [f32], rows: usize, d: usize) -> (&mut [f32], &mut [f32], &mut [f32]) {
+    let (kv, rest) = ws.split_at_mut(rows * 2 * d);
+    let (kt, rest) = rest.split_at_mut(rows * d);
+    (kv, kt, rest)
+}
+
+/// The row-block schedule (module docs).
+#[allow(clippy::too_many_arguments)]
+fn row_blocks(
+    out: &mut [f32],
+    x: &[f32],
+    seq: &Sequences,
+    w: &EncoderWeights<'_>,
+    ws: &mut [f32],
+    pool: Option<&Pool>,
+    scratch: &mut [EncoderScratch],
+    probe: Option<Probs<'_, '_>>,
+) {
+    let (d, f) = w.dims();
+    let (seqs, s, q0, q) = (seq.count, seq.len, seq.queries.start, seq.queries.len());
+    let rows_in = seqs * s;
+    let (kv, kt, _) = split_kv(ws, rows_in, d);
+    // Keys and values of every row, and the keys again transposed per
+    // sequence (`kt[m] = K_mᵀ [D × s]`, what Q·Kᵀ multiplies by).
+    let kv_block = row_block(rows_in);
+    {
+        let kt = SharedMut::new(kt);
+        for_each_block(
+            pool,
+            scratch,
+            rows_in.div_ceil(kv_block),
+            [(&mut *kv, kv_block * 2 * d)],
+            |_, b, [kv_b]| {
+                let (r0, rows) = (b * kv_block, kv_b.len() / (2 * d));
+                attention_kv_t(kv_b, &x[r0 * d..(r0 + rows) * d], w.attention, rows, d);
+                // SAFETY: the keys of rows r0..r0 + rows are this block's
+                // alone (each row is in exactly one block).
+                unsafe { scatter_keys(&kt, kv_b, 2 * d, r0, rows, 0, d, s, d) };
+            },
+        );
+    }
+    let (kv, kt) = (&*kv, &*kt);
+    let nq = seqs * q;
+    let q_block = row_block(nq);
+    for_each_block(
+        pool,
+        scratch,
+        nq.div_ceil(q_block),
+        [(&mut out[..nq * d], q_block * d)],
+        |scr, b, [out_b]| {
+            let (c0, rows) = (b * q_block, out_b.len() / d);
+            // Attention, one run of query rows of one sequence at a time.
+            let mut c = c0;
+            while c < c0 + rows {
+                let (m, t0) = (c / q, c % q);
+                let len = (q - t0).min(c0 + rows - c);
+                let r = m * s + q0 + t0;
+                // The probe's rows of sequence 0 that fall in this run.
+                let probs = probe.filter(|p| m == 0 && t0 < p.rows).map(|p| Probs {
+                    start: t0 * s,
+                    rows: p.rows - t0,
+                    ..p
+                });
+                attention_block_residual_t(
+                    &mut scr.mid[(c - c0) * d..(c - c0 + len) * d],
+                    &x[r * d..(r + len) * d],
+                    &kv[m * s * 2 * d..(m + 1) * s * 2 * d],
+                    &kt[m * s * d..(m + 1) * s * d],
+                    w.attention,
+                    s,
+                    len,
+                    d,
+                    w.heads,
+                    &mut scr.attn,
+                    probs,
+                );
+                c += len;
+            }
+            let mid = &mut scr.mid[..rows * d];
+            layer_norm(mid, w.norm1.0, w.norm1.1, rows, d, w.eps);
+            mlp_residual_t(
+                out_b,
+                mid,
+                w.linear1_t,
+                w.linear1_bias,
+                w.linear2_t,
+                w.linear2_bias,
+                rows,
+                d,
+                f,
+                &mut scr.hidden[..rows * f],
+            );
+            layer_norm(out_b, w.norm2.0, w.norm2.1, rows, d, w.eps);
+        },
+    );
+}
+
+/// The steps of the tile schedule, in order; each hands out its tasks from
+/// its own counter ([`Team::claim`]) and ends at a barrier.
+#[derive(Clone, Copy)]
+enum Step {
+    /// K and V of every row (row blocks × column blocks; the K blocks
+    /// write `Kᵀ`), and Q of the query rows (sequence × column block).
+    Projections,
+    /// Attention per (sequence, head), over that head's columns of Q.
+    Attention,
+    /// `mid = xq + ctx · Woᵀ + bo`, per sequence × column block.
+    OutProjection,
+    /// `hidden = relu(mid · W1ᵀ + b1)`, per column block of `F`.
+    FeedForward1,
+    /// `out = mid + hidden · W2ᵀ + b2`, per column block.
+    FeedForward2,
+}
+
+impl Step {
+    fn tasks<'t>(self, team: &'t Team<'_>, n: usize) -> impl Iterator<Item = usize> + 't {
+        team.claim(self as usize, n)
+    }
+}
+
+/// The tile schedule (module docs): seven steps, the five of [`Step`] and
+/// the two layer norms (by rows, between them).
+#[allow(clippy::too_many_arguments)]
+fn tiles(
+    out: &mut [f32],
+    x: &[f32],
+    seq: &Sequences,
+    w: &EncoderWeights<'_>,
+    ws: &mut [f32],
+    pool: Option<&Pool>,
+    scratch: &mut [EncoderScratch],
+    probe: Option<Probs<'_, '_>>,
+) {
+    let (d, f) = w.dims();
+    let (seqs, s, q0, q) = (seq.count, seq.len, seq.queries.start, seq.queries.len());
+    let (rows_in, nq) = (seqs * s, seqs * q);
+    let in_t = w.attention.in_proj_t;
+    let in_b = w.attention.in_proj_bias;
+    let (kv, kt, rest) = split_kv(ws, rows_in, d);
+    let (qb, rest) = rest.split_at_mut(TILE_MAX_ROWS * d);
+    let (mid, rest) = rest.split_at_mut(TILE_MAX_ROWS * d);
+    let hidden = &mut rest[..TILE_MAX_ROWS * f];
+    let (kv, kt, qb) = (SharedMut::new(kv), SharedMut::new(kt), SharedMut::new(qb));
+    let (mid, hidden) = (SharedMut::new(mid), SharedMut::new(hidden));
+    let out = SharedMut::new(&mut out[..nq * d]);
+    let kv_block = row_block(rows_in);
+    let kv_row_blocks = rows_in.div_ceil(kv_block);
+    let q_cols = d.div_ceil(TILE_COLS);
+    let kv_cols = 2 * q_cols;
+    let cols = |c0: usize, n: usize| TILE_COLS.min(n - c0);
+    let dh = d / w.heads;
+    let scale = 1.0 / (dh as f32).sqrt();
+    // The query rows of sequence `m`.
+    let xq = |m: usize| &x[(m * s + q0) * d..(m * s + q0 + q) * d];
+
+    run_team(pool, scratch, |team, scr| {
+        let n_kv = kv_row_blocks * kv_cols;
+        for task in Step::Projections.tasks(team, n_kv + seqs * q_cols) {
+            if task < n_kv {
+                // Blocks 0..q_cols of a row block are keys, the rest values.
+                let (rb, j) = (task / kv_cols, task % kv_cols);
+                let r0 = rb * kv_block;
+                let rows = kv_block.min(rows_in - r0);
+                let x_rows = &x[r0 * d..(r0 + rows) * d];
+                if j < q_cols {
+                    // Keys: only their transpose is read (attention takes Kᵀ
+                    // and V), so the block goes through this thread's
+                    // scratch into `kt`.
+                    let (c0, nc) = (j * TILE_COLS, cols(j * TILE_COLS, d));
+                    let kb = &mut scr.mid[..rows * nc];
+                    let bias = &in_b[d + c0..d + c0 + nc];
+                    linear_t_cols(kb, x_rows, &in_t[d * d..2 * d * d], d, c0, bias, rows, d, nc);
+                    // SAFETY: features c0..c0 + nc of rows r0.. are this
+                    // task's alone in this step.
+                    unsafe { scatter_keys(&kt, kb, nc, r0, rows, c0, nc, s, d) };
+                    continue;
+                }
+                // Values: columns d + c0.. of `kv`.
+                let c0 = (j - q_cols) * TILE_COLS;
+                let nc = cols(c0, d);
+                let values = PanelCols {
+                    wt: &in_t[2 * d * d..],
+                    n_total: d,
+                    c0,
+                    n: nc,
+                    bias: &in_b[2 * d + c0..2 * d + c0 + nc],
+                };
+                let dst = OutBlock {
+                    buf: &kv,
+                    start: r0 * 2 * d + d + c0,
+                    rs: 2 * d,
+                };
+                // SAFETY: rows r0.., columns d + c0.. of `kv` belong to this
+                // task alone in this step; `x` and the weights are other buffers.
+                unsafe { linear_t_block(dst, rows_of(x_rows, d), values, Fuse::None, rows, d) };
+            } else {
+                let (m, c0) = ((task - n_kv) / q_cols, (task - n_kv) % q_cols * TILE_COLS);
+                let nc = cols(c0, d);
+                let queries = PanelCols {
+                    wt: &in_t[..d * d],
+                    n_total: d,
+                    c0,
+                    n: nc,
+                    bias: &in_b[c0..c0 + nc],
+                };
+                let dst = OutBlock {
+                    buf: &qb,
+                    start: m * q * d + c0,
+                    rs: d,
+                };
+                // SAFETY: rows m·q.., columns c0.. of the queries belong to
+                // this task alone in this step.
+                unsafe { linear_t_block(dst, rows_of(xq(m), d), queries, Fuse::None, q, d) };
+            }
+        }
+        team.barrier();
+
+        for task in Step::Attention.tasks(team, seqs * w.heads) {
+            let (m, head) = (task / w.heads, task % w.heads);
+            let col = head * dh;
+            let (qh, scores) = scr.attn.split_at_mut(q * dh);
+            for (i, row) in qh.chunks_exact_mut(dh).take(q).enumerate() {
+                // SAFETY: the head's columns of these rows are this task's
+                // alone in this step.
+                row.copy_from_slice(unsafe { qb.slice((m * q + i) * d + col, dh) });
+            }
+            // SAFETY: nothing writes `kv` or `kt` in this step.
+            let (kv_m, kt_m) = unsafe {
+                (
+                    kv.slice(m * s * 2 * d, s * 2 * d),
+                    kt.slice(m * s * d, s * d),
+                )
+            };
+            let probs = probe.filter(|_| m == 0).map(|p| Probs {
+                start: head * p.head_stride,
+                ..p
+            });
+            attention_head(qh, dh, kv_m, kt_m, scores, col, s, q, d, dh, scale, probs);
+            for (i, row) in qh.chunks_exact(dh).take(q).enumerate() {
+                // SAFETY: as for the reads above.
+                unsafe { qb.slice_mut((m * q + i) * d + col, dh) }.copy_from_slice(row);
+            }
+        }
+        team.barrier();
+
+        let (wo, bo) = (w.attention.out_proj_t, w.attention.out_proj_bias);
+        for task in Step::OutProjection.tasks(team, seqs * q_cols) {
+            let (m, c0) = (task / q_cols, task % q_cols * TILE_COLS);
+            let nc = cols(c0, d);
+            let proj = PanelCols {
+                wt: wo,
+                n_total: d,
+                c0,
+                n: nc,
+                bias: &bo[c0..c0 + nc],
+            };
+            let dst = OutBlock {
+                buf: &mid,
+                start: m * q * d + c0,
+                rs: d,
+            };
+            let residual = Fuse::Residual(rows_of(&xq(m)[c0..], d));
+            // SAFETY: nothing writes the contexts in this step; the block of
+            // `mid` is this task's alone.
+            unsafe {
+                let ctx = qb.slice(m * q * d, q * d);
+                linear_t_block(dst, rows_of(ctx, d), proj, residual, q, d)
+            };
+        }
+        team.barrier();
+
+        // SAFETY: each task normalises its own rows of `mid`.
+        unsafe { norm_rows(team, &mid, nq, d, w.norm1, w.eps) };
+        team.barrier();
+
+        // SAFETY: nothing writes `mid` from here to the end of the layer.
+        let mid = unsafe { mid.slice(0, nq * d) };
+        for cb in Step::FeedForward1.tasks(team, f.div_ceil(TILE_FF_COLS)) {
+            let c0 = cb * TILE_FF_COLS;
+            let nc = TILE_FF_COLS.min(f - c0);
+            let ff1 = PanelCols {
+                wt: w.linear1_t,
+                n_total: f,
+                c0,
+                n: nc,
+                bias: &w.linear1_bias[c0..c0 + nc],
+            };
+            let dst = OutBlock {
+                buf: &hidden,
+                start: c0,
+                rs: f,
+            };
+            // SAFETY: the column block of `hidden` is this task's alone.
+            unsafe { linear_t_block(dst, rows_of(mid, d), ff1, Fuse::Relu, nq, d) };
+        }
+        team.barrier();
+
+        // SAFETY: nothing writes `hidden` from here to the end of the layer.
+        let hid = unsafe { hidden.slice(0, nq * f) };
+        for cb in Step::FeedForward2.tasks(team, q_cols) {
+            let c0 = cb * TILE_COLS;
+            let nc = cols(c0, d);
+            let ff2 = PanelCols {
+                wt: w.linear2_t,
+                n_total: d,
+                c0,
+                n: nc,
+                bias: &w.linear2_bias[c0..c0 + nc],
+            };
+            let dst = OutBlock {
+                buf: &out,
+                start: c0,
+                rs: d,
+            };
+            let residual = Fuse::Residual(rows_of(&mid[c0..], d));
+            // SAFETY: the column block of `out` is this task's alone.
+            unsafe { linear_t_block(dst, rows_of(hid, f), ff2, residual, nq, f) };
+        }
+        team.barrier();
+
+        // SAFETY: each task normalises its own rows of `out`.
+        unsafe { norm_rows(team, &out, nq, d, w.norm2, w.eps) };
+    });
+}
+
+fn rows_of(data: &[f32], rs: usize) -> Rows<'_> {
+    Rows { data, rs }
+}
+
+/// Writes keys into the per-sequence transposed keys `kt` (`kt[m] = K_mᵀ`,
+/// `[D × s]` each): `src[i · src_rs + c]` is feature `c0 + c` of stacked row
+/// `r0 + i`, for `i < rows`, `c < nc`. Each (feature, sequence) pair is one
+/// contiguous run of `kt`.
+///
+/// # Safety
+///
+/// No other thread accesses the elements of `kt` for these rows and
+/// features during the call.
+#[allow(clippy::too_many_arguments)]
+unsafe fn scatter_keys(
+    kt: &SharedMut<'_>,
+    src: &[f32],
+    src_rs: usize,
+    r0: usize,
+    rows: usize,
+    c0: usize,
+    nc: usize,
+    s: usize,
+    d: usize,
+) {
+    assert!(rows == 0 || src.len() >= (rows - 1) * src_rs + nc);
+    let mut r = r0;
+    while r < r0 + rows {
+        let (m, t0) = (r / s, r % s);
+        let len = (s - t0).min(r0 + rows - r);
+        let block = &src[(r - r0) * src_rs..];
+        for c in 0..nc {
+            // SAFETY: features c0 + c of rows r..r + len, ours by the contract.
+            let dst = unsafe { kt.slice_mut(m * s * d + (c0 + c) * s + t0, len) };
+            // Column c of the run's rows (strided; the block is in L1).
+            for (v, &x) in dst.iter_mut().zip(block[c..].iter().step_by(src_rs)) {
+                *v = x;
+            }
+        }
+        r += len;
+    }
+}
+
+/// One tile-schedule norm step: `rows` rows of `x` (`[rows × d]`), in tasks
+/// of [`TILE_NORM_ROWS`] rows handed out over `team`.
+///
+/// # Safety
+///
+/// No thread accesses these rows of `x` during the step except through this
+/// call (each task's rows are its own).
+unsafe fn norm_rows(
+    team: &Team<'_>,
+    x: &SharedMut<'_>,
+    rows: usize,
+    d: usize,
+    (gamma, beta): (&[f32], &[f32]),
+    eps: f32,
+) {
+    for c in team.tasks(rows.div_ceil(TILE_NORM_ROWS)) {
+        let r0 = c * TILE_NORM_ROWS;
+        let n = TILE_NORM_ROWS.min(rows - r0);
+        // SAFETY: rows r0..r0 + n are this task's alone in this step.
+        layer_norm(unsafe { x.slice_mut(r0 * d, n * d) }, gamma, beta, n, d, eps);
+    }
+}
