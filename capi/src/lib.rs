@@ -108,14 +108,10 @@ pub struct tm_model {
     model: Arc<Model>,
 }
 
-/// A session: the engine's workspace plus the model it borrows.
+/// A session: the engine's workspace. It holds its model by reference count
+/// (`Session::owning`), so it stays valid after `tm_model_free`.
 pub struct tm_session {
-    // SAFETY: `session` borrows the `Model` inside `_model`'s allocation, which
-    // the Arc keeps alive and never moves. The 'static is a lie confined to
-    // this struct: `session` is never handed out with that lifetime, and it is
-    // declared first so it is dropped before `_model` (fields drop in order).
     session: Session<'static>,
-    _model: Arc<Model>,
 }
 
 /// A scene under construction: the engine's scene plus which cues of each
@@ -227,11 +223,10 @@ fn non_null<T>(p: *const T, name: &str) -> Result<(), Fail> {
 /// `len` positions of output at `out` (`2·len` floats), checked against `out_len` floats.
 unsafe fn out_positions<'a>(out: *mut f32, out_len: usize) -> Result<&'a mut [[f32; 2]], Fail> {
     non_null(out, "out")?;
-    // [f32; 2] has the alignment of f32, so any float* the caller owns fits.
-    Ok(std::slice::from_raw_parts_mut(
-        out as *mut [f32; 2],
-        out_len / 2,
-    ))
+    // An odd trailing float is left alone (`out_len / 2` whole positions).
+    Ok(std::slice::from_raw_parts_mut(out, out_len)
+        .as_chunks_mut::<2>()
+        .0)
 }
 
 // ---------------------------------------------------------------- library
@@ -348,15 +343,8 @@ pub unsafe extern "C" fn tm_session_new_threads(
     boundary(|| {
         let model = ptr_ref(model, "model")?;
         let out = ptr_mut(out, "out")?;
-        let arc = Arc::clone(&model.model);
-        // SAFETY: see `tm_session`: the reference points into the Arc's
-        // allocation, which `_model` keeps alive for as long as `session` lives.
-        let borrowed: &'static Model = &*Arc::as_ptr(&arc);
-        let session = Session::with_threads(borrowed, max_agents, threads)?;
-        *out = Box::into_raw(Box::new(tm_session {
-            session,
-            _model: arc,
-        }));
+        let session = Session::owning(Arc::clone(&model.model), max_agents, threads)?;
+        *out = Box::into_raw(Box::new(tm_session { session }));
         Ok(())
     })
 }
@@ -382,14 +370,8 @@ pub unsafe extern "C" fn tm_session_new_pinned(
         // SAFETY: the caller passes `n_cpus` readable values at `cpus`
         // (checked non-null; the count is bounded above).
         let cpus = std::slice::from_raw_parts(cpus, n_cpus);
-        let arc = Arc::clone(&model.model);
-        // SAFETY: as in `tm_session_new_threads`.
-        let borrowed: &'static Model = &*Arc::as_ptr(&arc);
-        let session = Session::pinned(borrowed, max_agents, cpus)?;
-        *out = Box::into_raw(Box::new(tm_session {
-            session,
-            _model: arc,
-        }));
+        let session = Session::owning_pinned(Arc::clone(&model.model), max_agents, cpus)?;
+        *out = Box::into_raw(Box::new(tm_session { session }));
         Ok(())
     })
 }
@@ -620,7 +602,10 @@ pub unsafe extern "C" fn tm_predict(
 ) -> tm_status {
     boundary(|| {
         let s = ptr_ref(scene, "scene")?;
-        tm_predict_agent_inner(session, s, s.scene.primary(), out, out_len)
+        let session = ptr_mut(session, "session")?;
+        let out = out_positions(out, out_len)?;
+        session.session.predict(&s.scene, out)?;
+        Ok(())
     })
 }
 
@@ -634,21 +619,11 @@ pub unsafe extern "C" fn tm_predict_agent(
 ) -> tm_status {
     boundary(|| {
         let s = ptr_ref(scene, "scene")?;
-        tm_predict_agent_inner(session, s, agent, out, out_len)
+        let session = ptr_mut(session, "session")?;
+        let out = out_positions(out, out_len)?;
+        session.session.predict_agent(&s.scene, agent, out)?;
+        Ok(())
     })
-}
-
-unsafe fn tm_predict_agent_inner(
-    session: *mut tm_session,
-    scene: &tm_scene,
-    agent: usize,
-    out: *mut f32,
-    out_len: usize,
-) -> Result<(), Fail> {
-    let session = ptr_mut(session, "session")?;
-    let out = out_positions(out, out_len)?;
-    session.session.predict_agent(&scene.scene, agent, out)?;
-    Ok(())
 }
 
 #[no_mangle]
