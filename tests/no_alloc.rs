@@ -96,6 +96,21 @@ fn prediction_entry_points_do_not_allocate() {
             0,
             "{name}: predict_batch"
         );
+        // Attention maps come out of the same forward pass, into buffers the
+        // maps object made up front, on one thread and on two.
+        let mut maps = transmotion::AttentionMaps::new(&model, n).unwrap();
+        for threads in [1, 2] {
+            let mut s = model.session_with_threads(n, threads).unwrap();
+            s.predict_with_attention(&scenes[0], 1, &mut one, &mut maps)
+                .unwrap();
+            assert_eq!(
+                allocations(|| s
+                    .predict_with_attention(&scenes[0], 2, &mut one, &mut maps)
+                    .unwrap()),
+                0,
+                "{name}: predict_with_attention, {threads} threads"
+            );
+        }
         // Refilling a scene that has reached its size does not allocate either.
         let mut scene = scene_for(&model, n);
         assert_eq!(

@@ -153,7 +153,10 @@ pub(crate) fn forward<T: Tracer>(
             tracer.record(TracePoint::Embed { agent: c0 + i }, x);
         }
         // The primary is agent 0 of the first chunk.
-        let probs = maps.as_deref_mut().filter(|_| c0 == 0).map(|m| m.cmt_probs());
+        let probs = maps
+            .as_deref_mut()
+            .filter(|_| c0 == 0)
+            .map(|m| m.cmt_probs());
         model.cmt.forward(
             w,
             &mut ws.st[c0 * t * d..(c0 + agents) * t * d],

@@ -45,9 +45,9 @@ mod weights;
 pub use attention::AttentionMaps;
 pub use config::{Config, Cue};
 pub use error::{Error, Result};
+pub use forward::{NoTrace, TracePoint, Tracer};
 pub use model::Model;
 pub use scene::Scene;
-pub use forward::{NoTrace, TracePoint, Tracer};
 pub use session::{Session, MAX_THREADS};
 /// Thread placement for [`Session::pinned`]: pin the calling thread, and
 /// list the CPUs this process may use (Linux; an error elsewhere).

@@ -76,7 +76,12 @@ impl<'m> Session<'m> {
     /// pin: pin it with [`crate::pin_current_thread`]. An error if a CPU does
     /// not exist, this process may not use it, or the OS is not Linux.
     pub fn pinned(model: &'m Model, max_agents: usize, cpus: &[usize]) -> Result<Session<'m>> {
-        Session::build(ModelRef::Borrowed(model), max_agents, cpus.len(), Some(cpus))
+        Session::build(
+            ModelRef::Borrowed(model),
+            max_agents,
+            cpus.len(),
+            Some(cpus),
+        )
     }
 
     fn build(

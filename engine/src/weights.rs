@@ -65,10 +65,9 @@ pub(crate) struct Weights {
     owned_base: usize,
     /// The owned tensors' final home, from float `.1` on: an anonymous
     /// mapping whose data starts on a 2 MiB boundary, advised for
-    /// transparent huge pages (Linux). The transposed weights are 11.8 MB,
-    /// some 2900 pages of 4 KiB, about the whole second-level TLB of a
-    /// core, and every prediction streams all of them; in 2 MiB pages they
-    /// are six.
+    /// transparent huge pages (Linux). Every prediction streams all the
+    /// transposed weights (11.8 MB at the paper's widths: some 2900 pages of
+    /// 4 KiB, about a core's whole second-level TLB; six pages of 2 MiB).
     owned_map: Option<(memmap2::MmapMut, usize)>,
     /// Number of tensors served by the aligned copy (reported by `inspect`).
     pub(crate) copied_tensors: usize,
@@ -298,37 +297,46 @@ impl Loader {
             });
         }
         let mut weights = self.weights;
-        if weights.owned.is_empty() {
-            return Ok((weights, self.table));
+        if !weights.owned.is_empty() {
+            match huge_page_home(&weights.owned) {
+                Some(home) => {
+                    weights.owned_map = Some(home);
+                    weights.owned = Vec::new();
+                }
+                None => weights.home_in_vec(),
+            }
         }
-        #[cfg(test)]
-        let forced = FORCE_VEC_HOME.with(|f| f.get());
-        #[cfg(not(test))]
-        let forced = false;
-        if let Some(home) = huge_page_home(&weights.owned).filter(|_| !forced) {
-            weights.owned_map = Some(home);
-            weights.owned = Vec::new();
-            return Ok((weights, self.table));
-        }
-        // Otherwise a buffer that is not resized again, with the first of
-        // them on a 64-byte boundary (each later one starts a multiple of
-        // LINE floats after it, see `owned_slot`).
-        let mut home = Vec::with_capacity(weights.owned.len() + LINE - 1);
-        let misalign = home.as_ptr() as usize % (4 * LINE);
-        let base = (4 * LINE - misalign) % (4 * LINE) / 4;
-        home.resize(base, 0.0);
-        home.extend_from_slice(&weights.owned);
-        debug_assert!((home.as_ptr().wrapping_add(base) as usize).is_multiple_of(4 * LINE));
-        weights.owned = home;
-        weights.owned_base = base;
         Ok((weights, self.table))
     }
 }
 
-#[cfg(test)]
-thread_local! {
-    /// Tests: make `Loader::finish` take the fallback home.
-    static FORCE_VEC_HOME: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+impl Weights {
+    /// The owned tensors' values (from float 0 of the owned slots), wherever
+    /// they live now.
+    fn owned_values(&self) -> &[f32] {
+        match &self.owned_map {
+            Some((map, base)) => &bytemuck::cast_slice::<u8, f32>(&map[..])[*base..],
+            None => &self.owned[self.owned_base..],
+        }
+    }
+
+    /// Moves the owned tensors into a Vec that is not resized again, the
+    /// first of them on a 64-byte boundary (each later one starts a
+    /// multiple of `LINE` floats after it, see `Loader::owned_slot`): their
+    /// home when no anonymous mapping can be made.
+    fn home_in_vec(&mut self) {
+        let values = self.owned_values();
+        let len = values.len();
+        let mut home = Vec::with_capacity(len + LINE - 1);
+        let misalign = home.as_ptr() as usize % (4 * LINE);
+        let base = (4 * LINE - misalign) % (4 * LINE) / 4;
+        home.resize(base, 0.0);
+        home.extend_from_slice(values);
+        debug_assert!((home.as_ptr().wrapping_add(base) as usize).is_multiple_of(4 * LINE));
+        self.owned = home;
+        self.owned_base = base;
+        self.owned_map = None;
+    }
 }
 
 /// Transparent huge pages are this large (x86-64, and the usual aarch64 configuration).
@@ -340,9 +348,7 @@ const HUGE_PAGE: usize = 2 << 20;
 /// pages on Linux: the mapping and the float offset of the data in it.
 /// None if the mapping cannot be made; the advice is only a hint (the
 /// kernel may have THP off, or no huge page free), so its failure is not
-/// one. Measured here (jrdb N=1, 1 thread, processes alternating, 6
-/// rounds, medians of the rounds' medians): with 20 ms between predictions
-/// 2040 -> 1770 µs, back to back 1466 -> 1446 µs.
+/// one.
 fn huge_page_home(values: &[f32]) -> Option<(memmap2::MmapMut, usize)> {
     let bytes = 4 * values.len();
     let mut map = memmap2::MmapMut::map_anon(bytes + HUGE_PAGE).ok()?;
@@ -508,10 +514,10 @@ mod tests {
             let model = Model::load(dir.join(format!("{name}.weights.safetensors"))).unwrap();
             let layers = model
                 .cmt
-                .stack
+                .stack()
                 .layers()
                 .iter()
-                .chain(model.st.stack.layers());
+                .chain(model.st.stack().layers());
             let mut checked = 0;
             for layer in layers {
                 for t in layer.transposed(&model.weights) {
@@ -536,26 +542,25 @@ mod tests {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/fixtures");
         let path = dir.join("jrdb-full.weights.safetensors");
         let mapped = Model::load(&path).unwrap();
-        super::FORCE_VEC_HOME.with(|f| f.set(true));
-        let fallback = Model::load(&path).unwrap();
-        super::FORCE_VEC_HOME.with(|f| f.set(false));
+        let mut fallback = Model::load(&path).unwrap();
+        fallback.weights.home_in_vec();
         assert!(fallback.weights.owned_map.is_none());
         let layers = |m: &Model| {
             m.cmt
-                .stack
+                .stack()
                 .layers()
                 .iter()
-                .chain(m.st.stack.layers())
+                .chain(m.st.stack().layers())
                 .flat_map(|l| l.transposed(&m.weights))
                 .map(|t| t.to_vec())
                 .collect::<Vec<_>>()
         };
         for layer in fallback
             .cmt
-            .stack
+            .stack()
             .layers()
             .iter()
-            .chain(fallback.st.stack.layers())
+            .chain(fallback.st.stack().layers())
         {
             for t in layer.transposed(&fallback.weights) {
                 assert_eq!(t.as_ptr() as usize % 64, 0);

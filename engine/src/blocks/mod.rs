@@ -51,9 +51,9 @@ impl<'l> Scope<'l> {
     /// The `nn.Linear` `{prefix}.{name}`, its weight also transposed into
     /// panels at load ([`Loader::linear_transposed`]).
     pub(crate) fn linear_t(&mut self, name: &str, out: usize, inp: usize) -> Result<LinearT> {
-        let (_, weight_t) = self
-            .loader
-            .linear_transposed(&self.name(&format!("{name}.weight")), out, inp)?;
+        let (_, weight_t) =
+            self.loader
+                .linear_transposed(&self.name(&format!("{name}.weight")), out, inp)?;
         Ok(LinearT {
             weight_t,
             bias: self.tensor(&format!("{name}.bias"), &[out])?,

@@ -57,16 +57,22 @@ impl St {
         let (predicted, d) = (self.t_obs..self.t, self.d);
         let g = &mut g[..predicted.len() * d];
         g.copy_from_slice(&h[predicted.start * d..predicted.end * d]);
-        let keep = if probs.is_some() { 0..self.t } else { predicted.clone() };
+        let keep = if probs.is_some() {
+            0..self.t
+        } else {
+            predicted.clone()
+        };
         // Rows of the last layer's output before the predicted frames.
         let skip = (predicted.start - keep.start) * d;
         let rows = agents * self.t;
         let (h, tmp) = (&mut h[..rows * d], &mut tmp[..rows * d]);
         let last = self.stack.len() - 1;
         let probs = probs.map(|p| (p, self.t));
-        let out = self.stack.forward(w, h, tmp, 1, rows, keep, run, probs, |i, out| {
-            on_layer(i, if i == last { &out[skip..] } else { out })
-        });
+        let out = self
+            .stack
+            .forward(w, h, tmp, 1, rows, keep, run, probs, |i, out| {
+                on_layer(i, if i == last { &out[skip..] } else { out })
+            });
         outer_residual(g, &out[skip..], self.output_scale);
     }
 }
