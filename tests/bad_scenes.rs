@@ -358,7 +358,7 @@ fn a_missing_primary_last_position_is_refused() {
         "agents[2].trajectory[8]",
         "last observed position",
     );
-    // Another agent's missing last position is fine (it is masked, model.md §2) ...
+    // Another agent's missing last position is fine (it is masked, docs/model.md §4) ...
     let text = edited(&m, 3, |v| v["agents"][2]["trajectory"][8] = Value::Null);
     let scene = parse(&m, &text).unwrap();
     let mut session = m.session(3).unwrap();

@@ -8,7 +8,7 @@ use std::collections::HashMap;
 /// The weights format version this engine reads.
 pub const FORMAT_VERSION: u32 = 1;
 
-/// A cue: one kind of per-agent input (model.md §1).
+/// A cue: one kind of per-agent input (docs/model.md §2.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Cue {
     Trajectory,
@@ -95,9 +95,9 @@ pub struct Config {
     pub joints: usize,
     /// Rows of the person table: the most agents one scene may have.
     pub person_rows: usize,
-    /// Multiplier of every normalised visual cue (model.md §2).
+    /// Multiplier of every normalised visual cue (docs/model.md §4).
     pub cue_scale: f64,
-    /// `h = CMT(x) * output_scale + x` (model.md §5).
+    /// `h = CMT(x) * output_scale + x` (docs/model.md §7-8).
     pub output_scale: f32,
     pub layer_norm_eps: f32,
     pub format_version: u32,
@@ -115,7 +115,7 @@ const MAX_PERSON_ROWS: usize = 100_000;
 
 impl Config {
     /// Checks that `agents` fit the person table (each agent's index in the
-    /// scene picks a row of it, docs/model.md §3).
+    /// scene picks a row of it, docs/model.md §5.1).
     pub fn check_person_rows(&self, agents: usize) -> crate::Result<()> {
         if agents > self.person_rows {
             return Err(crate::Error::TooManyAgents {

@@ -1,4 +1,4 @@
-//! One prediction, top to bottom (docs/model.md):
+//! One prediction, top to bottom (docs/model.md §4-9):
 //!
 //! normalise → embeddings → CMT → ST → head → de-normalise
 //!
@@ -133,15 +133,15 @@ pub(crate) fn forward<T: Tracer>(
         pool,
     };
 
-    // 1. Normalise (§2): positions relative to the primary's last observed
-    // position, other cues to their own last frame, in float64. The primary
-    // goes first ("model order").
+    // 1. Normalise (docs/model.md §4): positions relative to the primary's
+    // last observed position, other cues to their own last frame, in
+    // float64. The primary goes first ("model order").
     let origin = ws.inputs.fill(c, scene, primary);
     for &cue in &c.cues {
         tracer.record(TracePoint::Normalised(cue), ws.inputs.all(cue, n));
     }
 
-    // 2-3. Embeddings (§3) and the CMT (§6) over chunks of agents: their
+    // 2-3. Embeddings (§5) and the CMT (§7) over chunks of agents: their
     // sequences stacked, so the linear layers see one tall matrix; attention
     // stays within each agent. `st[m·T..]` gets agent m's first T tokens
     // after the CMT and its outer residual.
@@ -175,7 +175,7 @@ pub(crate) fn forward<T: Tracer>(
     }
     tracer.record(TracePoint::CmtOut, &ws.st[..n * t * d]);
 
-    // 4. The ST (§7) over all agents' T tokens; the primary's predicted-frame
+    // 4. The ST (§8) over all agents' T tokens; the primary's predicted-frame
     // rows, with the outer residual, into `queries`.
     let probs = maps.as_deref_mut().map(|m| m.st_probs(n));
     model.st.forward(
@@ -190,11 +190,11 @@ pub(crate) fn forward<T: Tracer>(
     );
     tracer.record(TracePoint::StOut, &ws.queries);
 
-    // 5. The head (§8): 2D positions in the normalised frame.
+    // 5. The head (§9): 2D positions in the normalised frame.
     model.head.forward(w, &mut ws.prediction, &ws.queries);
     tracer.record(TracePoint::PredictionNormalised, &ws.prediction);
 
-    // 6. De-normalise (§2): add the primary's last position back, in float64.
+    // 6. De-normalise (§9): add the primary's last position back, in float64.
     if let Some(maps) = maps {
         maps.finish(n, primary);
     }

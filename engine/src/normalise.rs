@@ -1,4 +1,4 @@
-//! Normalisation (docs/model.md §2), bit for bit as `converter/normalise.py`:
+//! Normalisation (docs/model.md §4), bit for bit as `converter/normalise.py`:
 //! float64 arithmetic, then a cast to float32.
 //!
 //! - trajectory: `f32(v - origin)` where present, 0 where missing; origin is

@@ -1,5 +1,5 @@
 //! A scene: per agent the observed trajectory and any of the four visual cues,
-//! each value individually present or missing (model.md §2, interfaces.md).
+//! each value individually present or missing (docs/model.md §3-4; the scene JSON contract is `shared/docs/interfaces.md`).
 //!
 //! Values are kept in float64 as given (normalisation is done in float64, as
 //! the reference does). A `Scene` can be cleared and refilled without

@@ -1,4 +1,4 @@
-//! The cross-modality transformer (`local_former`, docs/model.md §6): runs
+//! The cross-modality transformer (`local_former`, docs/model.md §7): runs
 //! on each agent's token sequence on its own, with the outer residual
 //! `h = CMT(x) · output_scale + x`. Only the first T tokens (trajectory and
 //! latent queries) go on, so the last layer computes only those rows.

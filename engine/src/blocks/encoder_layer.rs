@@ -1,4 +1,4 @@
-//! One `nn.TransformerEncoderLayer` (post-norm, ReLU; docs/model.md §5):
+//! One `nn.TransformerEncoderLayer` (post-norm, ReLU; docs/model.md §6):
 //!
 //! ```text
 //! x = LayerNorm1(x + MHA(x))
@@ -118,7 +118,7 @@ impl EncoderStack {
 
     /// Runs every layer on the `seqs` sequences of `s` rows stacked in `a`,
     /// ping-ponging between `a` and `b`; the last layer computes only rows
-    /// `keep` of each sequence (the exact pruning of docs/model.md §6).
+    /// `keep` of each sequence (the exact pruning of docs/model.md §10).
     /// With `probs` (`[layers × heads × rows × s]`), each layer also writes
     /// the attention probabilities of the first `rows` rows of sequence 0.
     /// `on_layer(i, out)` sees each layer's output (`[seqs·s × D]`, the last

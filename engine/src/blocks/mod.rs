@@ -105,7 +105,7 @@ pub(crate) struct Norm {
 }
 
 /// `h += out · scale`: the outer residual of both transformers
-/// (docs/model.md §5).
+/// (docs/model.md §7-8).
 pub(crate) fn outer_residual(h: &mut [f32], out: &[f32], scale: f32) {
     for (h, &o) in h.iter_mut().zip(out) {
         *h += o * scale;

@@ -1,4 +1,4 @@
-//! The social transformer (`global_former`, docs/model.md §7): runs on all
+//! The social transformer (`global_former`, docs/model.md §8): runs on all
 //! agents' T tokens together, agent-major with the primary first, with the
 //! outer residual `g = ST(h) · output_scale + h`. Only the primary's rows of
 //! the predicted frames (rows `T_obs .. T`) reach the head, so the last layer
