@@ -29,7 +29,9 @@ renormalisation off (`freeze_tables`), i.e. on exactly what the engine reads.
 Scenes are stored as float32 and normalised from those float32 values, so the
 engine's normalisation of the stored scene must reproduce `normalised.*` bit for
 bit.  One thread and fixed seeds make two runs byte-identical (on one machine
-and library build: different CPU kernels may round differently).
+and library build: different CPU kernels may round differently, so
+converter/compare_fixtures.py compares a regeneration with the committed files
+under the named tolerances of converter/tolerances.py).
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ import struct
 import sys
 import zipfile
 import zlib
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,13 +55,10 @@ import torch
 from export import export_state_dict, safetensors_bytes
 from model import POSE_CUES, ModelConfig, SocialTransmotion, load_weights_file
 from normalise import denormalise, normalise_scene
+from tolerances import BATCH_TOLERANCE
 
 FIXTURE_VERSION = 1
 GENERATOR = f"converter/fixtures.py v{FIXTURE_VERSION}"
-#: Tolerance (absolute, normalised units) for a scene's prediction in a padded
-#: batch vs alone: padded keys change the length of the ST's attention
-#: reductions, hence their rounding; measured ~6e-7.
-BATCH_TOLERANCE = 1e-5
 REPO = Path(__file__).resolve().parent.parent
 TINY = dict(d_model=8, num_heads=2, dim_feedforward=16, num_layers_local=2, num_layers_global=2, person_rows=64)
 FULL = dict(d_model=128, num_heads=4, dim_feedforward=1024, num_layers_local=6, num_layers_global=3, person_rows=1000)
@@ -415,12 +415,20 @@ def write_original_checkpoint(path: Path, preset: str, seed: int) -> ModelConfig
     return cfg
 
 
-def write_model_fixture(out: Path, name: str, preset: str, widths: dict, t_obs: int) -> Path:
-    """`{name}.weights.safetensors` and `{name}.cases.safetensors`; returns the weights path."""
+def write_model_fixture(out: Path, name: str, preset: str, widths: dict, t_obs: int,
+                        edit: Callable[[dict[str, torch.Tensor]], None] | None = None) -> Path:
+    """`{name}.weights.safetensors` and `{name}.cases.safetensors`; returns the weights path.
+
+    `edit`, if given, changes the initialised state dict in place before it is
+    exported (the tests' check that a changed recipe is caught).
+    """
     torch.manual_seed(_seed(name)[0])
     cfg = ModelConfig(preset=preset, t_obs=t_obs, **widths)
     weights = out / f"{name}.weights.safetensors"
-    export_state_dict(SocialTransmotion(cfg).state_dict(), cfg, weights, "fixtures", dataclasses.asdict(cfg))
+    state = SocialTransmotion(cfg).state_dict()
+    if edit is not None:
+        edit(state)
+    export_state_dict(state, cfg, weights, "fixtures", dataclasses.asdict(cfg))
     model, loaded_cfg = load_weights_file(str(weights))
     assert loaded_cfg == cfg
     cases, batches = CASES[preset](widths is FULL)

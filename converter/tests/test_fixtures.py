@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -14,9 +16,11 @@ from conftest import CONVERTER, REPO
 from safetensors import safe_open
 
 import export
-from fixtures import BATCH_TOLERANCE, MODELS, ORIGINALS
+from compare_fixtures import Report, compare_dirs, compare_files
+from fixtures import MODELS, ORIGINALS, TINY, write_model_fixture
 from model import ModelConfig, SocialTransmotion, load_weights_file
 from normalise import normalise_scene
+from tolerances import BATCH_WORLD, PREDICTION, check
 
 FIXTURES = REPO / "tests" / "fixtures"
 NAMES = [m[0] for m in MODELS] + [o[0] for o in ORIGINALS]
@@ -34,15 +38,64 @@ def _config(name: str) -> ModelConfig:
     return load_weights_file(str(FIXTURES / f"{name}.weights.safetensors"))[1]
 
 
-def test_regenerates_byte_identically(tmp_path):
+def test_regenerates_within_tolerances(tmp_path):
+    """A regeneration equals the committed fixtures: the recipe and the reference are what wrote them.
+
+    Inputs, names, shapes, dtypes and metadata exactly; the values PyTorch
+    computes within the tolerances converter/tolerances.py names (this
+    machine's kernels round differently from the writer's).
+    """
     run = subprocess.run([sys.executable, str(CONVERTER / "fixtures.py"), "--out", str(tmp_path)],
                          capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
-    fresh = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.is_file())
-    committed = sorted(p.relative_to(FIXTURES) for p in FIXTURES.rglob("*") if p.is_file())
-    assert fresh == committed
-    differ = [str(p) for p in fresh if (tmp_path / p).read_bytes() != (FIXTURES / p).read_bytes()]
-    assert not differ, f"regenerated fixtures differ (different CPU / library build?): {differ}"
+    report = compare_dirs(tmp_path, FIXTURES)
+    assert report.worst, "nothing was compared"
+    assert not report.problems, "regenerated fixtures differ from the committed ones:\n" + report.text()
+
+
+#: (weight changed by 1e-4, case-file tensors the change must show in): a weight of the output head,
+#: one deep in the ST, one row of an embedding table.
+PERTURBED = [
+    ("fc_out_traj.bias", r"(batch\.mixed|[a-z0-9_]+)\.prediction(_normalised|_all)?"),
+    ("global_former.layers.0.linear1.weight", r"[a-z0-9_]+\.st\.[01]"),
+    ("double_id_encoder.learned_encoding.weight", r"[a-z0-9_]+\.embed"),
+]
+
+
+@pytest.mark.parametrize(("weight", "shows_in"), PERTURBED)
+def test_a_weight_changed_by_1e_4_is_caught(tmp_path, weight, shows_in):
+    """The tolerances are tight enough: one weight of the jrdb-tiny recipe changed by 1e-4 is caught in the
+    weights file (that tensor only) and in the cases the reference computes from it."""
+    files = ["jrdb-tiny.weights.safetensors", "jrdb-tiny.cases.safetensors"]
+
+    def compare(out):
+        report = Report()
+        for f in files:
+            compare_files(f, out / f, FIXTURES / f, report)
+        return report
+
+    def edit(state):
+        state[weight].view(-1)[0] += 1e-4
+
+    (tmp_path / "same").mkdir()
+    (tmp_path / "changed").mkdir()
+    write_model_fixture(tmp_path / "same", "jrdb-tiny", "jrdb", TINY, 9)
+    write_model_fixture(tmp_path / "changed", "jrdb-tiny", "jrdb", TINY, 9, edit=edit)
+    same = compare(tmp_path / "same")
+    assert not same.problems, same.text()  # unchanged, the same call agrees with the committed files
+    changed = compare(tmp_path / "changed").problems
+    in_weights = [p for p in changed if p.startswith(files[0])]
+    assert len(in_weights) == 1 and f": {weight}: " in in_weights[0], changed
+    assert "outside WEIGHTS" in in_weights[0]
+    in_cases = [p.split(": ")[1] for p in changed if p.startswith(files[1])]
+    assert any(re.fullmatch(shows_in, t) for t in in_cases), in_cases
+
+
+def test_requested_cpu_kernels_are_in_use():
+    """.ci/run repeats the suite with ATEN_CPU_CAPABILITY=avx2 and =default; torch must honour it, or that
+    run would test this machine's best kernels again (torch ignores a value it does not know)."""
+    wanted = os.environ.get("ATEN_CPU_CAPABILITY")
+    assert not wanted or torch.backends.cpu.get_cpu_capability() == wanted.upper()
 
 
 def test_total_size():
@@ -80,8 +133,8 @@ def test_batches_equal_cases_alone(name):
         pred = tensors[f"batch.{batch['name']}.prediction"]
         for b, c in enumerate(batch["cases"]):
             world = tensors[f"{c}.prediction"]
-            # the tolerance holds in the normalised frame; world values add float32 rounding at ~20 m
-            assert np.abs(pred[b].astype(np.float64) - world).max() <= BATCH_TOLERANCE + 4e-6, (batch, c)
+            problem, _, _ = check(f"{batch['name']}: {c}", pred[b], world, BATCH_WORLD)
+            assert problem is None, problem
 
 
 @pytest.mark.parametrize("name", [o[0] for o in ORIGINALS])
@@ -98,7 +151,9 @@ def test_orig_cases_reproduce_through_export(tmp_path, name):
         inputs["trajectory"] = inputs["trajectory"][:, :, : cfg.t_obs]
         with torch.no_grad():
             pred = model(inputs, torch.ones(1, case["agents"], dtype=torch.bool))
-        assert np.array_equal(pred[0].numpy(), tensors[f"{c}.prediction_normalised"]), c
+        # computed here, stored from the writer's machine: within PREDICTION, not bit for bit
+        problem, _, _ = check(c, pred[0].numpy(), tensors[f"{c}.prediction_normalised"], PREDICTION)
+        assert problem is None, problem
 
 
 def test_coverage():

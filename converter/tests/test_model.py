@@ -9,8 +9,9 @@ import pytest
 import torch
 from conftest import random_inputs, tiny_config
 
-from fixtures import BATCH_TOLERANCE, _original_config, write_original_checkpoint
+from fixtures import _original_config, write_original_checkpoint
 from model import ModelConfig, SocialTransmotion, freeze_tables
+from tolerances import BATCH_TOLERANCE
 
 
 @pytest.mark.parametrize("preset", ["jta", "jrdb", "traj"])
