@@ -85,7 +85,7 @@ class Report:
                      sorted(self.worst[file].items()) if name != EXACT.name]
             lines.append(f"{file}: " + ("; ".join(parts) if parts else "exact"))
         if self.problems:
-            seen = {json.dumps(w, sort_keys=True) for w in self.writers.values()}
+            seen = {json.dumps(w, sort_keys=True) for w in self.writers.values() if w[0] or w[1]}
             for w in sorted(seen):
                 fresh, committed = json.loads(w)
                 lines.append(f"written here by: {fresh or '(no writer_* metadata)'}")
@@ -159,11 +159,14 @@ def compare_safetensors(file: str, fresh_raw: bytes, committed_raw: bytes, repor
         report.problems.append(f"{file}: tensors differ: only here {only_f}, only committed {only_c}, dtype / shape / "
                                f"offsets differ {[(k, fresh.entries[k], committed.entries[k]) for k in changed[:3]]}")
         return
-    # A truncated file (bad/truncated, bad/header_only) must stop at the same fraction of the file its
-    # header describes; the header lengths differ by the writer's description.
+    # A truncated file (bad/header_only, bad/truncated) must be cut at the same place: after the same
+    # number of data bytes, or at the same fraction of the whole file (the header lengths differ by the
+    # writer's description, so "the first half" holds different amounts of data).
     full_f, full_c = 8 + fresh.header_len + fresh.declared, 8 + committed.header_len + committed.declared
     truncated = len(fresh.data) < fresh.declared or len(committed.data) < committed.declared
-    if truncated and abs(fresh.length * full_c - committed.length * full_f) >= max(full_f, full_c):
+    same_cut = len(fresh.data) == len(committed.data) or \
+        abs(fresh.length * full_c - committed.length * full_f) < max(full_f, full_c)
+    if truncated and not same_cut:
         report.problems.append(f"{file}: truncated at {fresh.length} of {full_f} bytes here, "
                                f"{committed.length} of {full_c} committed")
     if not truncated and (len(fresh.data) != fresh.declared or len(committed.data) != committed.declared):

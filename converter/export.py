@@ -166,9 +166,16 @@ def write_weights(tensors: dict[str, torch.Tensor], metadata: dict[str, str], ou
 
 
 def export_state_dict(state: dict[str, torch.Tensor], cfg: ModelConfig, out: Path,
-                      source: str, source_config: dict) -> None:
-    """Convert a state dict of `cfg`'s model and write it to `out` (the shared export path)."""
-    write_weights(convert_state_dict(state, cfg), cfg.to_metadata(source, source_config), out)
+                      source: str, source_config: dict, extra_metadata: dict[str, str] | None = None) -> None:
+    """Convert a state dict of `cfg`'s model and write it to `out` (the shared export path).
+
+    `extra_metadata` adds keys to `__metadata__` (the fixtures' `writer_*`); it may not replace one.
+    """
+    metadata = cfg.to_metadata(source, source_config)
+    clash = sorted(set(metadata) & set(extra_metadata or {}))
+    if clash:
+        raise ValueError(f"extra metadata would replace {clash}")
+    write_weights(convert_state_dict(state, cfg), {**metadata, **(extra_metadata or {})}, out)
 
 
 def export_checkpoint(path: str | Path, out: str | Path, preset: str | None = None) -> ModelConfig:

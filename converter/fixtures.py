@@ -23,6 +23,13 @@ intermediates and predictions, and padded batches of scenes of different N.
   jrdb-full weights with the reference's per-head attention probabilities of
   the primary's queries in every CMT and ST layer (`write_attention_fixture`).
 
+Every safetensors fixture with metadata also carries `writer_*` keys: the CPU
+model and its avx512f / avx2 / fma flags, the versions of torch, numpy,
+safetensors and Python, and the CPU capability torch chose
+(`writer_metadata`), so that a regeneration which differs can be diagnosed from
+the files.  The `.pth.tar` checkpoints keep the original layout (no such keys):
+their cases file, written in the same run, records their writer.
+
 Weights are PyTorch's default init under fixed seeds, so every weight matters.
 The tiny/full references run on the exported file's tensors with lookup-time
 renormalisation off (`freeze_tables`), i.e. on exactly what the engine reads.
@@ -41,6 +48,7 @@ import dataclasses
 import io
 import json
 import math
+import platform
 import struct
 import sys
 import zipfile
@@ -63,6 +71,44 @@ REPO = Path(__file__).resolve().parent.parent
 TINY = dict(d_model=8, num_heads=2, dim_feedforward=16, num_layers_local=2, num_layers_global=2, person_rows=64)
 FULL = dict(d_model=128, num_heads=4, dim_feedforward=1024, num_layers_local=6, num_layers_global=3, person_rows=1000)
 ALL_JTA = ("traj", "box_3d", "box_2d", "pose_3d", "pose_2d")
+
+
+#: The CPU flags that decide which kernels PyTorch and MKL run (recorded by `writer_metadata`).
+WRITER_CPU_FLAGS = ("avx512f", "avx2", "fma")
+
+
+def writer_metadata() -> dict[str, str]:
+    """The `writer_*` metadata of the fixture files: the machine and library versions that computed them.
+
+    compare_fixtures.py requires the keys but not equal values (a regeneration
+    on another machine is expected to differ there).
+    """
+    import safetensors
+
+    info: dict[str, str] = {}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if not key.strip():
+                break  # the first processor is enough
+            info.setdefault(key.strip(), value.strip())
+    except OSError:  # not Linux
+        pass
+    flags = set(info["flags"].split()) if "flags" in info else None
+    cpu = info.get("model name") or platform.processor() or "unknown"
+    if "cpu family" in info:  # a VM may show a generic name; family / model tell the microarchitecture
+        cpu += (f" ({info.get('vendor_id', '?')} family {info['cpu family']} model {info.get('model', '?')} "
+                f"stepping {info.get('stepping', '?')})")
+    return {
+        "writer_cpu": cpu,
+        "writer_cpu_flags": "unknown" if flags is None else
+        " ".join(f"{f}={'yes' if f in flags else 'no'}" for f in WRITER_CPU_FLAGS),
+        "writer_torch": torch.__version__,
+        "writer_torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "writer_numpy": np.__version__,
+        "writer_safetensors": safetensors.__version__,
+        "writer_python": platform.python_version(),
+    }
 
 
 @dataclass
@@ -345,6 +391,7 @@ def write_cases(path: Path, weights_name: str, cfg: ModelConfig, cases: list[Cas
         "batches": json.dumps([{"name": n, "cases": m} for n, m in batches], sort_keys=True),
         "generator": GENERATOR,
         **(extra_metadata or {}),
+        **writer_metadata(),
     }
     path.write_bytes(safetensors_bytes({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in tensors.items()}, meta))
 
@@ -428,7 +475,7 @@ def write_model_fixture(out: Path, name: str, preset: str, widths: dict, t_obs: 
     state = SocialTransmotion(cfg).state_dict()
     if edit is not None:
         edit(state)
-    export_state_dict(state, cfg, weights, "fixtures", dataclasses.asdict(cfg))
+    export_state_dict(state, cfg, weights, "fixtures", dataclasses.asdict(cfg), writer_metadata())
     model, loaded_cfg = load_weights_file(str(weights))
     assert loaded_cfg == cfg
     cases, batches = CASES[preset](widths is FULL)
@@ -541,7 +588,7 @@ def write_attention_fixture(out: Path) -> Path:
         tensors[f"{case.name}.st_attention"] = st
         listed.append({"name": case.name, "weights": f"{weights_name}.weights.safetensors", "agents": case.agents,
                        "primary": case.primary, "cues": list(case.cues), "description": case.description})
-    meta = {"cases": json.dumps(listed, sort_keys=True), "generator": GENERATOR,
+    meta = {"cases": json.dumps(listed, sort_keys=True), "generator": GENERATOR, **writer_metadata(),
             "layout": "cmt_attention [L_cmt, H, T, S]: the primary's T rows over its S CMT tokens; "
                       "st_attention [L_st, H, T, N*T]: the primary's T rows over all tokens, model order "
                       "(primary first, then the others in scene order)"}

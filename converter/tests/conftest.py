@@ -36,3 +36,12 @@ def random_inputs(cfg: ModelConfig, agents: int, rng: np.random.Generator, batch
         inner = (cfg.joints, 3 if cue == "pose_3d" else 2) if cue.startswith("pose") else (4,)
         out[cue] = rng.normal(size=(*lead, cfg.t_obs, *inner))
     return {k: torch.from_numpy(v.astype(np.float32)) for k, v in out.items()}
+
+
+def pytest_report_header(config) -> str:
+    """The machine in the log: PyTorch's floats, hence the fixture comparisons, depend on its kernels."""
+    from fixtures import writer_metadata
+
+    w = writer_metadata()
+    return (f"cpu: {w['writer_cpu']} ({w['writer_cpu_flags']}); torch {w['writer_torch']}, "
+            f"ATen CPU capability {w['writer_torch_cpu_capability']}; numpy {w['writer_numpy']}")

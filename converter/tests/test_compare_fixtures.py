@@ -98,8 +98,11 @@ def test_truncated_files(tmp_path):
     assert len(full_f) != len(full_c)
     ok = _compare(tmp_path, name, full_f[: len(full_f) // 2], full_c[: len(full_c) // 2])
     assert not ok.problems and ok.worst[name]["WEIGHTS"][0] > 0, ok.problems
-    cut = _compare(tmp_path, name, full_f[: len(full_f) // 2 + 8], full_c[: len(full_c) // 2])
+    cut = _compare(tmp_path, name, full_f[: len(full_f) // 2 + 4], full_c[: len(full_c) // 2])
     assert "truncated at" in cut.problems[0]
+    header_f, header_c = (b[: 8 + int.from_bytes(b[:8], "little")] for b in (full_f, full_c))
+    assert not _compare(tmp_path, name, header_f, header_c).problems  # cut after the header in both
+    assert "truncated at" in _compare(tmp_path, name, header_f, full_c[: len(header_c) + 4]).problems[0]
     changed = bytearray(full_f[: len(full_f) // 2])
     changed[-4:] = np.float32(7.0).tobytes()
     assert "outside WEIGHTS" in _compare(tmp_path, name, bytes(changed), full_c[: len(full_c) // 2]).problems[0]

@@ -142,3 +142,15 @@ def test_output_is_reproducible(tmp_path):
     export.export_checkpoint(orig, tmp_path / "a.safetensors")
     export.export_checkpoint(orig, tmp_path / "b.safetensors")
     assert (tmp_path / "a.safetensors").read_bytes() == (tmp_path / "b.safetensors").read_bytes()
+
+
+def test_extra_metadata_adds_keys_but_replaces_none(tmp_path):
+    cfg = tiny_config("traj", t_obs=8)
+    state = SocialTransmotion(cfg).state_dict()
+    out = tmp_path / "w.safetensors"
+    export.export_state_dict(state, cfg, out, "fixtures", {}, {"writer_cpu": "X"})
+    with safe_open(str(out), framework="pt") as f:
+        md = f.metadata()
+    assert md["writer_cpu"] == "X" and md == {**cfg.to_metadata("fixtures", {}), "writer_cpu": "X"}
+    with pytest.raises(ValueError, match="replace"):
+        export.export_state_dict(state, cfg, tmp_path / "v.safetensors", "fixtures", {}, {"source": "other"})

@@ -16,8 +16,8 @@ from conftest import CONVERTER, REPO
 from safetensors import safe_open
 
 import export
-from compare_fixtures import Report, compare_dirs, compare_files
-from fixtures import MODELS, ORIGINALS, TINY, write_model_fixture
+from compare_fixtures import WRITER_PREFIX, Report, _read_safetensors, compare_dirs, compare_files
+from fixtures import MODELS, ORIGINALS, TINY, write_model_fixture, writer_metadata
 from model import ModelConfig, SocialTransmotion, load_weights_file
 from normalise import normalise_scene
 from tolerances import BATCH_WORLD, PREDICTION, check
@@ -96,6 +96,21 @@ def test_requested_cpu_kernels_are_in_use():
     run would test this machine's best kernels again (torch ignores a value it does not know)."""
     wanted = os.environ.get("ATEN_CPU_CAPABILITY")
     assert not wanted or torch.backends.cpu.get_cpu_capability() == wanted.upper()
+
+
+def test_every_fixture_records_its_writer():
+    """Each safetensors fixture with metadata says which machine and libraries wrote it (writer_metadata)."""
+    expected = set(writer_metadata())
+    without = []
+    for path in sorted(FIXTURES.rglob("*.safetensors")):
+        parts = _read_safetensors(path.read_bytes())
+        if parts is None or parts.metadata is None:
+            without.append(path.relative_to(FIXTURES).as_posix())
+            continue
+        writer = {k: v for k, v in parts.metadata.items() if k.startswith(WRITER_PREFIX)}
+        assert set(writer) == expected, path
+        assert writer["writer_torch_cpu_capability"] in ("DEFAULT", "AVX2", "AVX512", "ZVECTOR", "VSX", "SVE256")
+    assert without == ["bad/empty.weights.safetensors", "bad/no_metadata.weights.safetensors"]
 
 
 def test_total_size():
