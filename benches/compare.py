@@ -7,7 +7,7 @@ the transmotion engine, in one run on one machine (issue 5). Writes BENCHMARKS.m
 
 What it does, in order:
 
-1. builds the engine (`cargo build --release -p transmotion`, and the two plain
+1. builds the engine (`cargo build --release -p transmotion-cli`, and the two plain
    bench programs `engine_times` and `peak`);
 2. measures the machine's fp32 GEMM peak on 1 and 2 threads (`benches/peak.rs`:
    a 1536^3 GEMM through the engine's faer GEMM, and a register-only FMA loop;
@@ -112,7 +112,7 @@ def flops(cfg, n: int) -> int:
 # ---------------------------------------------------------------- the scene
 
 def synthetic_scene(cfg, n: int) -> dict:
-    """`transmotion bench`'s synthetic scene (engine/src/cli/bench.rs and
+    """`transmotion bench`'s synthetic scene (cli/src/synthetic.rs and
     benches/common/mod.rs) as a normalise.py scene dict (float64)."""
     t_obs, joints = cfg.t_obs, cfg.joints
     scene = {"trajectory": np.zeros((n, t_obs, 2))}
@@ -286,9 +286,9 @@ def sh(cmd: list[str], **kw) -> str:
 
 
 def build() -> dict[str, Path]:
-    print("building: cargo build --release -p transmotion; cargo bench --no-run --bench engine_times --bench peak",
+    print("building: cargo build --release -p transmotion-cli; cargo bench --no-run --bench engine_times --bench peak",
           flush=True)
-    subprocess.run(["cargo", "build", "--release", "-p", "transmotion"], cwd=ROOT, check=True)
+    subprocess.run(["cargo", "build", "--release", "-p", "transmotion-cli"], cwd=ROOT, check=True)
     out = subprocess.run(["cargo", "bench", "--no-run", "--bench", "engine_times", "--bench", "peak",
                           "--message-format=json"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
     exes = {}

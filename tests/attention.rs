@@ -309,7 +309,7 @@ fn attention_json_has_every_map() {
         .predict_with_attention(&scene, case.primary, &mut out, &mut maps)
         .unwrap();
     let mut text = String::new();
-    maps.write_json(&mut text, &scene);
+    transmotion_cli::json::write_attention(&mut text, &maps, &scene);
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     let (t, n) = (cfg.t_total(), case.agents);
     assert_eq!(v["agent"], case.primary);

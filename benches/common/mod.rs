@@ -13,11 +13,12 @@ pub fn session(model: &Model, n: usize, threads: usize) -> Session<'_> {
         .unwrap_or_else(|e| panic!("session for {n} agents on {threads} threads: {e}"))
 }
 
-/// N agents with every cue of the model present: `Scene::synthetic`, exactly
-/// `transmotion bench`'s scene, which benches/compare.py also rebuilds for
-/// PyTorch and ONNX Runtime.
+/// N agents with every cue of the model present: `transmotion_cli::synthetic::scene`,
+/// exactly `transmotion bench`'s scene, which benches/compare.py also rebuilds
+/// for PyTorch and ONNX Runtime.
 pub fn synthetic_scene(c: &Config, n: usize) -> Scene {
-    Scene::synthetic(c, n, &c.cues).unwrap_or_else(|e| panic!("synthetic scene: {e}"))
+    transmotion_cli::synthetic::scene(c, n, &c.cues)
+        .unwrap_or_else(|e| panic!("synthetic scene: {e}"))
 }
 
 /// FLOPs of one prediction (2 x multiply-adds of every GEMM), exactly as the

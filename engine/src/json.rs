@@ -1,4 +1,5 @@
-//! The scene JSON of interfaces.md, and the predictions JSON.
+//! The scene JSON of interfaces.md. (The predictions and attention JSON that
+//! `transmotion predict` writes are the CLI's: `transmotion_cli::json`.)
 //!
 //! Parsing is strict: every per-frame list has exactly `t_obs` entries, every
 //! point the cue's number of values, every pose the model's joint count; a
@@ -209,28 +210,4 @@ fn relocate(e: Error, here: &str) -> Error {
         Error::Scene { problem, .. } => Error::scene(here, problem),
         other => other,
     }
-}
-
-/// Appends `{"id": ..., "trajectory": [[x, y], ...]}` to a predictions list being written.
-pub fn write_prediction(out: &mut String, id: &str, trajectory: &[[f32; 2]]) {
-    out.push_str("{\"id\":");
-    out.push_str(&Value::String(id.to_string()).to_string());
-    out.push_str(",\"trajectory\":[");
-    for (i, p) in trajectory.iter().enumerate() {
-        if i > 0 {
-            out.push(',');
-        }
-        out.push('[');
-        push_f32(out, p[0]);
-        out.push(',');
-        push_f32(out, p[1]);
-        out.push(']');
-    }
-    out.push_str("]}");
-}
-
-/// Shortest representation that reads back as the same float32.
-fn push_f32(out: &mut String, v: f32) {
-    use std::fmt::Write;
-    let _ = write!(out, "{v:?}");
 }

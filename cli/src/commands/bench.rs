@@ -3,7 +3,7 @@
 
 use super::{usage_error, Failure, Options};
 use std::time::Instant;
-use transmotion::{Cue, Scene};
+use transmotion::Cue;
 
 pub(crate) fn run(o: &Options) -> Result<(), Failure> {
     let n = o
@@ -31,7 +31,7 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
             cues
         }
     };
-    let scene = Scene::synthetic(c, n, &cues)?;
+    let scene = transmotion_cli::synthetic::scene(c, n, &cues)?;
     let mut session = model.session_with_threads(n, o.threads)?;
     let mut future = vec![[0f32; 2]; c.t_pred];
     let warmup = (o.iters / 10).clamp(3, 50);

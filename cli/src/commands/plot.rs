@@ -1,9 +1,8 @@
-//! `transmotion plot`: a scene (and its predictions) as an SVG picture, and
-//! the attention JSON of `transmotion predict --attention FILE`.
+//! `transmotion plot`: a scene (and its predictions) as an SVG picture.
 
 use super::{usage_error, write_output, Failure, Options};
 use transmotion::plot::Plot;
-use transmotion::{json, AttentionMaps, Model, Scene};
+use transmotion::{json, AttentionMaps, Scene};
 
 /// `plot [--weights W] --input SCENE.json [--truth FUTURE.json] [--output scene.svg] [--all] [--attention]`.
 /// `--attention` is a flag here (a file name in `predict`), so it is taken
@@ -114,32 +113,4 @@ fn read_truth(path: &std::path::Path, primary_id: &str) -> Result<Vec<[f64; 2]>,
             _ => Err(here(format!("trajectory[{i}]: expected [x, y]"))),
         })
         .collect()
-}
-
-/// The `--attention FILE` document of `predict`: `{"attention": [...]}`, one
-/// entry per predicted agent (`AttentionMaps::write_json`). The scene is
-/// parsed and predicted again here so that `predict`'s own path stays as it is.
-pub(crate) fn attention_json(model: &Model, text: &str, all: bool) -> transmotion::Result<String> {
-    let c = model.config();
-    let mut scene = Scene::for_config(c);
-    json::parse_scene(text, c, &mut scene)?;
-    let n = scene.agents();
-    let mut session = model.session(n)?;
-    let mut maps = AttentionMaps::new(model, n)?;
-    let mut future = vec![[0f32; 2]; c.t_pred];
-    let agents: Vec<usize> = if all {
-        (0..n).collect()
-    } else {
-        vec![scene.primary()]
-    };
-    let mut out = String::from("{\"attention\":[");
-    for (k, &agent) in agents.iter().enumerate() {
-        session.predict_with_attention(&scene, agent, &mut future, &mut maps)?;
-        if k > 0 {
-            out.push(',');
-        }
-        maps.write_json(&mut out, &scene);
-    }
-    out.push_str("]}\n");
-    Ok(out)
 }

@@ -1,126 +1,65 @@
-//! `transmotion eval --weights W --data DIR [--baseline cv]`: ADE / FDE on
-//! ETH-UCY text files through the engine, with the Social-GAN windowing that
-//! `converter/data.py` documents (and `converter/evaluate.py` implements the
-//! same way through the reference): windows of t_obs + t_pred consecutive
-//! annotated frames, stride 1; every pedestrian present in all of them is a
-//! primary; windows with at least 2 primaries; neighbours are the other
-//! pedestrians seen in an observed frame, in id order, missing frames masked,
-//! capped at the person table by distance to the primary's last position.
-//! The last line is exactly `ade=<f> fde=<f> samples=<n>`.
+//! ETH-UCY evaluation data and metrics, as `transmotion eval` uses them: text
+//! files of `frame ped x y` rows cut into samples with the Social-GAN
+//! windowing that `converter/data.py` documents (and `converter/evaluate.py`
+//! implements the same way through the reference): windows of t_obs + t_pred
+//! consecutive annotated frames, stride 1; every pedestrian present in all of
+//! them is a primary; windows with at least 2 primaries; neighbours are the
+//! other pedestrians seen in an observed frame, in id order, missing frames
+//! masked, capped at the person table by distance to the primary's last
+//! position. Then the constant-velocity baseline and ADE / FDE.
+//!
+//! Errors are one-line messages naming the file (and line) at fault.
 
-use super::{usage_error, Failure, Options};
 use std::path::{Path, PathBuf};
 use transmotion::Scene;
 
 /// The ETH-UCY benchmark's frames when no model says otherwise (`--baseline cv` alone).
-const DEFAULT_T_OBS: usize = 8;
-const DEFAULT_T_PRED: usize = 12;
+pub const DEFAULT_T_OBS: usize = 8;
+pub const DEFAULT_T_PRED: usize = 12;
 /// Social-GAN keeps windows with more than one fully present pedestrian.
 const MIN_PRIMARIES: usize = 2;
 
 /// One evaluation sample: agent 0 is the primary.
-struct Sample {
-    trajectory: Vec<[f64; 2]>, // [N × t_obs]
-    present: Vec<bool>,        // [N × t_obs]
-    agents: usize,
-    future: Vec<[f64; 2]>, // [t_pred] the primary's truth
+#[derive(Debug, Clone)]
+pub struct Sample {
+    pub trajectory: Vec<[f64; 2]>, // [N × t_obs]
+    pub present: Vec<bool>,        // [N × t_obs]
+    pub agents: usize,
+    pub future: Vec<[f64; 2]>, // [t_pred] the primary's truth
 }
 
-pub(crate) fn run(o: &Options) -> Result<(), Failure> {
-    let data = o
-        .data
-        .as_ref()
-        .ok_or_else(|| usage_error("eval needs --data DIR"))?;
-    let baseline = match o.baseline.as_deref() {
-        None => false,
-        Some("cv") => true,
-        Some(other) => {
-            return Err(usage_error(format!(
-                "unknown --baseline `{other}` (only `cv`)"
-            )))
+impl Sample {
+    /// Fills `scene` (cleared first) with this sample's agents, ids empty,
+    /// missing frames left missing; agent 0, the primary, is the scene's primary.
+    pub fn fill_scene(&self, scene: &mut Scene) -> transmotion::Result<()> {
+        let t_obs = scene.t_obs();
+        scene.clear();
+        for a in 0..self.agents {
+            scene.add_agent("");
+            for t in 0..t_obs {
+                if self.present[a * t_obs + t] {
+                    scene.set_position(a, t, self.trajectory[a * t_obs + t])?;
+                }
+            }
         }
-    };
-    let model = if baseline && o.weights.is_none() {
-        None
-    } else {
-        Some(o.model()?)
-    };
-    let (t_obs, t_pred, max_agents) = match &model {
-        Some(m) => (m.config().t_obs, m.config().t_pred, m.config().person_rows),
-        None => (DEFAULT_T_OBS, DEFAULT_T_PRED, 1000),
-    };
-    if let Some(m) = &model {
-        if !baseline && m.config().cues.len() > 1 {
-            eprintln!(
-                "note: the {} model has visual cues; ETH-UCY gives trajectories only, so they are absent",
-                m.config().preset
-            );
-        }
-    }
-    let mut samples = Vec::new();
-    for file in txt_files(data)? {
-        let rows = read_rows(&file)?;
-        windows(&rows, t_obs, t_pred, max_agents, &mut samples);
-    }
-    if samples.is_empty() {
-        return Err(format!(
-            "{}: no evaluation windows (need {} consecutive frames)",
-            data.display(),
-            t_obs + t_pred
-        )
-        .into());
+        Ok(())
     }
 
-    let (mut ade, mut fde) = (0f64, 0f64);
-    let mut pred = vec![[0f64; 2]; t_pred];
-    match (&model, baseline) {
-        (_, true) => {
-            for s in &samples {
-                let last = s.trajectory[t_obs - 1];
-                let prev = s.trajectory[t_obs - 2];
-                let v = [last[0] - prev[0], last[1] - prev[1]];
-                for (k, p) in pred.iter_mut().enumerate() {
-                    let steps = (k + 1) as f64;
-                    *p = [last[0] + v[0] * steps, last[1] + v[1] * steps];
-                }
-                accumulate(&pred, &s.future, &mut ade, &mut fde);
-            }
+    /// Constant velocity: the primary's last observed step repeated, `out[t_pred]`.
+    pub fn constant_velocity(&self, t_obs: usize, out: &mut [[f64; 2]]) {
+        let last = self.trajectory[t_obs - 1];
+        let prev = self.trajectory[t_obs - 2];
+        let v = [last[0] - prev[0], last[1] - prev[1]];
+        for (k, p) in out.iter_mut().enumerate() {
+            let steps = (k + 1) as f64;
+            *p = [last[0] + v[0] * steps, last[1] + v[1] * steps];
         }
-        (Some(model), false) => {
-            let most = samples.iter().map(|s| s.agents).max().unwrap_or(1);
-            let mut session = model.session_with_threads(most, o.threads)?;
-            let mut scene = Scene::for_config(model.config());
-            let mut out = vec![[0f32; 2]; t_pred];
-            for s in &samples {
-                scene.clear();
-                for a in 0..s.agents {
-                    scene.add_agent("");
-                    for t in 0..t_obs {
-                        if s.present[a * t_obs + t] {
-                            scene.set_position(a, t, s.trajectory[a * t_obs + t])?;
-                        }
-                    }
-                }
-                session.predict(&scene, &mut out)?;
-                for (p, o) in pred.iter_mut().zip(&out) {
-                    *p = [o[0] as f64, o[1] as f64];
-                }
-                accumulate(&pred, &s.future, &mut ade, &mut fde);
-            }
-        }
-        (None, false) => unreachable!("a model is loaded unless --baseline is given"),
     }
-    let n = samples.len() as f64;
-    println!(
-        "ade={:.4} fde={:.4} samples={}",
-        ade / n,
-        fde / n,
-        samples.len()
-    );
-    Ok(())
 }
 
-fn accumulate(pred: &[[f64; 2]], truth: &[[f64; 2]], ade: &mut f64, fde: &mut f64) {
+/// Adds one sample's average (ADE) and final (FDE) displacement error of
+/// `pred` against `truth` (metres) to the running sums.
+pub fn accumulate(pred: &[[f64; 2]], truth: &[[f64; 2]], ade: &mut f64, fde: &mut f64) {
     let err: Vec<f64> = pred
         .iter()
         .zip(truth)
@@ -130,8 +69,24 @@ fn accumulate(pred: &[[f64; 2]], truth: &[[f64; 2]], ade: &mut f64, fde: &mut f6
     *fde += err[err.len() - 1];
 }
 
+/// Every sample of `path` (a file, or the `*.txt` files of a folder in name
+/// order), in file order.
+pub fn load(
+    path: &Path,
+    t_obs: usize,
+    t_pred: usize,
+    max_agents: usize,
+) -> Result<Vec<Sample>, String> {
+    let mut samples = Vec::new();
+    for file in txt_files(path)? {
+        let rows = read_rows(&file)?;
+        windows(&rows, t_obs, t_pred, max_agents, &mut samples);
+    }
+    Ok(samples)
+}
+
 /// A file, or the `*.txt` files of a folder in name order.
-fn txt_files(path: &Path) -> Result<Vec<PathBuf>, Failure> {
+fn txt_files(path: &Path) -> Result<Vec<PathBuf>, String> {
     if !path.is_dir() {
         return Ok(vec![path.to_path_buf()]);
     }
@@ -142,13 +97,13 @@ fn txt_files(path: &Path) -> Result<Vec<PathBuf>, Failure> {
         .collect();
     files.sort();
     if files.is_empty() {
-        return Err(format!("no .txt files in {}", path.display()).into());
+        return Err(format!("no .txt files in {}", path.display()));
     }
     Ok(files)
 }
 
 /// Rows `frame ped x y` (whitespace-separated; extra columns ignored).
-fn read_rows(path: &Path) -> Result<Vec<[f64; 4]>, Failure> {
+fn read_rows(path: &Path) -> Result<Vec<[f64; 4]>, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
     let mut rows = Vec::new();
@@ -165,13 +120,13 @@ fn read_rows(path: &Path) -> Result<Vec<[f64; 4]>, Failure> {
             )
         };
         if parts.len() < 4 {
-            return Err(bad().into());
+            return Err(bad());
         }
         let mut row = [0f64; 4];
         for (slot, p) in row.iter_mut().zip(&parts) {
             *slot = p.parse().map_err(|_| bad())?;
             if !slot.is_finite() {
-                return Err(bad().into());
+                return Err(bad());
             }
         }
         rows.push(row);
@@ -188,7 +143,7 @@ fn unique_index(values: impl Iterator<Item = f64> + Clone) -> (Vec<f64>, Vec<usi
     (unique, index)
 }
 
-/// Appends the samples of one file's rows.
+/// Appends the samples of one file's rows (`frame ped x y`) to `out`.
 fn windows(
     rows: &[[f64; 4]],
     t_obs: usize,

@@ -2,7 +2,8 @@
 //! world-coordinate predictions out.
 
 use super::{usage_error, write_output, Failure, Options};
-use transmotion::{json, Model, Scene};
+use transmotion::{json, AttentionMaps, Model, Scene};
+use transmotion_cli::json::{write_attention, write_prediction};
 
 pub(crate) fn run(o: &Options) -> Result<(), Failure> {
     let input = o
@@ -24,7 +25,7 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
             if line.trim().is_empty() {
                 continue;
             }
-            match predictor.run(line) {
+            match predictor.run(line, None) {
                 Ok(predictions) => out.push_str(&predictions),
                 Err(e) => {
                     // The other lines' results are kept; this line records its error.
@@ -44,27 +45,34 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
             return Err(format!("{}: {msg}", input.display()).into());
         }
     } else {
+        // `--attention FILE`: `{"attention": [...]}`, one entry per predicted
+        // agent, from the same predictions (each agent is predicted once).
+        let mut attention = o
+            .attention
+            .as_ref()
+            .map(|p| (p, String::from("{\"attention\":[")));
         out = predictor
-            .run(&text)
+            .run(&text, attention.as_mut().map(|(_, list)| list))
             .map_err(|e| format!("{}: {e}", input.display()))?;
         out.push('\n');
-        if let Some(path) = &o.attention {
-            let maps = super::plot::attention_json(&model, &text, o.all)
-                .map_err(|e| format!("{}: {e}", input.display()))?;
-            write_output(Some(path), &maps)?;
+        if let Some((path, mut list)) = attention {
+            list.push_str("]}\n");
+            write_output(Some(path), &list)?;
         }
         write_output(o.output.as_deref(), &out)?;
     }
     Ok(())
 }
 
-/// Parses scenes and predicts them, reusing one scene, one session and one output buffer.
+/// Parses scenes and predicts them, reusing one scene, one session, one output
+/// buffer and (with `--attention`) one set of attention maps.
 struct Predictor<'m> {
     model: &'m Model,
     all: bool,
     threads: usize,
     scene: Scene,
     session: Option<transmotion::Session<'m>>,
+    maps: Option<AttentionMaps>,
     future: Vec<[f32; 2]>,
 }
 
@@ -76,19 +84,26 @@ impl<'m> Predictor<'m> {
             threads,
             scene: Scene::for_config(model.config()),
             session: None,
+            maps: None,
             future: Vec::new(),
         }
     }
 
-    /// One scene's JSON text to its `{"predictions": [...]}` line.
-    fn run(&mut self, text: &str) -> transmotion::Result<String> {
+    /// One scene's JSON text to its `{"predictions": [...]}` line. With
+    /// `attention`, also appends each predicted agent's attention maps to that
+    /// `{"attention": [...]}` list being written, from the same predictions.
+    fn run(&mut self, text: &str, attention: Option<&mut String>) -> transmotion::Result<String> {
         let config = self.model.config();
         json::parse_scene(text, config, &mut self.scene)?;
         let n = self.scene.agents();
         if self.session.as_ref().is_none_or(|s| s.max_agents() < n) {
             self.session = Some(self.model.session_with_threads(n, self.threads)?);
         }
+        if attention.is_some() && self.maps.as_ref().is_none_or(|m| m.max_agents() < n) {
+            self.maps = Some(AttentionMaps::new(self.model, n)?);
+        }
         let session = self.session.as_mut().expect("session was just made");
+        let mut attention = attention.zip(self.maps.as_mut());
         let t_pred = config.t_pred;
         let agents: Vec<usize> = if self.all {
             (0..n).collect()
@@ -98,11 +113,20 @@ impl<'m> Predictor<'m> {
         self.future.resize(t_pred, [0.0; 2]);
         let mut out = String::from("{\"predictions\":[");
         for (k, &agent) in agents.iter().enumerate() {
-            session.predict_agent(&self.scene, agent, &mut self.future)?;
+            match attention.as_mut() {
+                Some((list, maps)) => {
+                    session.predict_with_attention(&self.scene, agent, &mut self.future, maps)?;
+                    if k > 0 {
+                        list.push(',');
+                    }
+                    write_attention(list, maps, &self.scene);
+                }
+                None => session.predict_agent(&self.scene, agent, &mut self.future)?,
+            }
             if k > 0 {
                 out.push(',');
             }
-            json::write_prediction(&mut out, self.scene.id(agent), &self.future);
+            write_prediction(&mut out, self.scene.id(agent), &self.future);
         }
         out.push_str("]}");
         Ok(out)

@@ -1,0 +1,84 @@
+//! `transmotion eval --weights W --data DIR [--baseline cv]`: ADE / FDE on
+//! ETH-UCY text files through the engine, on the samples of
+//! `transmotion_cli::eth_ucy` (the Social-GAN windowing of `converter/data.py`).
+//! The last line is exactly `ade=<f> fde=<f> samples=<n>`.
+
+use super::{usage_error, Failure, Options};
+use transmotion::Scene;
+use transmotion_cli::eth_ucy::{self, DEFAULT_T_OBS, DEFAULT_T_PRED};
+
+pub(crate) fn run(o: &Options) -> Result<(), Failure> {
+    let data = o
+        .data
+        .as_ref()
+        .ok_or_else(|| usage_error("eval needs --data DIR"))?;
+    let baseline = match o.baseline.as_deref() {
+        None => false,
+        Some("cv") => true,
+        Some(other) => {
+            return Err(usage_error(format!(
+                "unknown --baseline `{other}` (only `cv`)"
+            )))
+        }
+    };
+    let model = if baseline && o.weights.is_none() {
+        None
+    } else {
+        Some(o.model()?)
+    };
+    let (t_obs, t_pred, max_agents) = match &model {
+        Some(m) => (m.config().t_obs, m.config().t_pred, m.config().person_rows),
+        None => (DEFAULT_T_OBS, DEFAULT_T_PRED, 1000),
+    };
+    if let Some(m) = &model {
+        if !baseline && m.config().cues.len() > 1 {
+            eprintln!(
+                "note: the {} model has visual cues; ETH-UCY gives trajectories only, so they are absent",
+                m.config().preset
+            );
+        }
+    }
+    let samples = eth_ucy::load(data, t_obs, t_pred, max_agents)?;
+    if samples.is_empty() {
+        return Err(format!(
+            "{}: no evaluation windows (need {} consecutive frames)",
+            data.display(),
+            t_obs + t_pred
+        )
+        .into());
+    }
+
+    let (mut ade, mut fde) = (0f64, 0f64);
+    let mut pred = vec![[0f64; 2]; t_pred];
+    match (&model, baseline) {
+        (_, true) => {
+            for s in &samples {
+                s.constant_velocity(t_obs, &mut pred);
+                eth_ucy::accumulate(&pred, &s.future, &mut ade, &mut fde);
+            }
+        }
+        (Some(model), false) => {
+            let most = samples.iter().map(|s| s.agents).max().unwrap_or(1);
+            let mut session = model.session_with_threads(most, o.threads)?;
+            let mut scene = Scene::for_config(model.config());
+            let mut out = vec![[0f32; 2]; t_pred];
+            for s in &samples {
+                s.fill_scene(&mut scene)?;
+                session.predict(&scene, &mut out)?;
+                for (p, o) in pred.iter_mut().zip(&out) {
+                    *p = [o[0] as f64, o[1] as f64];
+                }
+                eth_ucy::accumulate(&pred, &s.future, &mut ade, &mut fde);
+            }
+        }
+        (None, false) => unreachable!("a model is loaded unless --baseline is given"),
+    }
+    let n = samples.len() as f64;
+    println!(
+        "ade={:.4} fde={:.4} samples={}",
+        ade / n,
+        fde / n,
+        samples.len()
+    );
+    Ok(())
+}
