@@ -2,8 +2,10 @@
 //! dropout) with the residual fused into the out-projection.
 
 use crate::exp::{exp_nonpositive, exp_nonpositive_fma};
-use crate::gemm::{gemm_nn_strided, gemm_nt_strided};
+use crate::gemm::gemm_nt_strided;
 use crate::linear::{linear, linear_residual, linear_residual_t, linear_t, panel_gemm};
+use crate::microkernel::gemm_nn_strided;
+use crate::path::{selected, Path};
 use crate::reduce;
 
 /// Queries are processed in blocks of at most this many rows, so the scores
@@ -435,16 +437,12 @@ pub struct Probs<'s, 'a> {
 /// would emulate each fused operation.
 fn softmax_rows(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    match crate::microkernel::selected() {
+    match selected() {
         // SAFETY: AVX-512F was detected by `selected`.
-        crate::microkernel::Path::Avx512 => {
-            return unsafe { softmax_avx512(scores, s, scale, sums) }
-        }
+        Path::Avx512 => return unsafe { softmax_avx512(scores, s, scale, sums) },
         // SAFETY: AVX2 and FMA were detected by `selected`.
-        crate::microkernel::Path::Avx2Fma => {
-            return unsafe { softmax_avx2(scores, s, scale, sums) }
-        }
-        crate::microkernel::Path::Faer => {}
+        Path::Avx2Fma => return unsafe { softmax_avx2(scores, s, scale, sums) },
+        Path::Faer => {}
     }
     softmax_rows_generic(scores, s, scale, sums, exp_nonpositive);
 }
@@ -739,7 +737,7 @@ mod tests {
                 // of the path this process runs.
                 let mut path_want = x.clone();
                 let mut path_sums = [0.0f32; 3];
-                if crate::microkernel::selected() == crate::microkernel::Path::Faer {
+                if selected() == Path::Faer {
                     softmax_rows_generic(&mut path_want, s, scale, &mut path_sums, exp_nonpositive);
                 } else {
                     path_want.copy_from_slice(&want);

@@ -355,7 +355,17 @@ fn tiles(
                     let (c0, nc) = (j * TILE_COLS, cols(j * TILE_COLS, d));
                     let kb = &mut scr.mid[..rows * nc];
                     let bias = &in_b[d + c0..d + c0 + nc];
-                    linear_t_cols(kb, x_rows, &in_t[d * d..2 * d * d], d, c0, bias, rows, d, nc);
+                    linear_t_cols(
+                        kb,
+                        x_rows,
+                        &in_t[d * d..2 * d * d],
+                        d,
+                        c0,
+                        bias,
+                        rows,
+                        d,
+                        nc,
+                    );
                     // SAFETY: features c0..c0 + nc of rows r0.. are this
                     // task's alone in this step.
                     unsafe { scatter_keys(&kt, kb, nc, r0, rows, c0, nc, s, d) };
@@ -571,6 +581,13 @@ unsafe fn norm_rows(
         let r0 = c * TILE_NORM_ROWS;
         let n = TILE_NORM_ROWS.min(rows - r0);
         // SAFETY: rows r0..r0 + n are this task's alone in this step.
-        layer_norm(unsafe { x.slice_mut(r0 * d, n * d) }, gamma, beta, n, d, eps);
+        layer_norm(
+            unsafe { x.slice_mut(r0 * d, n * d) },
+            gamma,
+            beta,
+            n,
+            d,
+            eps,
+        );
     }
 }

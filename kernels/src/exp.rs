@@ -11,8 +11,9 @@
 //! Only `x ≤ 0` is supported (the softmax passes `x - max`), which keeps
 //! `n ∈ [-127, 0]`. There is deliberately no final "if x is tiny then 0"
 //! select: LLVM may then drop the input clamp in the discarded lanes and
-//! compute with out-of-range exponents, which was measured to cost 4 ns per
-//! element instead of 1.6. Instead the clamp itself yields exact zeros.
+//! compute with out-of-range exponents, which is much slower (benches/notes.md,
+//! "Measurements cited by the kernels' code"). Instead the clamp itself
+//! yields exact zeros.
 
 /// The constants of the scheme, shared with the AVX-512 copy in `attention.rs`.
 pub(crate) mod consts {
@@ -67,9 +68,9 @@ pub(crate) fn exp_nonpositive(x: f32) -> f32 {
 /// reduction `x·log2 e + magic` and `r = x - n·ln 2` (two steps) and each
 /// Horner step are one FMA each, and `e^r = p·r² + r + 1` is two more
 /// Horner steps, `(p·r + 1)·r + 1`. Relative error under 1 ulp, as the
-/// unfused version (tested against f64 below: worst 7.3e-8 against
-/// 8.3e-8); the bits differ from it in some last places, so a kernel path
-/// uses one version or the other, never both.
+/// unfused version (tested against f64 below); the bits differ from it in
+/// some last places, so a kernel path uses one version or the other, never
+/// both.
 ///
 /// `f32::mul_add` is always the fused operation: inlined into code built
 /// for FMA (`#[target_feature(enable = "fma")]`) it is one instruction;
@@ -98,7 +99,7 @@ mod tests {
     use super::*;
 
     /// Relative error allowed against the f64 exponential: one f32 epsilon
-    /// (measured worst: about 8e-8, under 1 ulp).
+    /// (under 1 ulp; the test prints the worst it finds).
     const EXP_CLOSE: f64 = f32::EPSILON as f64;
 
     #[test]

@@ -1,37 +1,18 @@
-//! The one place the crate multiplies matrices.
-//!
-//! Every kernel goes through these helpers. All views are built over the
-//! caller's row-major slices, never copied, and every call is sequential:
-//! the result depends on the inputs alone.
-//!
-//! - `b` row-major `[k × n]` ([`gemm_nn_strided`]: attention's P·V and Q·Kᵀ;
-//!   the `linear_t*` kernels call the micro-kernel per 64-column panel of
-//!   their weights, transposed and panel-major since load): the register-tiled
-//!   micro-kernels of [`crate::microkernel`] (AVX-512F or AVX2+FMA, chosen
-//!   at run time), faer on other machines. `time_paths_at_engine_shapes` in
-//!   `kernels/tests/microkernel.rs` times both; one run on this machine (Zen 4
-//!   guest, 1 thread, under load) at the FFN shapes (m 20/30/64, k·n =
-//!   128·1024 both ways): 61-89 GFLOPS against faer's 52-84 with 64 MiB of
-//!   distinct weights cycled (from memory, as in the engine; level at
-//!   m 20, k 1024: 64 vs 66), 97-108 against 91-102 warm; P·V (n = 32)
-//!   86 against 65-70 at s = 20-30, level (102) at s = 435.
-//!   Attention's Q·Kᵀ too, against the keys transposed once per layer as they
-//!   are computed (`kt[d × s]`, [`crate::transpose_keys`]).
-//! - `w` in PyTorch layout `[n × k]` ([`gemm_nt`], [`gemm_nt_strided`]: the
-//!   embeddings, the head, the PyTorch-layout attention kept as a baseline):
-//!   faer (`Par::Seq`).
+//! faer's GEMM, the crate's only use of it: the PyTorch-layout [`crate::linear`]
+//! (`w[n × k]`, [`gemm_nt`]: the engine's embeddings and head) and the
+//! portable path of the micro-kernel's entry points ([`faer_nn_raw_out`],
+//! `b` row-major `[k × n]`). Every view is built over the caller's row-major
+//! slices, never copied, and every call is sequential (`Par::Seq`): the
+//! result depends on the inputs alone.
 //!
 //! Allocation: faer's f32 GEMM on x86-64 (AVX2/AVX-512) goes to
 //! `private-gemm-x86`, which packs into a thread-local buffer (about twice
 //! the L3 size) allocated on that thread's first large GEMM and reused ever
 //! after; small products (m·n·k ≤ 4096) use `nano-gemm` and m = 1 or n = 1
 //! use faer's matvec, neither of which allocates. See [`crate::warm_up_thread`].
-//! The micro-kernels never allocate.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
-
-use crate::microkernel;
 
 /// Ends every GEMM: clears the upper halves of the vector registers.
 ///
@@ -40,9 +21,8 @@ use crate::microkernel;
 /// return without `vzeroupper`. With the upper state left dirty, every
 /// legacy-SSE instruction that follows (all of this crate's own loops,
 /// compiled for baseline x86-64, and the engine's) pays a false dependency
-/// or a transition penalty: measured here, the softmax `exp` loop ran at
-/// 6.0 ns/element after one GEMM instead of 1.6 ns, and attention at s = 435
-/// spent most of its time there.
+/// or a transition penalty, several times the cost of the loop itself
+/// (benches/notes.md, "Measurements cited by the kernels' code").
 #[inline]
 fn clear_upper_state() {
     #[cfg(target_arch = "x86_64")]
@@ -120,49 +100,8 @@ pub(crate) fn gemm_nt_strided(
     clear_upper_state();
 }
 
-/// `out (+)= a · b` over strided row-major blocks (`b` is `[k × n]`, not
-/// transposed): attention's Q·Kᵀ (against the transposed keys) and P·V; the
-/// `linear_t*` kernels call the micro-kernel per weight panel instead. Runs
-/// the register-tiled micro-kernel of [`crate::microkernel`] where the CPU
-/// has AVX-512F or AVX2+FMA, faer elsewhere.
-///
-/// Every width goes to the micro-kernel, on the AVX2 path too. (Products
-/// wider than 256 columns used to go to faer on AVX2, a rule measured on
-/// the FFN up-projection before the weights were packed into panels. Timed
-/// again on attention's shapes, forced AVX2 on this Zen 4, hot in cache:
-/// Q·Kᵀ 55×32×435 at 98 GFLOPS against faer's 94, 21×32×435 at 93 against
-/// 85, 64×32×1344 at 100 against 95.)
-#[allow(clippy::too_many_arguments)]
-#[inline]
-pub(crate) fn gemm_nn_strided(
-    out: &mut [f32], // [m × n], row stride out_rs
-    out_rs: usize,
-    a: &[f32], // [m × k], row stride a_rs
-    a_rs: usize,
-    b: &[f32], // [k × n], row stride b_rs
-    b_rs: usize,
-    m: usize,
-    k: usize,
-    n: usize,
-    accumulate: bool,
-) {
-    microkernel::gemm_with(
-        microkernel::selected(),
-        out,
-        out_rs,
-        a,
-        a_rs,
-        b,
-        b_rs,
-        m,
-        k,
-        n,
-        accumulate,
-    );
-}
-
 /// `out (+)= a · b` through faer (`b` row-major `[k × n]`), writing through
-/// a raw pointer: the portable path of [`microkernel::gemm_raw_epilogue`].
+/// a raw pointer: the portable path of `microkernel::gemm_raw_epilogue`.
 ///
 /// # Safety
 ///
@@ -191,4 +130,20 @@ pub(crate) unsafe fn faer_nn_raw_out(
     let rhs = MatRef::from_row_major_slice_with_stride(b, k, n, b_rs);
     matmul(dst, accum(accumulate), lhs, rhs, 1.0, Par::Seq);
     clear_upper_state();
+}
+
+/// Makes faer's GEMM create this thread's packing buffer now, so that no
+/// later kernel call on this thread allocates. Cheap to call again. Call it
+/// once per thread that will run kernels (the engine: when it builds a
+/// workspace, and on each worker thread).
+pub fn warm_up_thread() {
+    // Detects the kernel path now (it reads the environment once).
+    crate::path::selected();
+    // Large enough (m·n·k > 4096, m, n > 1) to take the packed GEMM path
+    // rather than nano-gemm or matvec; small enough for the stack.
+    const M: usize = 17;
+    let a = [1.0f32; M * M]; // [M × M]
+    let mut out = [0.0f32; M * M]; // [M × M]
+    gemm_nt(&mut out, &a, &a, M, M, M, false);
+    std::hint::black_box(&out);
 }

@@ -28,20 +28,42 @@
 //!   so callers may split rows, column blocks or heads over threads freely.
 //! - Each kernel has a scalar twin in [`naive`] with the same signature whose
 //!   doc comment states the formula; the tests compare the two.
+//!
+//! ## Modules
+//!
+//! Each module uses only the ones above it in this list:
+//!
+//! 1. `path` (which [`Path`] runs), `shared` ([`SharedMut`]), `reduce`
+//!    (lane-parallel sums), `exp` (the softmax's exponential): no imports;
+//! 2. `gemm`: faer's GEMM (the PyTorch-layout [`linear`], the portable path,
+//!    [`warm_up_thread`]);
+//! 3. `pool`: the thread pool ([`Pool`]; each worker warms up its GEMM);
+//! 4. `microkernel`: the AVX-512 / AVX2 micro-kernels and their dispatch;
+//! 5. `linear`, `norm`, then `attention` (which uses `linear`) and `mlp`;
+//! 6. `encoder`: the encoder layer and its thread schedules;
+//! 7. `naive`: the scalar twins (they share only the argument checks).
 
-mod attention;
-mod encoder;
 mod exp;
-mod gemm;
-mod linear;
-#[doc(hidden)]
-pub mod microkernel;
-mod mlp;
-pub mod naive;
-mod norm;
-mod pool;
+mod path;
 mod reduce;
 mod shared;
+#[cfg(test)]
+mod testing;
+
+mod gemm;
+
+mod pool;
+
+mod microkernel;
+
+mod attention;
+mod linear;
+mod mlp;
+mod norm;
+
+mod encoder;
+
+pub mod naive;
 
 pub use attention::{
     attention_block_residual, attention_block_residual_t, attention_block_scratch_len,
@@ -52,6 +74,7 @@ pub use encoder::{
     encoder_layer, encoder_workspace_len, AttentionProbe, EncoderScratch, EncoderWeights,
     Sequences, TILE_MAX_ROWS,
 };
+pub use gemm::warm_up_thread;
 pub use linear::{
     linear, linear_relu, linear_relu_t, linear_residual, linear_residual_t, linear_t,
     linear_t_block, linear_t_cols, transpose, transpose_in_proj, Fuse, OutBlock, PanelCols, Rows,
@@ -59,6 +82,7 @@ pub use linear::{
 };
 pub use mlp::{mlp_residual, mlp_residual_t};
 pub use norm::{add_layer_norm, layer_norm};
+pub use path::{Path, PATH_ENV};
 pub use pool::{
     allowed_cpus, for_each_block, pin_current_thread, run_team, Pool, Team, TEAM_STEPS,
 };
@@ -68,25 +92,5 @@ pub use shared::SharedMut;
 /// (faer and plain Rust), the best the CPU supports unless the
 /// `TRANSMOTION_KERNELS` environment variable asks for a slower one.
 pub fn kernel_path() -> &'static str {
-    match microkernel::selected() {
-        microkernel::Path::Avx512 => "avx512",
-        microkernel::Path::Avx2Fma => "avx2",
-        microkernel::Path::Faer => "portable",
-    }
-}
-
-/// Makes faer's GEMM create this thread's packing buffer now, so that no
-/// later kernel call on this thread allocates. Cheap to call again. Call it
-/// once per thread that will run kernels (the engine: when it builds a
-/// workspace, and on each worker thread).
-pub fn warm_up_thread() {
-    // Detects the kernel path now (it reads the environment once).
-    microkernel::selected();
-    // Large enough (m·n·k > 4096, m, n > 1) to take the packed GEMM path
-    // rather than nano-gemm or matvec; small enough for the stack.
-    const M: usize = 17;
-    let a = [1.0f32; M * M]; // [M × M]
-    let mut out = [0.0f32; M * M]; // [M × M]
-    gemm::gemm_nt(&mut out, &a, &a, M, M, M, false);
-    std::hint::black_box(&out);
+    path::selected().name()
 }

@@ -8,7 +8,8 @@
 //! arithmetic, element for element.
 
 use crate::gemm::gemm_nt;
-use crate::microkernel::{gemm_raw_epilogue, selected, Epilogue};
+use crate::microkernel::{gemm_raw_epilogue, Epilogue};
+use crate::path::selected;
 
 #[inline]
 pub(crate) fn check_linear(
@@ -114,9 +115,8 @@ pub(crate) fn relu_in_place(x: &mut [f32]) {
     for v in x {
         // A comparison rather than `f32::max`: NaN propagates, as in torch.
         // Written as a select, not `if *v < 0.0 { *v = 0.0 }`: the conditional
-        // store compiled to a branch per element, which mispredicted on real
-        // activations and was 24-28% of an N = 1 prediction's time
-        // (perf, after the micro-kernels); the select vectorises.
+        // store compiles to a branch per element, which mispredicts on real
+        // activations (benches/notes.md); the select vectorises.
         *v = if *v < 0.0 { 0.0 } else { *v };
     }
 }

@@ -15,8 +15,8 @@
 //! the tile's stores. No packing buffer, no allocation, no per-call set-up
 //! beyond a few comparisons.
 //!
-//! Paths, picked once at run time (`is_x86_feature_detected!`, cached in an
-//! atomic, [`selected`]) and selectable for tests through [`gemm_with`]:
+//! Every entry point takes the [`Path`] to run (the caller passes
+//! [`crate::path::selected`], the tests each path in turn):
 //!
 //! - [`Path::Avx512`]: 64-column strips in tiles of 6 rows (24 zmm
 //!   accumulators); a strip of at most 32 columns (n = 32, or the tail) in
@@ -41,100 +41,10 @@
 //! in or on where the caller's row block starts: the AVX-512 and AVX2 paths
 //! give the same bits, and so does any split of the rows over threads.
 
-#[cfg(target_arch = "x86_64")]
-use core::sync::atomic::{AtomicU8, Ordering};
+use crate::path::Path;
 
-/// An implementation of [`gemm_with`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Path {
-    /// AVX-512F micro-kernel (8 × 32 tiles).
-    Avx512,
-    /// AVX2 + FMA micro-kernel (6 × 16 tiles).
-    Avx2Fma,
-    /// faer's GEMM (`Par::Seq`), the portable fallback.
-    Faer,
-}
-
-impl Path {
-    /// Every path, fastest first.
-    pub const ALL: [Path; 3] = [Path::Avx512, Path::Avx2Fma, Path::Faer];
-
-    /// Whether this machine can run the path.
-    pub fn is_supported(self) -> bool {
-        match self {
-            Path::Faer => true,
-            #[cfg(target_arch = "x86_64")]
-            Path::Avx512 => std::arch::is_x86_feature_detected!("avx512f"),
-            #[cfg(target_arch = "x86_64")]
-            Path::Avx2Fma => {
-                std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-            }
-            #[cfg(not(target_arch = "x86_64"))]
-            _ => false,
-        }
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-const UNKNOWN: u8 = 0;
-
-/// The detected path, as `Path as u8 + 1` (0 = not detected yet).
-#[cfg(target_arch = "x86_64")]
-static SELECTED: AtomicU8 = AtomicU8::new(UNKNOWN);
-
-/// The path this machine uses: the first supported of [`Path::ALL`] (or the
-/// one [`PATH_ENV`] names, if supported), detected on the first call and
-/// then read from an atomic (a load and a compare per call).
-#[inline]
-pub fn selected() -> Path {
-    #[cfg(target_arch = "x86_64")]
-    {
-        match SELECTED.load(Ordering::Relaxed) {
-            1 => Path::Avx512,
-            2 => Path::Avx2Fma,
-            3 => Path::Faer,
-            _ => detect(),
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        Path::Faer
-    }
-}
-
-#[cfg(target_arch = "x86_64")]
-#[cold]
-fn detect() -> Path {
-    let path = requested()
-        .filter(|p| p.is_supported())
-        .or_else(|| Path::ALL.into_iter().find(|p| p.is_supported()))
-        .unwrap_or(Path::Faer);
-    let code = match path {
-        Path::Avx512 => 1,
-        Path::Avx2Fma => 2,
-        Path::Faer => 3,
-    };
-    // Racing first calls store the same value.
-    SELECTED.store(code, Ordering::Relaxed);
-    path
-}
-
-/// The environment variable that can pick a slower path than the best one
-/// this machine supports, for tests of the other paths through the whole
-/// engine (`avx512`, `avx2` or `portable`; anything else, or a path the CPU
-/// lacks, is ignored). Read once, on the first kernel call.
-pub const PATH_ENV: &str = "TRANSMOTION_KERNELS";
-
-#[cfg(target_arch = "x86_64")]
-fn requested() -> Option<Path> {
-    match std::env::var_os(PATH_ENV)?.to_str()? {
-        "avx512" => Some(Path::Avx512),
-        "avx2" => Some(Path::Avx2Fma),
-        "portable" => Some(Path::Faer),
-        _ => None,
-    }
-}
+#[cfg(test)]
+mod tests;
 
 /// `(rows - 1) · rs + cols`: the elements a `rows × cols` block with row
 /// stride `rs` spans (`rows, cols ≥ 1`), or None on overflow.
@@ -154,7 +64,7 @@ fn span(rows: usize, rs: usize, cols: usize) -> Option<usize> {
 /// its dimensions and stride (or a stride is narrower than its row).
 #[allow(clippy::too_many_arguments)]
 #[inline]
-pub fn gemm_with(
+pub(crate) fn gemm_with(
     path: Path,
     out: &mut [f32], // [m × n], row stride out_rs
     out_rs: usize,
@@ -201,6 +111,37 @@ pub fn gemm_with(
     }
 }
 
+/// [`gemm_with`] on the path this process runs ([`crate::path::selected`]):
+/// attention's Q·Kᵀ (against the transposed keys) and P·V.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+pub(crate) fn gemm_nn_strided(
+    out: &mut [f32], // [m × n], row stride out_rs
+    out_rs: usize,
+    a: &[f32], // [m × k], row stride a_rs
+    a_rs: usize,
+    b: &[f32], // [k × n], row stride b_rs
+    b_rs: usize,
+    m: usize,
+    k: usize,
+    n: usize,
+    accumulate: bool,
+) {
+    gemm_with(
+        crate::path::selected(),
+        out,
+        out_rs,
+        a,
+        a_rs,
+        b,
+        b_rs,
+        m,
+        k,
+        n,
+        accumulate,
+    );
+}
+
 /// What [`gemm_raw_epilogue`] does with each element's sum `acc` of
 /// products (when it does not `accumulate` into `out`): `out = acc`, or
 /// `bias[j] + acc`, or `(residual[i, j] + bias[j]) + acc`, then `max(·, 0)`
@@ -208,18 +149,18 @@ pub fn gemm_with(
 /// bias (plus residual) and accumulating the product into it, without the
 /// separate passes over memory.
 #[derive(Clone, Copy, Debug)]
-pub struct Epilogue<'a> {
+pub(crate) struct Epilogue<'a> {
     /// `[n]`, the bias of the call's columns.
-    pub bias: Option<&'a [f32]>,
+    pub(crate) bias: Option<&'a [f32]>,
     /// `(residual, row stride)`, `[m × n]` (needs `bias`).
-    pub residual: Option<(&'a [f32], usize)>,
+    pub(crate) residual: Option<(&'a [f32], usize)>,
     /// ReLU after the rest.
-    pub relu: bool,
+    pub(crate) relu: bool,
 }
 
 impl Epilogue<'_> {
     /// No epilogue: `out = acc` (or `out + acc`).
-    pub const NONE: Epilogue<'static> = Epilogue {
+    pub(crate) const NONE: Epilogue<'static> = Epilogue {
         bias: None,
         residual: None,
         relu: false,
@@ -238,7 +179,7 @@ impl Epilogue<'_> {
 /// no other thread accesses those elements during the call, and they
 /// overlap none of the slices passed.
 #[allow(clippy::too_many_arguments)]
-pub unsafe fn gemm_raw_epilogue(
+pub(crate) unsafe fn gemm_raw_epilogue(
     path: Path,
     out: *mut f32,
     out_rs: usize,

@@ -1,6 +1,7 @@
 //! Layer normalisation over the last dimension, as `torch.nn.LayerNorm`
 //! (biased variance, `eps` inside the square root, affine gamma/beta).
 
+use crate::path::{selected, Path};
 use crate::reduce;
 
 #[inline]
@@ -44,12 +45,12 @@ pub fn layer_norm(
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    match crate::microkernel::selected() {
+    match selected() {
         // SAFETY: AVX-512F was detected by `selected`.
-        crate::microkernel::Path::Avx512 => return unsafe { rows_avx512(x, gamma, beta, d, eps) },
+        Path::Avx512 => return unsafe { rows_avx512(x, gamma, beta, d, eps) },
         // SAFETY: AVX2 and FMA were detected by `selected`.
-        crate::microkernel::Path::Avx2Fma => return unsafe { rows_avx2(x, gamma, beta, d, eps) },
-        crate::microkernel::Path::Faer => {}
+        Path::Avx2Fma => return unsafe { rows_avx2(x, gamma, beta, d, eps) },
+        Path::Faer => {}
     }
     rows_generic(x, gamma, beta, d, eps);
 }

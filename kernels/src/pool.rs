@@ -281,15 +281,15 @@ fn worker(s: &Shared, threads: usize, cpu: Option<usize>) {
             slot.get_or_insert((cpu, e));
         }
     }
-    crate::warm_up_thread();
+    crate::gemm::warm_up_thread();
     let epoch = || s.state.load(Ordering::Acquire) >> 16;
     let mut seen = 0u64;
     loop {
         // Spin briefly, then sleep until the epoch moves. The spin yields
         // now and then: a worker woken after an idle spell may have been
         // placed on the caller's core, where pure spinning would take the
-        // caller's time (measured: 2-thread predictions 20-100 ms apart went
-        // from 1.8 ms to 5-10 ms unpinned); yielding lets the caller run
+        // caller's time (spaced-out unpinned predictions became several
+        // times slower: benches/notes.md); yielding lets the caller run
         // until the scheduler moves this thread to the free core.
         let mut spins = 0;
         while epoch() == seen && spins < SPIN_ITERATIONS {
