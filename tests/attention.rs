@@ -11,15 +11,17 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use transmotion::{AttentionMaps, Cue, Model};
 
-/// Attention probabilities: recomputed from activations that agree with the
-/// reference within ACTIVATIONS; measured worst 2.1e-7 (jrdb-tiny), 1.7e-7 at
-/// real widths (jrdb-full, 6 + 3 layers).
+/// Attention probabilities: the forward pass's own float32 softmax (its
+/// polynomial exponential, each row scaled by 1/sum), from activations that
+/// agree with the reference within ACTIVATIONS. Probabilities are at most 1,
+/// so the absolute part is what counts: worst measured 2.6e-7 (jrdb-full,
+/// real widths), 1.8e-7 (jrdb-tiny).
 const ATTENTION: Tolerance = Tolerance {
     name: "ATTENTION",
     abs: 2e-6,
     rel: 1e-5,
 };
-/// A softmax row's sum: float64 normalisation, then each value rounded to f32.
+/// A softmax row's sum: each value `e_j · (1/Σe)` rounded to f32.
 const ROW_SUM: f32 = 1e-5;
 
 struct Counting;
