@@ -2,8 +2,7 @@
 //! dropout) with the residual fused into the out-projection.
 
 use crate::exp::{exp_nonpositive, exp_nonpositive_fma};
-use crate::gemm::gemm_nt_strided;
-use crate::linear::{linear, linear_residual, linear_residual_t, linear_t, panel_gemm};
+use crate::linear::{linear_residual_t, linear_t, panel_gemm};
 use crate::microkernel::gemm_nn_strided;
 use crate::path::{selected, Path};
 use crate::reduce;
@@ -12,194 +11,15 @@ use crate::reduce;
 /// buffer is `[ATTENTION_QUERY_BLOCK × s]` whatever `nq` is.
 pub const ATTENTION_QUERY_BLOCK: usize = 64;
 
-/// Weights of one `torch.nn.MultiheadAttention` (packed in_proj as
-/// `[Wq; Wk; Wv]`), borrowed from the model.
-#[derive(Clone, Copy, Debug)]
-pub struct AttentionWeights<'a> {
-    /// `[3d × d]`: rows `0..d` are Wq, `d..2d` Wk, `2d..3d` Wv.
-    pub in_proj_weight: &'a [f32],
-    /// `[3d]`: bq, bk, bv.
-    pub in_proj_bias: &'a [f32],
-    /// `[d × d]`
-    pub out_proj_weight: &'a [f32],
-    /// `[d]`
-    pub out_proj_bias: &'a [f32],
-}
-
-/// Scratch of [`attention_residual`], for these sizes:
-///
-/// ```text
-/// kv     [s × 2d]            row j = [k_j | v_j]
-/// block  attention_block_scratch_len(s, min(QB, nq), d)
-/// ```
-///
-/// and of [`attention_block_residual`]:
+/// Scratch elements [`attention_block_residual_t`] needs for a block of `bq`
+/// query rows against `s` keys:
 ///
 /// ```text
 /// q      [bq × d]   the block's queries; each head's context overwrites its queries
 /// scores [bq × s]   one head's scores for the block
 /// ```
-pub fn attention_scratch_len(s: usize, nq: usize, d: usize) -> usize {
-    2 * s * d + attention_block_scratch_len(s, nq.min(ATTENTION_QUERY_BLOCK), d)
-}
-
-/// Scratch elements [`attention_block_residual`] needs for a block of `bq` query rows.
 pub fn attention_block_scratch_len(s: usize, bq: usize, d: usize) -> usize {
     bq * d + bq * s
-}
-
-/// Keys and values of every row: `kv[rows × 2d] = x[rows × d] · [Wk; Wv]ᵀ + [bk; bv]`
-/// (row `j` is `[k_j | v_j]`). Rows are independent, so the caller may
-/// compute them in blocks.
-pub fn attention_kv(kv: &mut [f32], x: &[f32], w: AttentionWeights<'_>, rows: usize, d: usize) {
-    check_weights(&w, d);
-    linear(
-        kv,
-        x,
-        &w.in_proj_weight[d * d..],
-        &w.in_proj_bias[d..],
-        rows,
-        d,
-        2 * d,
-    );
-}
-
-fn check_weights(w: &AttentionWeights<'_>, d: usize) {
-    assert!(
-        w.in_proj_weight.len() == 3 * d * d
-            && w.in_proj_bias.len() == 3 * d
-            && w.out_proj_weight.len() == d * d
-            && w.out_proj_bias.len() == d,
-        "attention: weights for d={d} must be in_proj_weight {}, in_proj_bias {}, out_proj_weight {}, \
-         out_proj_bias {}; got {}, {}, {}, {}",
-        3 * d * d,
-        3 * d,
-        d * d,
-        d,
-        w.in_proj_weight.len(),
-        w.in_proj_bias.len(),
-        w.out_proj_weight.len(),
-        w.out_proj_bias.len()
-    );
-}
-
-/// Self-attention where only the first `nq` rows of `x` are queries; keys
-/// and values come from all `s` rows:
-/// `out[nq×d] = x[..nq] + MHA(x)[..nq]`, with per head `h` (width
-/// `dh = d / heads`) `softmax(Q_h K_hᵀ / sqrt(dh)) V_h`, heads concatenated,
-/// then `out_proj`. `nq == s` is ordinary self-attention; `nq < s` is the
-/// exact pruning of a last layer.
-///
-/// Computed as [`attention_kv`] over all rows, then
-/// [`attention_block_residual`] per block of [`ATTENTION_QUERY_BLOCK`] query
-/// rows, so a caller splitting the same blocks over threads gets the same bits.
-#[allow(clippy::too_many_arguments)]
-pub fn attention_residual(
-    out: &mut [f32], // [nq × d]
-    x: &[f32],       // [s × d]
-    w: AttentionWeights<'_>,
-    s: usize,
-    nq: usize,
-    d: usize,
-    heads: usize,
-    scratch: &mut [f32], // >= attention_scratch_len(s, nq, d)
-) {
-    check_attention(out, x, &w, s, nq, d, heads, scratch);
-    if nq == 0 {
-        return;
-    }
-    let (kv, block_scratch) = scratch.split_at_mut(2 * s * d);
-    attention_kv(kv, x, w, s, d);
-    for start in (0..nq).step_by(ATTENTION_QUERY_BLOCK) {
-        let bq = ATTENTION_QUERY_BLOCK.min(nq - start);
-        attention_block_residual(
-            &mut out[start * d..(start + bq) * d],
-            &x[start * d..(start + bq) * d],
-            kv,
-            w,
-            s,
-            bq,
-            d,
-            heads,
-            block_scratch,
-        );
-    }
-}
-
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn check_attention(
-    out: &[f32],
-    x: &[f32],
-    w: &AttentionWeights<'_>,
-    s: usize,
-    nq: usize,
-    d: usize,
-    heads: usize,
-    scratch: &[f32],
-) {
-    assert!(
-        heads > 0 && d % heads == 0 && nq <= s,
-        "attention: need heads > 0 dividing d and nq <= s; got heads={heads} d={d} nq={nq} s={s}"
-    );
-    assert!(
-        out.len() == nq * d && x.len() == s * d,
-        "attention: expected out {} and x {} elements (s={s} nq={nq} d={d}); got {} and {}",
-        nq * d,
-        s * d,
-        out.len(),
-        x.len()
-    );
-    check_weights(w, d);
-    let need = attention_scratch_len(s, nq, d);
-    assert!(
-        scratch.len() >= need,
-        "attention: scratch has {} elements, needs {need} (s={s} nq={nq} d={d})",
-        scratch.len()
-    );
-}
-
-/// One block of `bq <= ATTENTION_QUERY_BLOCK` query rows against precomputed
-/// keys and values: `out[bq×d] = xq + MHA(xq; kv)`, the residual fused into
-/// the out-projection epilogue.
-///
-/// Each softmax row subtracts its maximum; the exponentials are not divided
-/// by their sum before multiplying by `V_h`: the `dh`-wide context row is
-/// divided instead (`dh` divisions instead of `s`).
-#[allow(clippy::too_many_arguments)]
-pub fn attention_block_residual(
-    out: &mut [f32], // [bq × d]
-    xq: &[f32],      // [bq × d]
-    kv: &[f32],      // [s × 2d] from attention_kv
-    w: AttentionWeights<'_>,
-    s: usize,
-    bq: usize,
-    d: usize,
-    heads: usize,
-    scratch: &mut [f32], // >= attention_block_scratch_len(s, bq, d)
-) {
-    check_weights(&w, d);
-    block_core(
-        out,
-        xq,
-        kv,
-        s,
-        bq,
-        d,
-        heads,
-        scratch,
-        |q| {
-            linear(
-                q,
-                xq,
-                &w.in_proj_weight[..d * d],
-                &w.in_proj_bias[..d],
-                bq,
-                d,
-                d,
-            )
-        },
-        |out, ctx| linear_residual(out, ctx, w.out_proj_weight, w.out_proj_bias, xq, bq, d, d),
-    );
 }
 
 /// The weights of one attention layer transposed once at load (for the `_t` kernels).
@@ -230,8 +50,9 @@ fn check_weights_t(w: &AttentionWeightsT<'_>, d: usize) {
     );
 }
 
-/// [`attention_kv`] with transposed weights: `kv[rows × 2d]`, row `j` =
-/// `[k_j | v_j]`.
+/// Keys and values of every row: `kv[rows × 2d] = x[rows × d] · [Wkᵀ | Wvᵀ] + [bk | bv]`
+/// (row `j` is `[k_j | v_j]`). Rows are independent, so the caller may
+/// compute them in blocks.
 pub fn attention_kv_t(kv: &mut [f32], x: &[f32], w: AttentionWeightsT<'_>, rows: usize, d: usize) {
     check_weights_t(&w, d);
     assert!(
@@ -283,9 +104,12 @@ pub fn transpose_keys(kt: &mut [f32], kv: &[f32], s: usize, d: usize) {
     }
 }
 
-/// [`attention_block_residual`] with transposed weights and the sequence's
-/// keys also transposed (`kt[d × s]`, [`transpose_keys`]): per head
-/// `scores = Q_h · Kᵀ_h` on the micro-kernel, the `1/sqrt(dh)` scale folded
+/// Self-attention of one block of `bq <= ATTENTION_QUERY_BLOCK` query rows
+/// against precomputed keys and values, the residual fused into the
+/// out-projection: `out[bq×d] = xq + MHA(xq; kv)`, with per head `h` (width
+/// `dh = d / heads`) `softmax(Q_h K_hᵀ / sqrt(dh)) V_h`, heads concatenated,
+/// then `out_proj`. Per head `scores = Q_h · Kᵀ_h` on the micro-kernel
+/// (against the keys transposed, `kt[d × s]`, [`transpose_keys`]), the `1/sqrt(dh)` scale folded
 /// into the exponent pass (`exp(scale·x − scale·max x)`, which is exactly
 /// `exp(y − max y)` for `y = scale·x`: rounding is monotone), the softmax
 /// rows in SIMD code selected at run time, then `P · V_h`.
@@ -617,91 +441,6 @@ fn check_block(
         scratch.len(),
         attention_block_scratch_len(s, bq, d)
     );
-}
-
-/// The attention of one query block, whatever the weight layout:
-/// `project_q(q)` writes the block's queries, `project_out(out, ctx)` the
-/// out-projection plus residual.
-#[allow(clippy::too_many_arguments)]
-fn block_core(
-    out: &mut [f32],
-    xq: &[f32],
-    kv: &[f32],
-    s: usize,
-    bq: usize,
-    d: usize,
-    heads: usize,
-    scratch: &mut [f32],
-    project_q: impl FnOnce(&mut [f32]),
-    project_out: impl FnOnce(&mut [f32], &[f32]),
-) {
-    check_block(out, xq, kv, s, bq, d, heads, scratch);
-    if bq == 0 {
-        return;
-    }
-    let (q, rest) = scratch.split_at_mut(bq * d);
-    let scores = &mut rest[..bq * s]; // [bq × s]
-    let dh = d / heads;
-    let scale = 1.0 / (dh as f32).sqrt();
-
-    // Q = xq · Wqᵀ + bq
-    project_q(q);
-
-    let mut row_sums = [0.0f32; ATTENTION_QUERY_BLOCK];
-    for h in 0..heads {
-        let col = h * dh;
-        // scores = Q_h · K_hᵀ / sqrt(dh)
-        gemm_nt_strided(
-            scores,
-            s,
-            &q[col..],
-            d,
-            &kv[col..],
-            2 * d,
-            bq,
-            dh,
-            s,
-            scale,
-            false,
-        );
-        for (row, sum) in scores.chunks_exact_mut(s).zip(&mut row_sums) {
-            *sum = exp_shifted_in_place(row);
-        }
-        // ctx_h = exp(scores) · V_h, written over Q_h
-        gemm_nn_strided(
-            &mut q[col..],
-            d,
-            scores,
-            s,
-            &kv[d + col..],
-            2 * d,
-            bq,
-            s,
-            dh,
-            false,
-        );
-        for (i, &sum) in row_sums[..bq].iter().enumerate() {
-            let inv = 1.0 / sum;
-            for v in &mut q[col + i * d..col + i * d + dh] {
-                *v *= inv;
-            }
-        }
-    }
-
-    // out = xq + ctx · Woᵀ + bo
-    project_out(out, q);
-}
-
-/// `row[j] = exp(row[j] - max(row))`, returns `Σ row[j]` (≥ 1 unless NaN).
-/// Three simple passes over a cache-resident row: each vectorises on its own
-/// (one fused loop with lane accumulators did not).
-#[inline]
-fn exp_shifted_in_place(row: &mut [f32]) -> f32 {
-    let m = reduce::max(row);
-    for v in row.iter_mut() {
-        *v = exp_nonpositive(*v - m);
-    }
-    reduce::sum(row)
 }
 
 #[cfg(test)]

@@ -57,7 +57,7 @@ fn accum(accumulate: bool) -> Accum {
     }
 }
 
-/// `out[m×n] (+)= alpha · a[m×k] · w[n×k]ᵀ`, all contiguous row-major: the
+/// `out[m×n] (+)= a[m×k] · w[n×k]ᵀ`, all contiguous row-major: the
 /// linear-layer product with PyTorch-layout weights.
 #[inline]
 pub(crate) fn gemm_nt(
@@ -69,34 +69,13 @@ pub(crate) fn gemm_nt(
     n: usize,
     accumulate: bool,
 ) {
-    gemm_nt_strided(out, n, a, k, w, k, m, k, n, 1.0, accumulate);
-}
-
-/// `out (+)= alpha · a · wᵀ` over strided row-major blocks: row `i` of `out`
-/// starts at `out[i * out_rs]`, of `a` at `a[i * a_rs]`, of `w` at
-/// `w[j * w_rs]`. Used per attention head on column slices of Q and KV.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-pub(crate) fn gemm_nt_strided(
-    out: &mut [f32], // [m × n], row stride out_rs
-    out_rs: usize,
-    a: &[f32], // [m × k], row stride a_rs
-    a_rs: usize,
-    w: &[f32], // [n × k], row stride w_rs
-    w_rs: usize,
-    m: usize,
-    k: usize,
-    n: usize,
-    alpha: f32,
-    accumulate: bool,
-) {
     if m == 0 || n == 0 {
         return;
     }
-    let dst = row_major_mut(out, m, n, out_rs);
-    let lhs = MatRef::from_row_major_slice_with_stride(a, m, k, a_rs);
-    let rhs = MatRef::from_row_major_slice_with_stride(w, n, k, w_rs).transpose();
-    matmul(dst, accum(accumulate), lhs, rhs, alpha, Par::Seq);
+    let dst = row_major_mut(out, m, n, n);
+    let lhs = MatRef::from_row_major_slice_with_stride(a, m, k, k);
+    let rhs = MatRef::from_row_major_slice_with_stride(w, n, k, k).transpose();
+    matmul(dst, accum(accumulate), lhs, rhs, 1.0, Par::Seq);
     clear_upper_state();
 }
 

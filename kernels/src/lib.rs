@@ -15,8 +15,8 @@
 //!   layout `w: [n_out × k_in]`, so `y = x · wᵀ + b`.
 //! - Kernels are plain functions: **output first, dimensions last**.
 //! - **No kernel allocates.** Scratch is sized by the caller up front
-//!   ([`attention_scratch_len`], `rows * f` for [`mlp_residual`]) and handed
-//!   in. The one exception sits inside faer's GEMM: a per-thread packing
+//!   ([`attention_block_scratch_len`], `rows * f` for [`mlp_residual_t`],
+//!   [`encoder_workspace_len`], [`EncoderScratch`]) and handed in. The one exception sits inside faer's GEMM: a per-thread packing
 //!   buffer made on that thread's first large product; call
 //!   [`warm_up_thread`] on each thread when building a workspace and every
 //!   later call is allocation-free (checked by `tests/no_alloc.rs`).
@@ -66,9 +66,8 @@ mod encoder;
 pub mod naive;
 
 pub use attention::{
-    attention_block_residual, attention_block_residual_t, attention_block_scratch_len,
-    attention_head, attention_kv, attention_kv_t, attention_residual, attention_scratch_len,
-    transpose_keys, AttentionWeights, AttentionWeightsT, Probs, ATTENTION_QUERY_BLOCK,
+    attention_block_residual_t, attention_block_scratch_len, attention_head, attention_kv_t,
+    transpose_keys, AttentionWeightsT, Probs, ATTENTION_QUERY_BLOCK,
 };
 pub use encoder::{
     encoder_layer, encoder_workspace_len, AttentionProbe, EncoderScratch, EncoderWeights,
@@ -76,12 +75,11 @@ pub use encoder::{
 };
 pub use gemm::warm_up_thread;
 pub use linear::{
-    linear, linear_relu, linear_relu_t, linear_residual, linear_residual_t, linear_t,
-    linear_t_block, linear_t_cols, transpose, transpose_in_proj, Fuse, OutBlock, PanelCols, Rows,
-    PANEL,
+    linear, linear_relu_t, linear_residual_t, linear_t, linear_t_block, linear_t_cols, transpose,
+    transpose_in_proj, Fuse, OutBlock, PanelCols, Rows, PANEL,
 };
-pub use mlp::{mlp_residual, mlp_residual_t};
-pub use norm::{add_layer_norm, layer_norm};
+pub use mlp::mlp_residual_t;
+pub use norm::layer_norm;
 pub use path::{Path, PATH_ENV};
 pub use pool::{
     allowed_cpus, for_each_block, pin_current_thread, run_team, Pool, Team, TEAM_STEPS,

@@ -56,69 +56,9 @@ pub fn linear(
     k: usize,
     n: usize,
 ) {
-    linear_any(out, a, w, bias, m, k, n);
-}
-
-/// `out[m×n] = relu(a[m×k] · w[n×k]ᵀ + bias[n])`
-pub fn linear_relu(
-    out: &mut [f32], // [m × n]
-    a: &[f32],       // [m × k]
-    w: &[f32],       // [n × k]
-    bias: &[f32],    // [n]
-    m: usize,
-    k: usize,
-    n: usize,
-) {
-    linear_any(out, a, w, bias, m, k, n);
-    relu_in_place(out);
-}
-
-/// `out[m×n] = residual[m×n] + a[m×k] · w[n×k]ᵀ + bias[n]`
-///
-/// The sum is formed as `(residual + bias) + a·wᵀ`, which may differ from
-/// PyTorch's `residual + (a·wᵀ + bias)` in the last bit.
-#[allow(clippy::too_many_arguments)]
-pub fn linear_residual(
-    out: &mut [f32],  // [m × n]
-    a: &[f32],        // [m × k]
-    w: &[f32],        // [n × k]
-    bias: &[f32],     // [n]
-    residual: &[f32], // [m × n]
-    m: usize,
-    k: usize,
-    n: usize,
-) {
-    linear_residual_any(out, a, w, bias, residual, m, k, n);
-}
-
-/// `out = residual + bias` (broadcast over rows): the epilogue of the
-/// residual linears, written before the GEMM accumulates.
-fn fill_residual_bias(out: &mut [f32], residual: &[f32], bias: &[f32], m: usize, n: usize) {
-    assert!(
-        residual.len() == m * n,
-        "linear_residual: residual has {} elements, expected {} (m={m} n={n})",
-        residual.len(),
-        m * n
-    );
-    if n > 0 {
-        for (o_row, r_row) in out.chunks_exact_mut(n).zip(residual.chunks_exact(n)) {
-            for ((o, &r), &b) in o_row.iter_mut().zip(r_row).zip(bias) {
-                *o = r + b;
-            }
-        }
-    }
-}
-
-/// `x = max(x, 0)` elementwise. NaN stays NaN (like `torch.relu`).
-#[inline]
-pub(crate) fn relu_in_place(x: &mut [f32]) {
-    for v in x {
-        // A comparison rather than `f32::max`: NaN propagates, as in torch.
-        // Written as a select, not `if *v < 0.0 { *v = 0.0 }`: the conditional
-        // store compiles to a branch per element, which mispredicts on real
-        // activations (benches/notes.md); the select vectorises.
-        *v = if *v < 0.0 { 0.0 } else { *v };
-    }
+    check_linear(out, a, w, bias, m, k, n);
+    fill_bias(out, bias, n);
+    gemm_nt(out, a, w, m, k, n, true);
 }
 
 /// [`linear`] with the weights transposed: `out[m×n] = a[m×k] · wt[k×n] + bias[n]`
@@ -136,7 +76,8 @@ pub fn linear_t(
     linear_t_fused(out, a, wt, bias, None, m, k, n, false);
 }
 
-/// [`linear_relu`] with transposed weights `wt[k×n]`.
+/// `out[m×n] = relu(a[m×k] · wt[k×n] + bias[n])`, `wt = wᵀ` panel-major
+/// ([`transpose`]); the ReLU keeps NaN (as `torch.relu`).
 pub fn linear_relu_t(
     out: &mut [f32], // [m × n]
     a: &[f32],       // [m × k]
@@ -150,7 +91,11 @@ pub fn linear_relu_t(
     linear_t_fused(out, a, wt, bias, None, m, k, n, true);
 }
 
-/// [`linear_residual`] with transposed weights `wt[k×n]`.
+/// `out[m×n] = residual[m×n] + a[m×k] · wt[k×n] + bias[n]`, `wt = wᵀ`
+/// panel-major ([`transpose`]).
+///
+/// The sum is formed as `(residual + bias) + a·wt`, which may differ from
+/// PyTorch's `residual + (a·wᵀ + bias)` in the last bit.
 #[allow(clippy::too_many_arguments)]
 pub fn linear_residual_t(
     out: &mut [f32],  // [m × n]
@@ -363,30 +308,6 @@ pub fn transpose_in_proj(wt: &mut [f32], w: &[f32], d: usize) {
         let r = i * d * d..(i + 1) * d * d;
         transpose(&mut wt[r.clone()], &w[r], d, d);
     }
-}
-
-/// `out = a · wᵀ + bias` (PyTorch layout): the bias fill, then faer accumulates.
-fn linear_any(out: &mut [f32], a: &[f32], w: &[f32], bias: &[f32], m: usize, k: usize, n: usize) {
-    check_linear(out, a, w, bias, m, k, n);
-    fill_bias(out, bias, n);
-    gemm_nt(out, a, w, m, k, n, true);
-}
-
-/// `out = residual + bias + a · wᵀ` (PyTorch layout).
-#[allow(clippy::too_many_arguments)]
-fn linear_residual_any(
-    out: &mut [f32],
-    a: &[f32],
-    w: &[f32],
-    bias: &[f32],
-    residual: &[f32],
-    m: usize,
-    k: usize,
-    n: usize,
-) {
-    check_linear(out, a, w, bias, m, k, n);
-    fill_residual_bias(out, residual, bias, m, n);
-    gemm_nt(out, a, w, m, k, n, true);
 }
 
 /// Rows of a row-major matrix: row `i` starts at `data[i · rs]`.

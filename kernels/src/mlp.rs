@@ -1,31 +1,12 @@
 //! The feed-forward block of a transformer encoder layer, residual fused.
 
-use crate::linear::{linear_relu, linear_relu_t, linear_residual, linear_residual_t};
+use crate::linear::{linear_relu_t, linear_residual_t};
 
-/// `out[rows×d] = x + relu(x · w1ᵀ + b1) · w2ᵀ + b2`
+/// `out[rows×d] = x + relu(x · w1ᵀ + b1) · w2ᵀ + b2`, both weights
+/// transposed at load (`w1t = w1ᵀ [d×f]`, `w2t = w2ᵀ [f×d]`, panel-major).
 ///
-/// Bias and ReLU are fused into the first GEMM's epilogue, bias and residual
-/// into the second's.
-#[allow(clippy::too_many_arguments)]
-pub fn mlp_residual(
-    out: &mut [f32], // [rows × d]
-    x: &[f32],       // [rows × d]
-    w1: &[f32],      // [f × d]
-    b1: &[f32],      // [f]
-    w2: &[f32],      // [d × f]
-    b2: &[f32],      // [d]
-    rows: usize,
-    d: usize,
-    f: usize,
-    hidden: &mut [f32], // >= [rows × f]
-) {
-    let hidden = hidden_rows(hidden, rows, f);
-    linear_relu(hidden, x, w1, b1, rows, d, f);
-    linear_residual(out, hidden, w2, b2, x, rows, f, d);
-}
-
-/// [`mlp_residual`] with both weights transposed at load: `w1t = w1ᵀ [d×f]`,
-/// `w2t = w2ᵀ [f×d]`.
+/// Bias and ReLU are fused into the first product's epilogue, bias and
+/// residual into the second's.
 #[allow(clippy::too_many_arguments)]
 pub fn mlp_residual_t(
     out: &mut [f32], // [rows × d]

@@ -4,9 +4,27 @@
 //! Dot products, means and softmax sums accumulate in f64, so a twin is
 //! closer to the exact value than either f32 implementation under test.
 
-use crate::attention::check_attention;
 use crate::linear::check_linear;
-use crate::AttentionWeights;
+
+/// Weights of one `torch.nn.MultiheadAttention` in PyTorch layout (packed
+/// in_proj as `[Wq; Wk; Wv]`), for [`attention_residual`].
+#[derive(Clone, Copy, Debug)]
+pub struct AttentionWeights<'a> {
+    /// `[3d × d]`: rows `0..d` are Wq, `d..2d` Wk, `2d..3d` Wv.
+    pub in_proj_weight: &'a [f32],
+    /// `[3d]`: bq, bk, bv.
+    pub in_proj_bias: &'a [f32],
+    /// `[d × d]`
+    pub out_proj_weight: &'a [f32],
+    /// `[d]`
+    pub out_proj_bias: &'a [f32],
+}
+
+/// Elements of [`attention_residual`]'s scratch: `kv [s × 2d]`, one query
+/// row `[d]` and its probabilities `[s]`.
+pub fn attention_scratch_len(s: usize, d: usize) -> usize {
+    2 * s * d + d + s
+}
 
 /// `out[i,j] = bias[j] + Σ_c a[i,c] · w[j,c]`
 pub fn linear(
@@ -98,35 +116,13 @@ pub fn layer_norm(
     }
 }
 
-/// `out = LayerNorm(a + b)`, the sum rounded to f32 first (as PyTorch does).
-#[allow(clippy::too_many_arguments)]
-pub fn add_layer_norm(
-    out: &mut [f32], // [rows × d]
-    a: &[f32],       // [rows × d]
-    b: &[f32],       // [rows × d]
-    gamma: &[f32],   // [d]
-    beta: &[f32],    // [d]
-    rows: usize,
-    d: usize,
-    eps: f32,
-) {
-    assert!(
-        out.len() == rows * d && a.len() == rows * d && b.len() == rows * d,
-        "add_layer_norm: lengths"
-    );
-    for i in 0..rows * d {
-        out[i] = a[i] + b[i];
-    }
-    layer_norm(out, gamma, beta, rows, d, eps);
-}
-
 /// For each query `i < nq` and head `h` (columns `h·dh .. (h+1)·dh`,
 /// `dh = d / heads`), with `q = x[..nq]·Wqᵀ + bq`, `k = x·Wkᵀ + bk`,
 /// `v = x·Wvᵀ + bv`:
 /// `score_j = Σ_c q[i,c] k[j,c] / sqrt(dh)`,
 /// `p_j = exp(score_j - max score) / Σ_j' exp(score_j' - max score)`,
 /// `ctx[i,c] = Σ_j p_j v[j,c]`; then `out = x[..nq] + ctx·Woᵀ + bo`.
-/// One query at a time, in the fast kernel's scratch (kv, then a query row and its probabilities).
+/// One query at a time, in `scratch` ([`attention_scratch_len`]).
 #[allow(clippy::too_many_arguments)]
 pub fn attention_residual(
     out: &mut [f32], // [nq × d]
@@ -136,9 +132,19 @@ pub fn attention_residual(
     nq: usize,
     d: usize,
     heads: usize,
-    scratch: &mut [f32], // >= attention_scratch_len(s, nq, d)
+    scratch: &mut [f32], // >= attention_scratch_len(s, d)
 ) {
-    check_attention(out, x, &w, s, nq, d, heads, scratch);
+    assert!(
+        heads > 0 && d % heads == 0 && nq <= s,
+        "attention: heads={heads} d={d} nq={nq} s={s}"
+    );
+    assert!(
+        out.len() == nq * d && x.len() == s * d && scratch.len() >= attention_scratch_len(s, d),
+        "attention: out {} x {} scratch {} for s={s} nq={nq} d={d}",
+        out.len(),
+        x.len(),
+        scratch.len()
+    );
     if nq == 0 {
         return;
     }

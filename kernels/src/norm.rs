@@ -81,42 +81,6 @@ unsafe fn rows_avx2(x: &mut [f32], gamma: &[f32], beta: &[f32], d: usize, eps: f
     rows_generic(x, gamma, beta, d, eps);
 }
 
-/// `out[rows×d] = LayerNorm(a + b)`: the residual add fused into the norm
-/// (one row of `a + b` is formed in `out` and normalised while still in L1).
-#[allow(clippy::too_many_arguments)]
-pub fn add_layer_norm(
-    out: &mut [f32], // [rows × d]
-    a: &[f32],       // [rows × d]
-    b: &[f32],       // [rows × d]
-    gamma: &[f32],   // [d]
-    beta: &[f32],    // [d]
-    rows: usize,
-    d: usize,
-    eps: f32,
-) {
-    check_norm(out.len(), gamma, beta, rows, d, "add_layer_norm");
-    assert!(
-        a.len() == rows * d && b.len() == rows * d,
-        "add_layer_norm: a has {}, b has {} elements, expected {} (rows={rows} d={d})",
-        a.len(),
-        b.len(),
-        rows * d
-    );
-    if d == 0 {
-        return;
-    }
-    for ((o, ra), rb) in out
-        .chunks_exact_mut(d)
-        .zip(a.chunks_exact(d))
-        .zip(b.chunks_exact(d))
-    {
-        for ((o, &x), &y) in o.iter_mut().zip(ra).zip(rb) {
-            *o = x + y;
-        }
-        normalize_row(o, gamma, beta, eps);
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -7,24 +7,6 @@
 /// Number of independent accumulators.
 pub(crate) const LANES: usize = 8;
 
-/// `Σ x[i]`
-#[inline(always)]
-pub(crate) fn sum(x: &[f32]) -> f32 {
-    let mut acc = [0.0f32; LANES];
-    let chunks = x.chunks_exact(LANES);
-    let tail = chunks.remainder();
-    for c in chunks {
-        for l in 0..LANES {
-            acc[l] += c[l];
-        }
-    }
-    let mut s = combine(acc);
-    for &v in tail {
-        s += v;
-    }
-    s
-}
-
 /// `Σ x[i]` with sixteen lane accumulators (one AVX-512 vector; two AVX2
 /// ones), the last `len % 16` elements going into the first lanes, then
 /// lanes `l` and `l + 8` added and [`combine`]d. The softmax's sum, whose

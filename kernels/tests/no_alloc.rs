@@ -11,7 +11,7 @@ use std::cell::Cell;
 
 use common::Rng;
 use transmotion_kernels as k;
-use transmotion_kernels::AttentionWeights;
+use transmotion_kernels::{AttentionWeightsT, EncoderWeights};
 
 struct Counting;
 
@@ -66,71 +66,83 @@ fn allocations(f: impl FnOnce()) -> usize {
     COUNT.with(|c| c.get())
 }
 
+fn t(w: &[f32], n: usize, kk: usize) -> Vec<f32> {
+    let mut wt = vec![0.0; n * kk];
+    k::transpose(&mut wt, w, n, kk);
+    wt
+}
+
 /// Buffers for one encoder layer of width `d`, FFN width `f`, length `s`.
 struct Layer {
     x: Vec<f32>,       // [s × d]
     y: Vec<f32>,       // [s × d]
     out: Vec<f32>,     // [s × d]
-    in_w: Vec<f32>,    // [3d × d]
+    in_t: Vec<f32>,    // [3d × d], transpose_in_proj layout
     in_b: Vec<f32>,    // [3d]
-    out_w: Vec<f32>,   // [d × d]
+    out_w: Vec<f32>,   // [d × d] PyTorch layout
+    out_t: Vec<f32>,   // [d × d] transposed
     out_b: Vec<f32>,   // [d]
-    w1: Vec<f32>,      // [f × d]
+    w1: Vec<f32>,      // [f × d] PyTorch layout
+    w1t: Vec<f32>,     // [d × f] transposed
     b1: Vec<f32>,      // [f]
-    w2: Vec<f32>,      // [d × f]
+    w2t: Vec<f32>,     // [f × d] transposed
     b2: Vec<f32>,      // [d]
     gamma: Vec<f32>,   // [d]
     beta: Vec<f32>,    // [d]
     hidden: Vec<f32>,  // [s × f]
-    scratch: Vec<f32>, // attention_scratch_len(s, s, d)
+    kv: Vec<f32>,      // [s × 2d]
+    kt: Vec<f32>,      // [d × s]
+    scratch: Vec<f32>, // attention_block_scratch_len(s, 64, d)
+    ws: Vec<f32>,      // encoder_workspace_len(s, d, f)
+    enc: [k::EncoderScratch; 1],
 }
 
 impl Layer {
     fn new(s: usize, d: usize, f: usize) -> Self {
         let mut r = Rng::new(s as u64 * 31 + d as u64);
         let sc = 1.0 / (d as f32).sqrt();
+        let mut in_t = vec![0.0; 3 * d * d];
+        k::transpose_in_proj(&mut in_t, &r.vec(3 * d * d, sc), d);
+        let out_w = r.vec(d * d, sc);
+        let w1 = r.vec(f * d, sc);
         Layer {
             x: r.vec(s * d, 1.0),
             y: r.vec(s * d, 1.0),
             out: vec![0.0; s * d],
-            in_w: r.vec(3 * d * d, sc),
+            in_t,
             in_b: r.vec(3 * d, 0.1),
-            out_w: r.vec(d * d, sc),
+            out_t: t(&out_w, d, d),
+            out_w,
             out_b: r.vec(d, 0.1),
-            w1: r.vec(f * d, sc),
+            w1t: t(&w1, f, d),
+            w1,
             b1: r.vec(f, 0.1),
-            w2: r.vec(d * f, 1.0 / (f as f32).sqrt()),
+            w2t: t(&r.vec(d * f, 1.0 / (f as f32).sqrt()), d, f),
             b2: r.vec(d, 0.1),
             gamma: r.vec(d, 1.0),
             beta: r.vec(d, 1.0),
             hidden: vec![0.0; s * f],
-            scratch: vec![0.0; k::attention_scratch_len(s, s, d)],
+            kv: vec![0.0; s * 2 * d],
+            kt: vec![0.0; s * d],
+            scratch: vec![0.0; k::attention_block_scratch_len(s, k::ATTENTION_QUERY_BLOCK, d)],
+            ws: vec![0.0; k::encoder_workspace_len(s, d, f)],
+            enc: [k::EncoderScratch::new(s, d, f)],
         }
     }
 
-    /// Calls every public kernel once at these sizes (rows = s, nq = s and a
-    /// pruned nq, GEMMs of every shape class faer dispatches on).
+    /// Calls every public kernel once at these sizes (rows = s, GEMMs of
+    /// every shape class faer dispatches on, the encoder layer on all rows
+    /// and on a pruned set of query rows).
     fn run_all(&mut self, s: usize, d: usize, f: usize, heads: usize) {
-        let w = AttentionWeights {
-            in_proj_weight: &self.in_w,
+        let w = AttentionWeightsT {
+            in_proj_t: &self.in_t,
             in_proj_bias: &self.in_b,
-            out_proj_weight: &self.out_w,
+            out_proj_t: &self.out_t,
             out_proj_bias: &self.out_b,
         };
         let sf = s * f;
+        // faer: the PyTorch-layout linear, packed, m = 1 and n = 1 (matvec).
         k::linear(&mut self.hidden[..sf], &self.x, &self.w1, &self.b1, s, d, f);
-        k::linear_relu(&mut self.hidden[..sf], &self.x, &self.w1, &self.b1, s, d, f);
-        k::linear_residual(
-            &mut self.out,
-            &self.x,
-            &self.out_w,
-            &self.out_b,
-            &self.y,
-            s,
-            d,
-            d,
-        );
-        // m = 1 and n = 1 take faer's matvec paths.
         k::linear(
             &mut self.out[..d],
             &self.x[..d],
@@ -149,41 +161,92 @@ impl Layer {
             d,
             1,
         );
-        k::layer_norm(&mut self.out, &self.gamma, &self.beta, s, d, 1e-5);
-        k::add_layer_norm(
-            &mut self.out,
+        k::linear_t(
+            &mut self.hidden[..sf],
             &self.x,
-            &self.y,
-            &self.gamma,
-            &self.beta,
+            &self.w1t,
+            &self.b1,
             s,
             d,
-            1e-5,
+            f,
         );
-        k::attention_residual(&mut self.out, &self.x, w, s, s, d, heads, &mut self.scratch);
-        let nq = s.div_ceil(3);
-        k::attention_residual(
-            &mut self.out[..nq * d],
+        k::linear_relu_t(
+            &mut self.hidden[..sf],
             &self.x,
+            &self.w1t,
+            &self.b1,
+            s,
+            d,
+            f,
+        );
+        k::linear_residual_t(
+            &mut self.out,
+            &self.x,
+            &self.out_t,
+            &self.out_b,
+            &self.y,
+            s,
+            d,
+            d,
+        );
+        k::layer_norm(&mut self.out, &self.gamma, &self.beta, s, d, 1e-5);
+        k::attention_kv_t(&mut self.kv, &self.x, w, s, d);
+        k::transpose_keys(&mut self.kt, &self.kv, s, d);
+        let bq = s.min(k::ATTENTION_QUERY_BLOCK);
+        k::attention_block_residual_t(
+            &mut self.out[..bq * d],
+            &self.x[..bq * d],
+            &self.kv,
+            &self.kt,
             w,
             s,
-            nq,
+            bq,
             d,
             heads,
             &mut self.scratch,
+            None,
         );
-        k::mlp_residual(
+        k::mlp_residual_t(
             &mut self.out,
             &self.x,
-            &self.w1,
+            &self.w1t,
             &self.b1,
-            &self.w2,
+            &self.w2t,
             &self.b2,
             s,
             d,
             f,
             &mut self.hidden,
         );
+        let layer = EncoderWeights {
+            attention: w,
+            linear1_t: &self.w1t,
+            linear1_bias: &self.b1,
+            linear2_t: &self.w2t,
+            linear2_bias: &self.b2,
+            norm1: (&self.gamma, &self.beta),
+            norm2: (&self.gamma, &self.beta),
+            heads,
+            eps: 1e-5,
+        };
+        for queries in [0..s, s / 2..s] {
+            let q = queries.len();
+            let seq = k::Sequences {
+                count: 1,
+                len: s,
+                queries,
+            };
+            k::encoder_layer(
+                &mut self.out[..q * d],
+                &self.x,
+                &seq,
+                &layer,
+                &mut self.ws,
+                None,
+                &mut self.enc,
+                None,
+            );
+        }
     }
 }
 

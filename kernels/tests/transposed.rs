@@ -5,7 +5,8 @@ mod common;
 
 use common::{assert_close, Rng};
 use transmotion_kernels as k;
-use transmotion_kernels::{naive, AttentionWeights, AttentionWeightsT, ATTENTION_QUERY_BLOCK};
+use transmotion_kernels::naive::{self, AttentionWeights};
+use transmotion_kernels::{AttentionWeightsT, ATTENTION_QUERY_BLOCK};
 
 /// Same tolerance as the PyTorch-layout kernels' tests (f32 GEMM vs f64 twin).
 const CLOSE: f32 = 2e-5;
@@ -176,7 +177,7 @@ fn transposed_attention_matches_naive() {
             );
         }
         let mut want = vec![0.0; nq * d];
-        let mut nscratch = vec![0.0; k::attention_scratch_len(s, nq, d)];
+        let mut nscratch = vec![0.0; naive::attention_scratch_len(s, d)];
         naive::attention_residual(&mut want, &x, w, s, nq, d, heads, &mut nscratch);
         assert_close(
             &format!("attention_t s={s} nq={nq} d={d} heads={heads}"),
