@@ -81,17 +81,21 @@ fn bench_linear(c: &mut Criterion) {
         let wt = transposed(&values(F * D, 2, 0.1), F, D);
         let mut out = vec![0.0; m * F];
         let unfused = |out: &mut [f32], a: &[f32]| {
-            k::linear_t(out, a, &wt, &b, m, D, F);
+            k::linear_t(out, a, k::PanelCols::all(&wt, &b), m, D);
             relu_pass(out);
         };
         let mut check = vec![0.0; m * F];
-        k::linear_relu_t(&mut out, &a, &wt, &b, m, D, F);
+        k::linear_relu_t(&mut out, &a, k::PanelCols::all(&wt, &b), m, D);
         unfused(&mut check, &a);
         check_same("linear_relu", &out, &check, SAME);
         g.throughput(Throughput::Elements((2 * m * D * F) as u64));
         g.bench_function(
             BenchmarkId::new("linear_relu/fused", format!("{m}x{D}x{F}")),
-            |bch| bch.iter(|| k::linear_relu_t(&mut out, black_box(&a), &wt, &b, m, D, F)),
+            |bch| {
+                bch.iter(|| {
+                    k::linear_relu_t(&mut out, black_box(&a), k::PanelCols::all(&wt, &b), m, D)
+                })
+            },
         );
         g.bench_function(
             BenchmarkId::new("linear_relu/unfused", format!("{m}x{D}x{F}")),
@@ -107,17 +111,28 @@ fn bench_linear(c: &mut Criterion) {
         let wt = transposed(&values(D * F, 5, 0.05), D, F);
         let mut out = vec![0.0; m * D];
         let unfused = |out: &mut [f32], a: &[f32]| {
-            k::linear_t(out, a, &wt, &b, m, F, D);
+            k::linear_t(out, a, k::PanelCols::all(&wt, &b), m, F);
             add_pass(out, &r);
         };
         let mut check = vec![0.0; m * D];
-        k::linear_residual_t(&mut out, &a, &wt, &b, &r, m, F, D);
+        k::linear_residual_t(&mut out, &a, k::PanelCols::all(&wt, &b), &r, m, F);
         unfused(&mut check, &a);
         check_same("linear_residual", &out, &check, SAME);
         g.throughput(Throughput::Elements((2 * m * F * D) as u64));
         g.bench_function(
             BenchmarkId::new("linear_residual/fused", format!("{m}x{F}x{D}")),
-            |bch| bch.iter(|| k::linear_residual_t(&mut out, black_box(&a), &wt, &b, &r, m, F, D)),
+            |bch| {
+                bch.iter(|| {
+                    k::linear_residual_t(
+                        &mut out,
+                        black_box(&a),
+                        k::PanelCols::all(&wt, &b),
+                        &r,
+                        m,
+                        F,
+                    )
+                })
+            },
         );
         g.bench_function(
             BenchmarkId::new("linear_residual/unfused", format!("{m}x{F}x{D}")),
@@ -161,13 +176,20 @@ fn bench_mlp(c: &mut Criterion) {
         let mut out = vec![0.0; m * D];
         // linear, relu pass, linear, add pass.
         let mut unfused = |out: &mut [f32], x: &[f32], hidden: &mut [f32]| {
-            k::linear_t(hidden, x, &w1t, &b1, m, D, F);
+            k::linear_t(hidden, x, k::PanelCols::all(&w1t, &b1), m, D);
             relu_pass(hidden);
-            k::linear_t(&mut tmp, hidden, &w2t, &b2, m, F, D);
+            k::linear_t(&mut tmp, hidden, k::PanelCols::all(&w2t, &b2), m, F);
             add_into(out, x, &tmp);
         };
         let mut check = vec![0.0; m * D];
-        k::mlp_residual_t(&mut out, &x, &w1t, &b1, &w2t, &b2, m, D, F, &mut hidden);
+        k::mlp_residual_t(
+            &mut out,
+            &x,
+            k::PanelCols::all(&w1t, &b1),
+            k::PanelCols::all(&w2t, &b2),
+            &mut hidden,
+            m,
+        );
         unfused(&mut check, &x, &mut hidden);
         check_same("mlp_residual", &out, &check, SAME);
         g.throughput(Throughput::Elements((4 * m * D * F) as u64));
@@ -178,14 +200,10 @@ fn bench_mlp(c: &mut Criterion) {
                     k::mlp_residual_t(
                         &mut out,
                         black_box(&x),
-                        &w1t,
-                        &b1,
-                        &w2t,
-                        &b2,
-                        m,
-                        D,
-                        F,
+                        k::PanelCols::all(&w1t, &b1),
+                        k::PanelCols::all(&w2t, &b2),
                         &mut hidden,
+                        m,
                     )
                 })
             },
@@ -230,15 +248,17 @@ impl EngineAttention {
             k::attention_block_residual_t(
                 &mut out[r0 * D..(r0 + bq) * D],
                 &x[r0 * D..(r0 + bq) * D],
-                &self.kv,
-                &self.kt,
+                k::KeysValues {
+                    kv: &self.kv,
+                    kt: &self.kt,
+                    s,
+                    d: D,
+                    heads: HEADS,
+                },
                 w,
-                s,
-                bq,
-                D,
-                HEADS,
                 &mut self.scratch,
                 None,
+                bq,
             );
         }
     }

@@ -64,7 +64,9 @@ fn main() {
             t * 1e6,
             gflops(t)
         );
-        let t = time(50, || k::linear_t(&mut out, &a, &wt, &b, m, kk, n));
+        let t = time(50, || {
+            k::linear_t(&mut out, &a, k::PanelCols::all(&wt, &b), m, kk)
+        });
         println!(
             "linear_t      {m}x{kk}x{n}: {:.1} us, {:.1} GFLOP/s",
             t * 1e6,
@@ -99,15 +101,17 @@ fn main() {
                 k::attention_block_residual_t(
                     &mut out[r0 * d..(r0 + bq) * d],
                     &x[r0 * d..(r0 + bq) * d],
-                    &kv,
-                    &kt,
+                    k::KeysValues {
+                        kv: &kv,
+                        kt: &kt,
+                        s,
+                        d,
+                        heads,
+                    },
                     w,
-                    s,
-                    bq,
-                    d,
-                    heads,
                     &mut scratch,
                     None,
+                    bq,
                 );
             }
         });
@@ -128,7 +132,14 @@ fn main() {
     let mut hidden = vec![0.0; rows * f];
     let mut out = vec![0.0; rows * d];
     let t = time(50, || {
-        k::mlp_residual_t(&mut out, &x, &w1t, &b1, &w2t, &b2, rows, d, f, &mut hidden)
+        k::mlp_residual_t(
+            &mut out,
+            &x,
+            k::PanelCols::all(&w1t, &b1),
+            k::PanelCols::all(&w2t, &b2),
+            &mut hidden,
+            rows,
+        )
     });
     println!(
         "mlp_residual_t rows={rows}: {:.1} us, {:.1} GFLOP/s",

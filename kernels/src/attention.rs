@@ -2,10 +2,11 @@
 //! dropout) with the residual fused into the out-projection.
 
 use crate::exp::{exp_nonpositive, exp_nonpositive_fma};
-use crate::linear::{linear_residual_t, linear_t, panel_gemm};
-use crate::microkernel::gemm_nn_strided;
+use crate::linear::{linear_t_on, panel_gemm, Fuse, PanelCols};
+use crate::microkernel::gemm_with;
 use crate::path::{selected, Path};
 use crate::reduce;
+use crate::view::{RawRows, Rows, RowsMut, Shape};
 
 /// Queries are processed in blocks of at most this many rows, so the scores
 /// buffer is `[ATTENTION_QUERY_BLOCK × s]` whatever `nq` is.
@@ -54,6 +55,18 @@ fn check_weights_t(w: &AttentionWeightsT<'_>, d: usize) {
 /// (row `j` is `[k_j | v_j]`). Rows are independent, so the caller may
 /// compute them in blocks.
 pub fn attention_kv_t(kv: &mut [f32], x: &[f32], w: AttentionWeightsT<'_>, rows: usize, d: usize) {
+    attention_kv_t_on(selected(), kv, x, w, rows, d);
+}
+
+/// [`attention_kv_t`] on `path`.
+pub(crate) fn attention_kv_t_on(
+    path: Path,
+    kv: &mut [f32], // [rows × 2d]
+    x: &[f32],      // [rows × d]
+    w: AttentionWeightsT<'_>,
+    rows: usize,
+    d: usize,
+) {
     check_weights_t(&w, d);
     assert!(
         kv.len() == rows * 2 * d && x.len() == rows * d,
@@ -62,26 +75,19 @@ pub fn attention_kv_t(kv: &mut [f32], x: &[f32], w: AttentionWeightsT<'_>, rows:
         x.len()
     );
     let dd = d * d;
+    let kv = RawRows::of(RowsMut::new(kv, 2 * d));
     for (i, col) in [(1, 0), (2, d)] {
+        let proj = PanelCols::all(
+            &w.in_proj_t[i * dd..(i + 1) * dd],
+            &w.in_proj_bias[i * d..(i + 1) * d],
+        );
+        let out = RawRows {
+            ptr: kv.ptr.wrapping_add(col),
+            rs: kv.rs,
+        };
         // SAFETY: `kv` is exclusively borrowed and holds rows × 2d (checked):
         // the rows × d block at column `col` with row stride 2d lies in it.
-        unsafe {
-            panel_gemm(
-                kv.as_mut_ptr().add(col),
-                2 * d,
-                x,
-                d,
-                &w.in_proj_t[i * dd..(i + 1) * dd],
-                d,
-                0,
-                d,
-                rows,
-                d,
-                &w.in_proj_bias[i * d..(i + 1) * d],
-                None,
-                false,
-            )
-        };
+        unsafe { panel_gemm(path, out, Rows::new(x, d), proj, Fuse::None, rows, d) };
     }
 }
 
@@ -104,114 +110,165 @@ pub fn transpose_keys(kt: &mut [f32], kv: &[f32], s: usize, d: usize) {
     }
 }
 
+/// One sequence's keys and values as attention reads them, split into
+/// `heads` heads of `d / heads` features.
+#[derive(Clone, Copy, Debug)]
+pub struct KeysValues<'a> {
+    /// `[s × 2d]` from [`attention_kv_t`] (row `j` = `[k_j | v_j]`; only
+    /// the values are read).
+    pub kv: &'a [f32],
+    /// `[d × s]`, the keys transposed ([`transpose_keys`]).
+    pub kt: &'a [f32],
+    pub s: usize,
+    pub d: usize,
+    pub heads: usize,
+}
+
+impl KeysValues<'_> {
+    fn check(&self) {
+        let (s, d, heads) = (self.s, self.d, self.heads);
+        assert!(
+            heads > 0 && d % heads == 0 && self.kv.len() >= s * 2 * d && self.kt.len() >= s * d,
+            "attention: need heads dividing d, kv of s × 2d and kt of d × s; got heads={heads} \
+             d={d} s={s}, kv {} and kt {} elements",
+            self.kv.len(),
+            self.kt.len()
+        );
+    }
+
+    /// Features per head.
+    fn dh(&self) -> usize {
+        self.d / self.heads
+    }
+}
+
 /// Self-attention of one block of `bq <= ATTENTION_QUERY_BLOCK` query rows
 /// against precomputed keys and values, the residual fused into the
 /// out-projection: `out[bq×d] = xq + MHA(xq; kv)`, with per head `h` (width
-/// `dh = d / heads`) `softmax(Q_h K_hᵀ / sqrt(dh)) V_h`, heads concatenated,
-/// then `out_proj`. Per head `scores = Q_h · Kᵀ_h` on the micro-kernel
-/// (against the keys transposed, `kt[d × s]`, [`transpose_keys`]), the `1/sqrt(dh)` scale folded
-/// into the exponent pass (`exp(scale·x − scale·max x)`, which is exactly
-/// `exp(y − max y)` for `y = scale·x`: rounding is monotone), the softmax
-/// rows in SIMD code selected at run time, then `P · V_h`.
-#[allow(clippy::too_many_arguments)]
+/// `dh = d / heads`) `softmax(Q_h K_hᵀ / sqrt(dh)) V_h` ([`attention_head`]),
+/// heads concatenated, then `out_proj`. `scratch` holds
+/// [`attention_block_scratch_len`] elements; with `probs`, the softmax
+/// probabilities of the first `probs.rows` query rows of each head are also
+/// written out (head `h` at `probs.start + h · probs.head_stride`).
 pub fn attention_block_residual_t(
     out: &mut [f32], // [bq × d]
     xq: &[f32],      // [bq × d]
-    kv: &[f32],      // [s × 2d] from attention_kv_t (the values are read)
-    kt: &[f32],      // [d × s] from transpose_keys
+    keys: KeysValues<'_>,
     w: AttentionWeightsT<'_>,
-    s: usize,
-    bq: usize,
-    d: usize,
-    heads: usize,
     scratch: &mut [f32], // >= attention_block_scratch_len(s, bq, d)
     probs: Option<Probs<'_, '_>>,
+    bq: usize,
 ) {
+    attention_block_residual_t_on(selected(), out, xq, keys, w, scratch, probs, bq);
+}
+
+/// [`attention_block_residual_t`] on `path`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn attention_block_residual_t_on(
+    path: Path,
+    out: &mut [f32], // [bq × d]
+    xq: &[f32],      // [bq × d]
+    keys: KeysValues<'_>,
+    w: AttentionWeightsT<'_>,
+    scratch: &mut [f32], // >= attention_block_scratch_len(s, bq, d)
+    probs: Option<Probs<'_, '_>>,
+    bq: usize,
+) {
+    let (s, d) = (keys.s, keys.d);
+    keys.check();
     check_weights_t(&w, d);
-    check_block(out, xq, kv, s, bq, d, heads, scratch);
-    assert!(
-        kt.len() >= s * d,
-        "attention block: kt has {} elements, needs {} (s={s} d={d})",
-        kt.len(),
-        s * d
-    );
+    check_block(out, xq, s, bq, d, scratch);
     if bq == 0 {
         return;
     }
     let (q, rest) = scratch.split_at_mut(bq * d);
-    linear_t(q, xq, &w.in_proj_t[..d * d], &w.in_proj_bias[..d], bq, d, d);
-    let dh = d / heads;
-    let scale = 1.0 / (dh as f32).sqrt();
+    let wq = PanelCols::all(&w.in_proj_t[..d * d], &w.in_proj_bias[..d]);
+    linear_t_on(path, q, xq, wq, Fuse::None, bq, d);
+    let dh = keys.dh();
     let scores = &mut rest[..bq * s];
-    for h in 0..heads {
-        let col = h * dh;
+    for h in 0..keys.heads {
         let probs = probs.map(|p| Probs {
             start: p.start + h * p.head_stride,
             ..p
         });
-        attention_head(
-            &mut q[col..],
-            d,
-            kv,
-            kt,
-            scores,
-            col,
-            s,
-            bq,
-            d,
-            dh,
-            scale,
-            probs,
-        );
+        let ctx = RowsMut::new(&mut q[h * dh..], d);
+        attention_head_on(path, ctx, keys, h, scores, probs, bq);
     }
-    linear_residual_t(out, q, w.out_proj_t, w.out_proj_bias, xq, bq, d, d);
+    let wo = PanelCols::all(w.out_proj_t, w.out_proj_bias);
+    linear_t_on(path, out, q, wo, Fuse::Residual(Rows::new(xq, d)), bq, d);
 }
 
-/// One head of one query block (`bq <= ATTENTION_QUERY_BLOCK` rows), the
-/// core of [`attention_block_residual_t`]: `ctx[bq × dh]` (row stride
-/// `ctx_rs`) starts as the head's queries and is overwritten by
-/// `softmax(Q_h Kᵀ_h / sqrt(dh)) V_h`, with `col = h·dh` the head's first
-/// feature, `kv[s × 2d]` and `kt[d × s]` the sequence's values and
-/// transposed keys. `scores` is `[bq × s]` scratch. Heads are independent,
-/// so the caller may run them on different threads. With `probs`, the
+/// One head `head` of one query block (`bq <= ATTENTION_QUERY_BLOCK` rows),
+/// the core of [`attention_block_residual_t`]: `ctx[bq × dh]` starts as the
+/// head's queries and is overwritten by `softmax(Q_h Kᵀ_h / sqrt(dh)) V_h`,
+/// `dh = d / heads`. Heads are independent, so the caller may run them on
+/// different threads. `scores` is `[bq × s]` scratch. With `probs`, the
 /// softmax probabilities of the first `probs.rows` query rows are also
 /// written out ([`Probs`]).
-#[allow(clippy::too_many_arguments)]
+///
+/// Per head `scores = Q_h · Kᵀ_h` on the micro-kernel (against the
+/// transposed keys), the `1/sqrt(dh)` scale folded into the exponent pass
+/// (`exp(scale·x − scale·max x)`, which is exactly `exp(y − max y)` for
+/// `y = scale·x`: rounding is monotone), the softmax rows in SIMD code
+/// selected at run time, then `P · V_h` on the unnormalised exponentials
+/// and each of the `dh` context values divided by the row's sum (`dh`
+/// divisions instead of `s`).
 #[inline]
 pub fn attention_head(
-    ctx: &mut [f32],
-    ctx_rs: usize,
-    kv: &[f32],
-    kt: &[f32],
-    scores: &mut [f32],
-    col: usize,
-    s: usize,
-    bq: usize,
-    d: usize,
-    dh: usize,
-    scale: f32,
+    ctx: RowsMut<'_>, // [bq × dh]
+    keys: KeysValues<'_>,
+    head: usize,
+    scores: &mut [f32], // >= [bq × s]
     probs: Option<Probs<'_, '_>>,
+    bq: usize,
 ) {
+    attention_head_on(selected(), ctx, keys, head, scores, probs, bq);
+}
+
+/// [`attention_head`] on `path`.
+#[inline]
+pub(crate) fn attention_head_on(
+    path: Path,
+    ctx: RowsMut<'_>, // [bq × dh]
+    keys: KeysValues<'_>,
+    head: usize,
+    scores: &mut [f32], // >= [bq × s]
+    probs: Option<Probs<'_, '_>>,
+    bq: usize,
+) {
+    keys.check();
+    let (s, d, dh) = (keys.s, keys.d, keys.dh());
+    let col = head * dh;
+    let scale = 1.0 / (dh as f32).sqrt();
     assert!(
-        bq <= ATTENTION_QUERY_BLOCK && scores.len() >= bq * s && col + dh <= d,
-        "attention_head: bq={bq} (at most {ATTENTION_QUERY_BLOCK}), scores {} for s={s}, col {col} + dh {dh} > d {d}",
-        scores.len()
+        bq <= ATTENTION_QUERY_BLOCK && scores.len() >= bq * s && head < keys.heads,
+        "attention_head: bq={bq} (at most {ATTENTION_QUERY_BLOCK}), scores {} for s={s}, head \
+         {head} of {}",
+        scores.len(),
+        keys.heads
     );
+    let RowsMut {
+        data: ctx,
+        rs: ctx_rs,
+    } = ctx;
     // scores = Q_h · Kᵀ_h (unscaled)
-    gemm_nn_strided(scores, s, ctx, ctx_rs, &kt[col * s..], s, bq, dh, s, false);
+    gemm_with(
+        path,
+        RowsMut::new(scores, s),
+        Rows::new(ctx, ctx_rs),
+        Rows::new(&keys.kt[col * s..], s),
+        Shape { m: bq, k: dh, n: s },
+        false,
+    );
     let mut row_sums = [0.0f32; ATTENTION_QUERY_BLOCK];
-    softmax_rows(&mut scores[..bq * s], s, scale, &mut row_sums[..bq]);
+    softmax_rows(path, &mut scores[..bq * s], s, scale, &mut row_sums[..bq]);
     // ctx_h = exp(scores) · V_h, written over Q_h
-    gemm_nn_strided(
-        ctx,
-        ctx_rs,
-        scores,
-        s,
-        &kv[d + col..],
-        2 * d,
-        bq,
-        s,
-        dh,
+    gemm_with(
+        path,
+        RowsMut::new(ctx, ctx_rs),
+        Rows::new(scores, s),
+        Rows::new(&keys.kv[d + col..], 2 * d),
+        Shape { m: bq, k: s, n: dh },
         false,
     );
     for (i, &sum) in row_sums[..bq].iter().enumerate() {
@@ -259,12 +316,16 @@ pub struct Probs<'s, 'a> {
 /// operations; the AVX-512 and AVX2 code give the same bits); the portable
 /// path keeps the unfused [`exp_nonpositive`], since a CPU without FMA
 /// would emulate each fused operation.
-fn softmax_rows(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
+pub(crate) fn softmax_rows(path: Path, scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
+    assert!(
+        path.is_supported(),
+        "softmax: path {path:?} not supported here"
+    );
     #[cfg(target_arch = "x86_64")]
-    match selected() {
-        // SAFETY: AVX-512F was detected by `selected`.
+    match path {
+        // SAFETY: AVX-512F is available (`is_supported`, asserted above).
         Path::Avx512 => return unsafe { softmax_avx512(scores, s, scale, sums) },
-        // SAFETY: AVX2 and FMA were detected by `selected`.
+        // SAFETY: AVX2 and FMA are available (asserted above).
         Path::Avx2Fma => return unsafe { softmax_avx2(scores, s, scale, sums) },
         Path::Faer => {}
     }
@@ -413,27 +474,16 @@ fn softmax_rows_generic(
     }
 }
 
-#[allow(clippy::too_many_arguments)]
-fn check_block(
-    out: &[f32],
-    xq: &[f32],
-    kv: &[f32],
-    s: usize,
-    bq: usize,
-    d: usize,
-    heads: usize,
-    scratch: &[f32],
-) {
+fn check_block(out: &[f32], xq: &[f32], s: usize, bq: usize, d: usize, scratch: &[f32]) {
     assert!(
-        heads > 0 && d % heads == 0 && bq <= ATTENTION_QUERY_BLOCK,
-        "attention block: need heads dividing d and bq <= {ATTENTION_QUERY_BLOCK}; got heads={heads} d={d} bq={bq}"
+        bq <= ATTENTION_QUERY_BLOCK,
+        "attention block: need bq <= {ATTENTION_QUERY_BLOCK}; got bq={bq}"
     );
     assert!(
-        out.len() == bq * d && xq.len() == bq * d && kv.len() >= s * 2 * d,
-        "attention block: out {} / xq {} / kv {} elements for bq={bq} s={s} d={d}",
+        out.len() == bq * d && xq.len() == bq * d,
+        "attention block: out {} / xq {} elements for bq={bq} d={d}",
         out.len(),
         xq.len(),
-        kv.len()
     );
     assert!(
         scratch.len() >= attention_block_scratch_len(s, bq, d),
@@ -484,7 +534,7 @@ mod tests {
                 }
                 let mut got = x.clone();
                 let mut got_sums = [0.0f32; 3];
-                softmax_rows(&mut got, s, scale, &mut got_sums);
+                softmax_rows(selected(), &mut got, s, scale, &mut got_sums);
                 assert!(
                     same(&got, &path_want),
                     "s={s} spread={spread}: exponentials differ"

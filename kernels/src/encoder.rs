@@ -26,12 +26,17 @@
 //! summation order, so the results are bit-identical whatever the schedule
 //! and the thread count.
 
-use crate::attention::{attention_block_scratch_len, attention_head, Probs};
-use crate::linear::{linear_t_block, linear_t_cols, Fuse, OutBlock, PanelCols, Rows};
-use crate::{
-    attention_block_residual_t, attention_kv_t, for_each_block, layer_norm, mlp_residual_t,
-    run_team, AttentionWeightsT, Pool, SharedMut, Team,
+use crate::attention::{
+    attention_block_residual_t_on, attention_block_scratch_len, attention_head_on,
+    attention_kv_t_on, AttentionWeightsT, KeysValues, Probs,
 };
+use crate::linear::{linear_t_block_on, linear_t_on, Fuse, OutBlock, PanelCols};
+use crate::mlp::mlp_residual_t_on;
+use crate::norm::layer_norm_on;
+use crate::path::{selected, Path};
+use crate::pool::{for_each_block, run_team, Pool, Team};
+use crate::shared::SharedMut;
+use crate::view::{Rows, RowsMut};
 use std::ops::Range;
 
 /// The most rows per work block of the row-block schedule (K/V projection,
@@ -68,10 +73,20 @@ pub struct EncoderWeights<'a> {
     pub eps: f32,
 }
 
-impl EncoderWeights<'_> {
+impl<'a> EncoderWeights<'a> {
     /// `(D, F)`, from the norm and feed-forward bias lengths.
-    fn dims(&self) -> (usize, usize) {
+    pub(crate) fn dims(&self) -> (usize, usize) {
         (self.norm1.0.len(), self.linear1_bias.len())
+    }
+
+    /// `linear1` (`[D × F]`, with its bias).
+    pub(crate) fn ff1(&self) -> PanelCols<'a> {
+        PanelCols::all(self.linear1_t, self.linear1_bias)
+    }
+
+    /// `linear2` (`[F × D]`, with its bias).
+    pub(crate) fn ff2(&self) -> PanelCols<'a> {
+        PanelCols::all(self.linear2_t, self.linear2_bias)
     }
 }
 
@@ -123,7 +138,7 @@ pub struct AttentionProbe<'p> {
 /// them) of each sequence. `ws` is the shared workspace
 /// ([`encoder_workspace_len`]), `scratch` one [`EncoderScratch`] per thread
 /// of `pool`. Schedules: module docs.
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments)] // the engine's call: output, input, shape, weights, buffers
 pub fn encoder_layer(
     out: &mut [f32],
     x: &[f32],
@@ -134,151 +149,381 @@ pub fn encoder_layer(
     scratch: &mut [EncoderScratch],
     probe: Option<AttentionProbe<'_>>,
 ) {
-    let (d, f) = w.dims();
-    let (seqs, s, q) = (seq.count, seq.len, seq.queries.len());
-    assert!(
-        seq.queries.end <= s && x.len() >= seqs * s * d && out.len() >= seqs * q * d,
-        "encoder_layer: query rows {:?} of {s}, x {} and out {} elements for {seqs} sequences, d={d}",
-        seq.queries,
-        x.len(),
-        out.len()
-    );
-    assert!(
-        ws.len() >= encoder_workspace_len(seqs * s, d, f) && f > 0 && d > 0,
-        "encoder_layer: workspace {} elements, needs {}",
-        ws.len(),
-        encoder_workspace_len(seqs * s, d, f)
-    );
-    let probe = probe.map(|p| {
-        let rows = p.rows.min(q);
-        assert!(
-            seq.queries.start == 0 && seqs > 0 && p.probs.len() >= w.heads * rows * s,
-            "encoder_layer: attention probe of {} elements for {rows} rows of {s}",
-            p.probs.len()
-        );
-        (SharedMut::new(p.probs), rows)
-    });
-    let probe = probe.as_ref().map(|(buf, rows)| Probs {
-        buf,
-        start: 0,
-        rows: *rows,
-        head_stride: rows * s,
-    });
-    if seqs * q <= TILE_MAX_ROWS {
-        tiles(out, x, seq, w, ws, pool, scratch, probe);
-    } else {
-        row_blocks(out, x, seq, w, ws, pool, scratch, probe);
+    let call = Call {
+        path: selected(),
+        schedule: Schedule::for_rows(seq.count * seq.queries.len()),
+        x,
+        seq,
+        w,
+    };
+    call.run(out, ws, pool, scratch, probe);
+}
+
+/// How [`encoder_layer`] spreads a call over threads (module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Schedule {
+    /// Blocks of query rows through the whole layer, any number of rows.
+    RowBlocks,
+    /// One team in steps, for at most [`TILE_MAX_ROWS`] query rows.
+    Tiles,
+}
+
+impl Schedule {
+    /// The schedule for `rows` query rows (all sequences together): the
+    /// shapes decide, never the thread count.
+    pub(crate) fn for_rows(rows: usize) -> Schedule {
+        if rows <= TILE_MAX_ROWS {
+            Schedule::Tiles
+        } else {
+            Schedule::RowBlocks
+        }
     }
 }
 
-/// Rows per block for `rows` rows: blocks of at most `ROW_BLOCK`, their
-/// count rounded up to even so that two threads get equal shares (435 rows:
-/// 8 blocks of 55 rather than 6 of 64 and one of 51). Every kernel computes
-/// each row independently of the block it falls in, so the block size
-/// changes no result.
-fn row_block(rows: usize) -> usize {
-    let n = rows.div_ceil(ROW_BLOCK).max(1);
-    let n = if n > 1 && n % 2 == 1 { n + 1 } else { n };
-    rows.div_ceil(n).max(1)
+/// One call of the layer: the kernel path and schedule it runs on, its
+/// input, shape and weights.
+pub(crate) struct Call<'c, 'w> {
+    pub(crate) path: Path,
+    pub(crate) schedule: Schedule,
+    pub(crate) x: &'c [f32],
+    pub(crate) seq: &'c Sequences,
+    pub(crate) w: &'c EncoderWeights<'w>,
 }
 
-/// Splits the layer workspace into K/V rows `[rows × 2D]`, transposed keys
-/// `[rows × D]` and the rest.
-fn split_kv(ws: &mut [f32], rows: usize, d: usize) -> (&mut [f32], &mut [f32], &mut [f32]) {
-    let (kv, rest) = ws.split_at_mut(rows * 2 * d);
-    let (kt, rest) = rest.split_at_mut(rows * d);
-    (kv, kt, rest)
-}
+impl Call<'_, '_> {
+    /// [`encoder_layer`] with this call's path and schedule.
+    pub(crate) fn run(
+        &self,
+        out: &mut [f32],
+        ws: &mut [f32],
+        pool: Option<&Pool>,
+        scratch: &mut [EncoderScratch],
+        probe: Option<AttentionProbe<'_>>,
+    ) {
+        let (seq, w) = (self.seq, self.w);
+        let (d, f) = w.dims();
+        let (seqs, s, q) = (seq.count, seq.len, seq.queries.len());
+        assert!(
+            seq.queries.end <= s && self.x.len() >= seqs * s * d && out.len() >= seqs * q * d,
+            "encoder_layer: query rows {:?} of {s}, x {} and out {} elements for {seqs} sequences, d={d}",
+            seq.queries,
+            self.x.len(),
+            out.len()
+        );
+        assert!(
+            ws.len() >= encoder_workspace_len(seqs * s, d, f) && f > 0 && d > 0,
+            "encoder_layer: workspace {} elements, needs {}",
+            ws.len(),
+            encoder_workspace_len(seqs * s, d, f)
+        );
+        assert!(
+            self.schedule == Schedule::RowBlocks || seqs * q <= TILE_MAX_ROWS,
+            "encoder_layer: {} query rows are too many for the tile schedule",
+            seqs * q
+        );
+        let probe = probe.map(|p| {
+            let rows = p.rows.min(q);
+            assert!(
+                seq.queries.start == 0 && seqs > 0 && p.probs.len() >= w.heads * rows * s,
+                "encoder_layer: attention probe of {} elements for {rows} rows of {s}",
+                p.probs.len()
+            );
+            (SharedMut::new(p.probs), rows)
+        });
+        let probe = probe.as_ref().map(|(buf, rows)| Probs {
+            buf,
+            start: 0,
+            rows: *rows,
+            head_stride: rows * s,
+        });
+        match self.schedule {
+            Schedule::Tiles => self.tiles(out, ws, pool, scratch, probe),
+            Schedule::RowBlocks => self.row_blocks(out, ws, pool, scratch, probe),
+        }
+    }
 
-/// The row-block schedule (module docs).
-#[allow(clippy::too_many_arguments)]
-fn row_blocks(
-    out: &mut [f32],
-    x: &[f32],
-    seq: &Sequences,
-    w: &EncoderWeights<'_>,
-    ws: &mut [f32],
-    pool: Option<&Pool>,
-    scratch: &mut [EncoderScratch],
-    probe: Option<Probs<'_, '_>>,
-) {
-    let (d, f) = w.dims();
-    let (seqs, s, q0, q) = (seq.count, seq.len, seq.queries.start, seq.queries.len());
-    let rows_in = seqs * s;
-    let (kv, kt, _) = split_kv(ws, rows_in, d);
-    // Keys and values of every row, and the keys again transposed per
-    // sequence (`kt[m] = K_mᵀ [D × s]`, what Q·Kᵀ multiplies by).
-    let kv_block = row_block(rows_in);
-    {
-        let kt = SharedMut::new(kt);
+    /// The keys and values of sequence `m` from the layer's `kv` and `kt`.
+    fn keys<'k>(&self, kv: &'k [f32], kt: &'k [f32], m: usize) -> KeysValues<'k> {
+        let (d, s) = (self.w.dims().0, self.seq.len);
+        KeysValues {
+            kv: &kv[m * s * 2 * d..(m + 1) * s * 2 * d],
+            kt: &kt[m * s * d..(m + 1) * s * d],
+            s,
+            d,
+            heads: self.w.heads,
+        }
+    }
+
+    /// The row-block schedule (module docs).
+    fn row_blocks(
+        &self,
+        out: &mut [f32],
+        ws: &mut [f32],
+        pool: Option<&Pool>,
+        scratch: &mut [EncoderScratch],
+        probe: Option<Probs<'_, '_>>,
+    ) {
+        let (path, x, seq, w) = (self.path, self.x, self.seq, self.w);
+        let (d, f) = w.dims();
+        let (seqs, s, q0, q) = (seq.count, seq.len, seq.queries.start, seq.queries.len());
+        let rows_in = seqs * s;
+        let (kv, kt, _) = split_kv(ws, rows_in, d);
+        // Keys and values of every row, and the keys again transposed per
+        // sequence (`kt[m] = K_mᵀ [D × s]`, what Q·Kᵀ multiplies by).
+        let kv_block = row_block(rows_in);
+        {
+            let kt = SharedMut::new(kt);
+            for_each_block(
+                pool,
+                scratch,
+                rows_in.div_ceil(kv_block),
+                [(&mut *kv, kv_block * 2 * d)],
+                |_, b, [kv_b]| {
+                    let (r0, rows) = (b * kv_block, kv_b.len() / (2 * d));
+                    let x_rows = &x[r0 * d..(r0 + rows) * d];
+                    attention_kv_t_on(path, kv_b, x_rows, w.attention, rows, d);
+                    let keys = Rows::new(kv_b, 2 * d);
+                    // SAFETY: the keys of rows r0..r0 + rows are this block's
+                    // alone (each row is in exactly one block).
+                    unsafe { scatter_keys(&kt, keys, r0..r0 + rows, 0..d, s, d) };
+                },
+            );
+        }
+        let (kv, kt) = (&*kv, &*kt);
+        let nq = seqs * q;
+        let q_block = row_block(nq);
         for_each_block(
             pool,
             scratch,
-            rows_in.div_ceil(kv_block),
-            [(&mut *kv, kv_block * 2 * d)],
-            |_, b, [kv_b]| {
-                let (r0, rows) = (b * kv_block, kv_b.len() / (2 * d));
-                attention_kv_t(kv_b, &x[r0 * d..(r0 + rows) * d], w.attention, rows, d);
-                // SAFETY: the keys of rows r0..r0 + rows are this block's
-                // alone (each row is in exactly one block).
-                unsafe { scatter_keys(&kt, kv_b, 2 * d, r0, rows, 0, d, s, d) };
+            nq.div_ceil(q_block),
+            [(&mut out[..nq * d], q_block * d)],
+            |scr, b, [out_b]| {
+                let (c0, rows) = (b * q_block, out_b.len() / d);
+                // Attention, one run of query rows of one sequence at a time.
+                let mut c = c0;
+                while c < c0 + rows {
+                    let (m, t0) = (c / q, c % q);
+                    let len = (q - t0).min(c0 + rows - c);
+                    let r = m * s + q0 + t0;
+                    // The probe's rows of sequence 0 that fall in this run.
+                    let probs = probe.filter(|p| m == 0 && t0 < p.rows).map(|p| Probs {
+                        start: t0 * s,
+                        rows: p.rows - t0,
+                        ..p
+                    });
+                    attention_block_residual_t_on(
+                        path,
+                        &mut scr.mid[(c - c0) * d..(c - c0 + len) * d],
+                        &x[r * d..(r + len) * d],
+                        self.keys(kv, kt, m),
+                        w.attention,
+                        &mut scr.attn,
+                        probs,
+                        len,
+                    );
+                    c += len;
+                }
+                let mid = &mut scr.mid[..rows * d];
+                layer_norm_on(path, mid, w.norm1.0, w.norm1.1, rows, d, w.eps);
+                let hidden = &mut scr.hidden[..rows * f];
+                mlp_residual_t_on(path, out_b, mid, w.ff1(), w.ff2(), hidden, rows);
+                layer_norm_on(path, out_b, w.norm2.0, w.norm2.1, rows, d, w.eps);
             },
         );
     }
-    let (kv, kt) = (&*kv, &*kt);
-    let nq = seqs * q;
-    let q_block = row_block(nq);
-    for_each_block(
-        pool,
-        scratch,
-        nq.div_ceil(q_block),
-        [(&mut out[..nq * d], q_block * d)],
-        |scr, b, [out_b]| {
-            let (c0, rows) = (b * q_block, out_b.len() / d);
-            // Attention, one run of query rows of one sequence at a time.
-            let mut c = c0;
-            while c < c0 + rows {
-                let (m, t0) = (c / q, c % q);
-                let len = (q - t0).min(c0 + rows - c);
-                let r = m * s + q0 + t0;
-                // The probe's rows of sequence 0 that fall in this run.
-                let probs = probe.filter(|p| m == 0 && t0 < p.rows).map(|p| Probs {
-                    start: t0 * s,
-                    rows: p.rows - t0,
+
+    /// The tile schedule (module docs): seven steps, the five of [`Step`] and
+    /// the two layer norms (by rows, between them).
+    fn tiles(
+        &self,
+        out: &mut [f32],
+        ws: &mut [f32],
+        pool: Option<&Pool>,
+        scratch: &mut [EncoderScratch],
+        probe: Option<Probs<'_, '_>>,
+    ) {
+        let (path, x, seq, w) = (self.path, self.x, self.seq, self.w);
+        let (d, f) = w.dims();
+        let (seqs, s, q0, q) = (seq.count, seq.len, seq.queries.start, seq.queries.len());
+        let (rows_in, nq) = (seqs * s, seqs * q);
+        let in_t = w.attention.in_proj_t;
+        let in_b = w.attention.in_proj_bias;
+        let (kv, kt, rest) = split_kv(ws, rows_in, d);
+        let (qb, rest) = rest.split_at_mut(TILE_MAX_ROWS * d);
+        let (mid, rest) = rest.split_at_mut(TILE_MAX_ROWS * d);
+        let hidden = &mut rest[..TILE_MAX_ROWS * f];
+        let (kv, kt, qb) = (SharedMut::new(kv), SharedMut::new(kt), SharedMut::new(qb));
+        let (mid, hidden) = (SharedMut::new(mid), SharedMut::new(hidden));
+        let out = SharedMut::new(&mut out[..nq * d]);
+        let kv_block = row_block(rows_in);
+        let kv_row_blocks = rows_in.div_ceil(kv_block);
+        let q_cols = d.div_ceil(TILE_COLS);
+        let kv_cols = 2 * q_cols;
+        let cols = tile_cols;
+        let dh = d / w.heads;
+        // The query rows of sequence `m`.
+        let xq = |m: usize| &x[(m * s + q0) * d..(m * s + q0 + q) * d];
+
+        run_team(pool, scratch, |team, scr| {
+            let n_kv = kv_row_blocks * kv_cols;
+            for task in Step::Projections.tasks(team, n_kv + seqs * q_cols) {
+                if task < n_kv {
+                    // Blocks 0..q_cols of a row block are keys, the rest values.
+                    let (rb, j) = (task / kv_cols, task % kv_cols);
+                    let r0 = rb * kv_block;
+                    let rows = kv_block.min(rows_in - r0);
+                    let x_rows = &x[r0 * d..(r0 + rows) * d];
+                    if j < q_cols {
+                        // Keys: only their transpose is read (attention takes Kᵀ
+                        // and V), so the block goes through this thread's
+                        // scratch into `kt`.
+                        let keys = cols(&in_t[d * d..2 * d * d], &in_b[d..2 * d], j * TILE_COLS);
+                        let (c0, nc) = (keys.c0, keys.n);
+                        let kb = &mut scr.mid[..rows * nc];
+                        linear_t_on(path, kb, x_rows, keys, Fuse::None, rows, d);
+                        // SAFETY: features c0..c0 + nc of rows r0.. are this
+                        // task's alone in this step.
+                        unsafe {
+                            scatter_keys(&kt, Rows::new(kb, nc), r0..r0 + rows, c0..c0 + nc, s, d)
+                        };
+                        continue;
+                    }
+                    // Values: columns d + c0.. of `kv`.
+                    let values = cols(&in_t[2 * d * d..], &in_b[2 * d..], (j - q_cols) * TILE_COLS);
+                    let dst = OutBlock {
+                        buf: &kv,
+                        start: r0 * 2 * d + d + values.c0,
+                        rs: 2 * d,
+                    };
+                    // SAFETY: rows r0.., columns d + c0.. of `kv` belong to this
+                    // task alone in this step; `x` and the weights are other buffers.
+                    unsafe {
+                        linear_t_block_on(
+                            path,
+                            dst,
+                            Rows::new(x_rows, d),
+                            values,
+                            Fuse::None,
+                            rows,
+                            d,
+                        )
+                    };
+                } else {
+                    let (m, c0) = ((task - n_kv) / q_cols, (task - n_kv) % q_cols * TILE_COLS);
+                    let queries = cols(&in_t[..d * d], &in_b[..d], c0);
+                    let dst = OutBlock {
+                        buf: &qb,
+                        start: m * q * d + c0,
+                        rs: d,
+                    };
+                    // SAFETY: rows m·q.., columns c0.. of the queries belong to
+                    // this task alone in this step.
+                    unsafe {
+                        linear_t_block_on(path, dst, Rows::new(xq(m), d), queries, Fuse::None, q, d)
+                    };
+                }
+            }
+            team.barrier();
+
+            for task in Step::Attention.tasks(team, seqs * w.heads) {
+                let (m, head) = (task / w.heads, task % w.heads);
+                let col = head * dh;
+                let (qh, scores) = scr.attn.split_at_mut(q * dh);
+                for (i, row) in qh.chunks_exact_mut(dh).take(q).enumerate() {
+                    // SAFETY: the head's columns of these rows are this task's
+                    // alone in this step.
+                    row.copy_from_slice(unsafe { qb.slice((m * q + i) * d + col, dh) });
+                }
+                // SAFETY: nothing writes `kv` or `kt` in this step.
+                let (kv_m, kt_m) = unsafe {
+                    (
+                        kv.slice(m * s * 2 * d, s * 2 * d),
+                        kt.slice(m * s * d, s * d),
+                    )
+                };
+                let keys = KeysValues {
+                    kv: kv_m,
+                    kt: kt_m,
+                    s,
+                    d,
+                    heads: w.heads,
+                };
+                let probs = probe.filter(|_| m == 0).map(|p| Probs {
+                    start: head * p.head_stride,
                     ..p
                 });
-                attention_block_residual_t(
-                    &mut scr.mid[(c - c0) * d..(c - c0 + len) * d],
-                    &x[r * d..(r + len) * d],
-                    &kv[m * s * 2 * d..(m + 1) * s * 2 * d],
-                    &kt[m * s * d..(m + 1) * s * d],
-                    w.attention,
-                    s,
-                    len,
-                    d,
-                    w.heads,
-                    &mut scr.attn,
-                    probs,
-                );
-                c += len;
+                attention_head_on(path, RowsMut::new(qh, dh), keys, head, scores, probs, q);
+                for (i, row) in qh.chunks_exact(dh).take(q).enumerate() {
+                    // SAFETY: as for the reads above.
+                    unsafe { qb.slice_mut((m * q + i) * d + col, dh) }.copy_from_slice(row);
+                }
             }
-            let mid = &mut scr.mid[..rows * d];
-            layer_norm(mid, w.norm1.0, w.norm1.1, rows, d, w.eps);
-            mlp_residual_t(
-                out_b,
-                mid,
-                w.linear1_t,
-                w.linear1_bias,
-                w.linear2_t,
-                w.linear2_bias,
-                rows,
-                d,
-                f,
-                &mut scr.hidden[..rows * f],
-            );
-            layer_norm(out_b, w.norm2.0, w.norm2.1, rows, d, w.eps);
-        },
-    );
+            team.barrier();
+
+            let (wo, bo) = (w.attention.out_proj_t, w.attention.out_proj_bias);
+            for task in Step::OutProjection.tasks(team, seqs * q_cols) {
+                let (m, c0) = (task / q_cols, task % q_cols * TILE_COLS);
+                let proj = cols(wo, bo, c0);
+                let dst = OutBlock {
+                    buf: &mid,
+                    start: m * q * d + c0,
+                    rs: d,
+                };
+                let residual = Fuse::Residual(Rows::new(&xq(m)[c0..], d));
+                // SAFETY: nothing writes the contexts in this step; the block of
+                // `mid` is this task's alone.
+                unsafe {
+                    let ctx = qb.slice(m * q * d, q * d);
+                    linear_t_block_on(path, dst, Rows::new(ctx, d), proj, residual, q, d)
+                };
+            }
+            team.barrier();
+
+            // SAFETY: each task normalises its own rows of `mid`.
+            unsafe { norm_rows(path, team, &mid, nq, d, w.norm1, w.eps) };
+            team.barrier();
+
+            // SAFETY: nothing writes `mid` from here to the end of the layer.
+            let mid = unsafe { mid.slice(0, nq * d) };
+            for cb in Step::FeedForward1.tasks(team, f.div_ceil(TILE_FF_COLS)) {
+                let c0 = cb * TILE_FF_COLS;
+                let nc = TILE_FF_COLS.min(f - c0);
+                let ff1 = PanelCols {
+                    wt: w.linear1_t,
+                    n_total: f,
+                    c0,
+                    n: nc,
+                    bias: &w.linear1_bias[c0..c0 + nc],
+                };
+                let dst = OutBlock {
+                    buf: &hidden,
+                    start: c0,
+                    rs: f,
+                };
+                // SAFETY: the column block of `hidden` is this task's alone.
+                unsafe { linear_t_block_on(path, dst, Rows::new(mid, d), ff1, Fuse::Relu, nq, d) };
+            }
+            team.barrier();
+
+            // SAFETY: nothing writes `hidden` from here to the end of the layer.
+            let hid = unsafe { hidden.slice(0, nq * f) };
+            for cb in Step::FeedForward2.tasks(team, q_cols) {
+                let ff2 = cols(w.linear2_t, w.linear2_bias, cb * TILE_COLS);
+                let dst = OutBlock {
+                    buf: &out,
+                    start: ff2.c0,
+                    rs: d,
+                };
+                let residual = Fuse::Residual(Rows::new(&mid[ff2.c0..], d));
+                // SAFETY: the column block of `out` is this task's alone.
+                unsafe { linear_t_block_on(path, dst, Rows::new(hid, f), ff2, residual, nq, f) };
+            }
+            team.barrier();
+
+            // SAFETY: each task normalises its own rows of `out`.
+            unsafe { norm_rows(path, team, &out, nq, d, w.norm2, w.eps) };
+        });
+    }
 }
 
 /// The steps of the tile schedule, in order; each hands out its tasks from
@@ -304,246 +549,58 @@ impl Step {
     }
 }
 
-/// The tile schedule (module docs): seven steps, the five of [`Step`] and
-/// the two layer norms (by rows, between them).
-#[allow(clippy::too_many_arguments)]
-fn tiles(
-    out: &mut [f32],
-    x: &[f32],
-    seq: &Sequences,
-    w: &EncoderWeights<'_>,
-    ws: &mut [f32],
-    pool: Option<&Pool>,
-    scratch: &mut [EncoderScratch],
-    probe: Option<Probs<'_, '_>>,
-) {
-    let (d, f) = w.dims();
-    let (seqs, s, q0, q) = (seq.count, seq.len, seq.queries.start, seq.queries.len());
-    let (rows_in, nq) = (seqs * s, seqs * q);
-    let in_t = w.attention.in_proj_t;
-    let in_b = w.attention.in_proj_bias;
-    let (kv, kt, rest) = split_kv(ws, rows_in, d);
-    let (qb, rest) = rest.split_at_mut(TILE_MAX_ROWS * d);
-    let (mid, rest) = rest.split_at_mut(TILE_MAX_ROWS * d);
-    let hidden = &mut rest[..TILE_MAX_ROWS * f];
-    let (kv, kt, qb) = (SharedMut::new(kv), SharedMut::new(kt), SharedMut::new(qb));
-    let (mid, hidden) = (SharedMut::new(mid), SharedMut::new(hidden));
-    let out = SharedMut::new(&mut out[..nq * d]);
-    let kv_block = row_block(rows_in);
-    let kv_row_blocks = rows_in.div_ceil(kv_block);
-    let q_cols = d.div_ceil(TILE_COLS);
-    let kv_cols = 2 * q_cols;
-    let cols = |c0: usize, n: usize| TILE_COLS.min(n - c0);
-    let dh = d / w.heads;
-    let scale = 1.0 / (dh as f32).sqrt();
-    // The query rows of sequence `m`.
-    let xq = |m: usize| &x[(m * s + q0) * d..(m * s + q0 + q) * d];
-
-    run_team(pool, scratch, |team, scr| {
-        let n_kv = kv_row_blocks * kv_cols;
-        for task in Step::Projections.tasks(team, n_kv + seqs * q_cols) {
-            if task < n_kv {
-                // Blocks 0..q_cols of a row block are keys, the rest values.
-                let (rb, j) = (task / kv_cols, task % kv_cols);
-                let r0 = rb * kv_block;
-                let rows = kv_block.min(rows_in - r0);
-                let x_rows = &x[r0 * d..(r0 + rows) * d];
-                if j < q_cols {
-                    // Keys: only their transpose is read (attention takes Kᵀ
-                    // and V), so the block goes through this thread's
-                    // scratch into `kt`.
-                    let (c0, nc) = (j * TILE_COLS, cols(j * TILE_COLS, d));
-                    let kb = &mut scr.mid[..rows * nc];
-                    let bias = &in_b[d + c0..d + c0 + nc];
-                    linear_t_cols(
-                        kb,
-                        x_rows,
-                        &in_t[d * d..2 * d * d],
-                        d,
-                        c0,
-                        bias,
-                        rows,
-                        d,
-                        nc,
-                    );
-                    // SAFETY: features c0..c0 + nc of rows r0.. are this
-                    // task's alone in this step.
-                    unsafe { scatter_keys(&kt, kb, nc, r0, rows, c0, nc, s, d) };
-                    continue;
-                }
-                // Values: columns d + c0.. of `kv`.
-                let c0 = (j - q_cols) * TILE_COLS;
-                let nc = cols(c0, d);
-                let values = PanelCols {
-                    wt: &in_t[2 * d * d..],
-                    n_total: d,
-                    c0,
-                    n: nc,
-                    bias: &in_b[2 * d + c0..2 * d + c0 + nc],
-                };
-                let dst = OutBlock {
-                    buf: &kv,
-                    start: r0 * 2 * d + d + c0,
-                    rs: 2 * d,
-                };
-                // SAFETY: rows r0.., columns d + c0.. of `kv` belong to this
-                // task alone in this step; `x` and the weights are other buffers.
-                unsafe { linear_t_block(dst, rows_of(x_rows, d), values, Fuse::None, rows, d) };
-            } else {
-                let (m, c0) = ((task - n_kv) / q_cols, (task - n_kv) % q_cols * TILE_COLS);
-                let nc = cols(c0, d);
-                let queries = PanelCols {
-                    wt: &in_t[..d * d],
-                    n_total: d,
-                    c0,
-                    n: nc,
-                    bias: &in_b[c0..c0 + nc],
-                };
-                let dst = OutBlock {
-                    buf: &qb,
-                    start: m * q * d + c0,
-                    rs: d,
-                };
-                // SAFETY: rows m·q.., columns c0.. of the queries belong to
-                // this task alone in this step.
-                unsafe { linear_t_block(dst, rows_of(xq(m), d), queries, Fuse::None, q, d) };
-            }
-        }
-        team.barrier();
-
-        for task in Step::Attention.tasks(team, seqs * w.heads) {
-            let (m, head) = (task / w.heads, task % w.heads);
-            let col = head * dh;
-            let (qh, scores) = scr.attn.split_at_mut(q * dh);
-            for (i, row) in qh.chunks_exact_mut(dh).take(q).enumerate() {
-                // SAFETY: the head's columns of these rows are this task's
-                // alone in this step.
-                row.copy_from_slice(unsafe { qb.slice((m * q + i) * d + col, dh) });
-            }
-            // SAFETY: nothing writes `kv` or `kt` in this step.
-            let (kv_m, kt_m) = unsafe {
-                (
-                    kv.slice(m * s * 2 * d, s * 2 * d),
-                    kt.slice(m * s * d, s * d),
-                )
-            };
-            let probs = probe.filter(|_| m == 0).map(|p| Probs {
-                start: head * p.head_stride,
-                ..p
-            });
-            attention_head(qh, dh, kv_m, kt_m, scores, col, s, q, d, dh, scale, probs);
-            for (i, row) in qh.chunks_exact(dh).take(q).enumerate() {
-                // SAFETY: as for the reads above.
-                unsafe { qb.slice_mut((m * q + i) * d + col, dh) }.copy_from_slice(row);
-            }
-        }
-        team.barrier();
-
-        let (wo, bo) = (w.attention.out_proj_t, w.attention.out_proj_bias);
-        for task in Step::OutProjection.tasks(team, seqs * q_cols) {
-            let (m, c0) = (task / q_cols, task % q_cols * TILE_COLS);
-            let nc = cols(c0, d);
-            let proj = PanelCols {
-                wt: wo,
-                n_total: d,
-                c0,
-                n: nc,
-                bias: &bo[c0..c0 + nc],
-            };
-            let dst = OutBlock {
-                buf: &mid,
-                start: m * q * d + c0,
-                rs: d,
-            };
-            let residual = Fuse::Residual(rows_of(&xq(m)[c0..], d));
-            // SAFETY: nothing writes the contexts in this step; the block of
-            // `mid` is this task's alone.
-            unsafe {
-                let ctx = qb.slice(m * q * d, q * d);
-                linear_t_block(dst, rows_of(ctx, d), proj, residual, q, d)
-            };
-        }
-        team.barrier();
-
-        // SAFETY: each task normalises its own rows of `mid`.
-        unsafe { norm_rows(team, &mid, nq, d, w.norm1, w.eps) };
-        team.barrier();
-
-        // SAFETY: nothing writes `mid` from here to the end of the layer.
-        let mid = unsafe { mid.slice(0, nq * d) };
-        for cb in Step::FeedForward1.tasks(team, f.div_ceil(TILE_FF_COLS)) {
-            let c0 = cb * TILE_FF_COLS;
-            let nc = TILE_FF_COLS.min(f - c0);
-            let ff1 = PanelCols {
-                wt: w.linear1_t,
-                n_total: f,
-                c0,
-                n: nc,
-                bias: &w.linear1_bias[c0..c0 + nc],
-            };
-            let dst = OutBlock {
-                buf: &hidden,
-                start: c0,
-                rs: f,
-            };
-            // SAFETY: the column block of `hidden` is this task's alone.
-            unsafe { linear_t_block(dst, rows_of(mid, d), ff1, Fuse::Relu, nq, d) };
-        }
-        team.barrier();
-
-        // SAFETY: nothing writes `hidden` from here to the end of the layer.
-        let hid = unsafe { hidden.slice(0, nq * f) };
-        for cb in Step::FeedForward2.tasks(team, q_cols) {
-            let c0 = cb * TILE_COLS;
-            let nc = cols(c0, d);
-            let ff2 = PanelCols {
-                wt: w.linear2_t,
-                n_total: d,
-                c0,
-                n: nc,
-                bias: &w.linear2_bias[c0..c0 + nc],
-            };
-            let dst = OutBlock {
-                buf: &out,
-                start: c0,
-                rs: d,
-            };
-            let residual = Fuse::Residual(rows_of(&mid[c0..], d));
-            // SAFETY: the column block of `out` is this task's alone.
-            unsafe { linear_t_block(dst, rows_of(hid, f), ff2, residual, nq, f) };
-        }
-        team.barrier();
-
-        // SAFETY: each task normalises its own rows of `out`.
-        unsafe { norm_rows(team, &out, nq, d, w.norm2, w.eps) };
-    });
+/// Rows per block for `rows` rows: blocks of at most `ROW_BLOCK`, their
+/// count rounded up to even so that two threads get equal shares (435 rows:
+/// 8 blocks of 55 rather than 6 of 64 and one of 51). Every kernel computes
+/// each row independently of the block it falls in, so the block size
+/// changes no result.
+fn row_block(rows: usize) -> usize {
+    let n = rows.div_ceil(ROW_BLOCK).max(1);
+    let n = if n > 1 && n % 2 == 1 { n + 1 } else { n };
+    rows.div_ceil(n).max(1)
 }
 
-fn rows_of(data: &[f32], rs: usize) -> Rows<'_> {
-    Rows { data, rs }
+/// Splits the layer workspace into K/V rows `[rows × 2D]`, transposed keys
+/// `[rows × D]` and the rest.
+fn split_kv(ws: &mut [f32], rows: usize, d: usize) -> (&mut [f32], &mut [f32], &mut [f32]) {
+    let (kv, rest) = ws.split_at_mut(rows * 2 * d);
+    let (kt, rest) = rest.split_at_mut(rows * d);
+    (kv, kt, rest)
+}
+
+/// Columns `c0..` (at most [`TILE_COLS`]) of the panel-major weight `wt`
+/// whose bias is `bias`: one tile-schedule task's share of a product.
+fn tile_cols<'a>(wt: &'a [f32], bias: &'a [f32], c0: usize) -> PanelCols<'a> {
+    let n = TILE_COLS.min(bias.len() - c0);
+    PanelCols {
+        wt,
+        n_total: bias.len(),
+        c0,
+        n,
+        bias: &bias[c0..c0 + n],
+    }
 }
 
 /// Writes keys into the per-sequence transposed keys `kt` (`kt[m] = K_mᵀ`,
-/// `[D × s]` each): `src[i · src_rs + c]` is feature `c0 + c` of stacked row
-/// `r0 + i`, for `i < rows`, `c < nc`. Each (feature, sequence) pair is one
-/// contiguous run of `kt`.
+/// `[D × s]` each): row `i` of `src` holds features `features` of stacked
+/// row `rows.start + i`, for the rows `rows`. Each (feature, sequence) pair
+/// is one contiguous run of `kt`.
 ///
 /// # Safety
 ///
 /// No other thread accesses the elements of `kt` for these rows and
 /// features during the call.
-#[allow(clippy::too_many_arguments)]
 unsafe fn scatter_keys(
     kt: &SharedMut<'_>,
-    src: &[f32],
-    src_rs: usize,
-    r0: usize,
-    rows: usize,
-    c0: usize,
-    nc: usize,
+    src: Rows<'_>,
+    rows: Range<usize>,
+    features: Range<usize>,
     s: usize,
     d: usize,
 ) {
+    let (src, src_rs) = (src.data, src.rs);
+    let (r0, c0, nc) = (rows.start, features.start, features.len());
+    let rows = rows.len();
     assert!(rows == 0 || src.len() >= (rows - 1) * src_rs + nc);
     let mut r = r0;
     while r < r0 + rows {
@@ -562,14 +619,15 @@ unsafe fn scatter_keys(
     }
 }
 
-/// One tile-schedule norm step: `rows` rows of `x` (`[rows × d]`), in tasks
-/// of [`TILE_NORM_ROWS`] rows handed out over `team`.
+/// One tile-schedule norm step on `path`: `rows` rows of `x` (`[rows × d]`),
+/// in tasks of [`TILE_NORM_ROWS`] rows handed out over `team`.
 ///
 /// # Safety
 ///
 /// No thread accesses these rows of `x` during the step except through this
 /// call (each task's rows are its own).
 unsafe fn norm_rows(
+    path: Path,
     team: &Team<'_>,
     x: &SharedMut<'_>,
     rows: usize,
@@ -581,13 +639,7 @@ unsafe fn norm_rows(
         let r0 = c * TILE_NORM_ROWS;
         let n = TILE_NORM_ROWS.min(rows - r0);
         // SAFETY: rows r0..r0 + n are this task's alone in this step.
-        layer_norm(
-            unsafe { x.slice_mut(r0 * d, n * d) },
-            gamma,
-            beta,
-            n,
-            d,
-            eps,
-        );
+        let x_rows = unsafe { x.slice_mut(r0 * d, n * d) };
+        layer_norm_on(path, x_rows, gamma, beta, n, d, eps);
     }
 }

@@ -14,6 +14,8 @@
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
+use crate::view::{RawRows, Rows, Shape};
+
 /// Ends every GEMM: clears the upper halves of the vector registers.
 ///
 /// faer's packed f32 GEMM on x86-64 runs `private-gemm-x86` micro-kernels
@@ -80,33 +82,28 @@ pub(crate) fn gemm_nt(
 }
 
 /// `out (+)= a · b` through faer (`b` row-major `[k × n]`), writing through
-/// a raw pointer: the portable path of `microkernel::gemm_raw_epilogue`.
+/// raw rows: the portable path of `microkernel::gemm_raw_epilogue`.
 ///
 /// # Safety
 ///
-/// For i < m, j < n, `out + i·out_rs + j` is valid, exclusively accessed by
-/// this call, and does not overlap `a` or `b`.
-#[allow(clippy::too_many_arguments)]
+/// For i < m, j < n, `out.ptr + i·out.rs + j` is valid, exclusively
+/// accessed by this call, and does not overlap `a` or `b`.
 pub(crate) unsafe fn faer_nn_raw_out(
-    out: *mut f32,
-    out_rs: usize,
-    a: &[f32],
-    a_rs: usize,
-    b: &[f32],
-    b_rs: usize,
-    m: usize,
-    k: usize,
-    n: usize,
+    out: RawRows,
+    a: Rows<'_>,
+    b: Rows<'_>,
+    shape: Shape,
     accumulate: bool,
 ) {
+    let Shape { m, k, n } = shape;
     if m == 0 || n == 0 {
         return;
     }
-    // SAFETY: a row-major m × n view with row stride out_rs over elements
+    // SAFETY: a row-major m × n view with row stride out.rs over elements
     // the caller guarantees valid and exclusive for this call.
-    let dst = unsafe { MatMut::from_raw_parts_mut(out, m, n, out_rs as isize, 1) };
-    let lhs = MatRef::from_row_major_slice_with_stride(a, m, k, a_rs);
-    let rhs = MatRef::from_row_major_slice_with_stride(b, k, n, b_rs);
+    let dst = unsafe { MatMut::from_raw_parts_mut(out.ptr, m, n, out.rs as isize, 1) };
+    let lhs = MatRef::from_row_major_slice_with_stride(a.data, m, k, a.rs);
+    let rhs = MatRef::from_row_major_slice_with_stride(b.data, k, n, b.rs);
     matmul(dst, accum(accumulate), lhs, rhs, 1.0, Par::Seq);
     clear_upper_state();
 }

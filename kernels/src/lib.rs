@@ -13,10 +13,17 @@
 //!
 //! - Every matrix is a row-major `&[f32]`; linear weights are in PyTorch
 //!   layout `w: [n_out × k_in]`, so `y = x · wᵀ + b`.
-//! - Kernels are plain functions: **output first, dimensions last**.
+//! - Kernels are plain functions: **output first, dimensions last**; an
+//!   operand with a stride or a column range is a small `Copy` view
+//!   ([`Rows`], [`PanelCols`], [`KeysValues`], [`OutBlock`]) and what a
+//!   product does before its store is a value ([`Fuse`]).
+//! - Each kernel that branches on the [`Path`] has a crate-internal `*_on`
+//!   twin taking the path explicitly; the public function passes the
+//!   detected one, the tests each path in turn.
 //! - **No kernel allocates.** Scratch is sized by the caller up front
 //!   ([`attention_block_scratch_len`], `rows * f` for [`mlp_residual_t`],
-//!   [`encoder_workspace_len`], [`EncoderScratch`]) and handed in. The one exception sits inside faer's GEMM: a per-thread packing
+//!   [`encoder_workspace_len`], [`EncoderScratch`]) and handed in. The one
+//!   exception sits inside faer's GEMM: a per-thread packing
 //!   buffer made on that thread's first large product; call
 //!   [`warm_up_thread`] on each thread when building a workspace and every
 //!   later call is allocation-free (checked by `tests/no_alloc.rs`).
@@ -26,6 +33,9 @@
 //!   on the inputs only; each output element of the micro-kernels and the
 //!   softmax is computed in one fixed order whatever the block it falls in,
 //!   so callers may split rows, column blocks or heads over threads freely.
+//!   (faer, behind [`linear`] and the portable path, may choose its order by
+//!   the shape: there a different split of the rows can change last bits,
+//!   so splits must depend on the shapes alone, as the encoder's do.)
 //! - Each kernel has a scalar twin in [`naive`] with the same signature whose
 //!   doc comment states the formula; the tests compare the two.
 //!
@@ -33,7 +43,8 @@
 //!
 //! Each module uses only the ones above it in this list:
 //!
-//! 1. `path` (which [`Path`] runs), `shared` ([`SharedMut`]), `reduce`
+//! 1. `path` (which [`Path`] runs), `view` ([`Rows`], [`RowsMut`] and the
+//!    crate's raw-row and shape views), `shared` ([`SharedMut`]), `reduce`
 //!    (lane-parallel sums), `exp` (the softmax's exponential): no imports;
 //! 2. `gemm`: faer's GEMM (the PyTorch-layout [`linear`], the portable path,
 //!    [`warm_up_thread`]);
@@ -49,6 +60,7 @@ mod reduce;
 mod shared;
 #[cfg(test)]
 mod testing;
+mod view;
 
 mod gemm;
 
@@ -67,7 +79,7 @@ pub mod naive;
 
 pub use attention::{
     attention_block_residual_t, attention_block_scratch_len, attention_head, attention_kv_t,
-    transpose_keys, AttentionWeightsT, Probs, ATTENTION_QUERY_BLOCK,
+    transpose_keys, AttentionWeightsT, KeysValues, Probs, ATTENTION_QUERY_BLOCK,
 };
 pub use encoder::{
     encoder_layer, encoder_workspace_len, AttentionProbe, EncoderScratch, EncoderWeights,
@@ -75,8 +87,8 @@ pub use encoder::{
 };
 pub use gemm::warm_up_thread;
 pub use linear::{
-    linear, linear_relu_t, linear_residual_t, linear_t, linear_t_block, linear_t_cols, transpose,
-    transpose_in_proj, Fuse, OutBlock, PanelCols, Rows, PANEL,
+    linear, linear_relu_t, linear_residual_t, linear_t, linear_t_block, transpose,
+    transpose_in_proj, Fuse, OutBlock, PanelCols, PANEL,
 };
 pub use mlp::mlp_residual_t;
 pub use norm::layer_norm;
@@ -85,6 +97,7 @@ pub use pool::{
     allowed_cpus, for_each_block, pin_current_thread, run_team, Pool, Team, TEAM_STEPS,
 };
 pub use shared::SharedMut;
+pub use view::{Rows, RowsMut};
 
 /// The kernel path this process runs: `"avx512"`, `"avx2"` or `"portable"`
 /// (faer and plain Rust), the best the CPU supports unless the

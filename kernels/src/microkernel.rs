@@ -42,6 +42,7 @@
 //! give the same bits, and so does any split of the rows over threads.
 
 use crate::path::Path;
+use crate::view::{RawRows, Rows, RowsMut, Shape};
 
 #[cfg(test)]
 mod tests;
@@ -53,150 +54,95 @@ fn span(rows: usize, rs: usize, cols: usize) -> Option<usize> {
     (rows - 1).checked_mul(rs)?.checked_add(cols)
 }
 
-/// `out (+)= a · b` over strided row-major blocks on the given path: row `i`
-/// of `out` starts at `out[i * out_rs]`, of `a` (`[m × k]`) at `a[i * a_rs]`,
-/// row `p` of `b` (`[k × n]`) at `b[p * b_rs]`. With `accumulate` the
-/// product is added to `out`, otherwise it replaces it.
+/// `out (+)= a · b` over strided row-major blocks on the given path: `out`
+/// holds rows of `m × n`, `a` of `m × k`, `b` of `k × n` (`shape`). With
+/// `accumulate` the product is added to `out`, otherwise it replaces it.
 ///
 /// # Panics
 ///
 /// If `path` is not supported on this machine, or a slice is too short for
 /// its dimensions and stride (or a stride is narrower than its row).
-#[allow(clippy::too_many_arguments)]
 #[inline]
 pub(crate) fn gemm_with(
     path: Path,
-    out: &mut [f32], // [m × n], row stride out_rs
-    out_rs: usize,
-    a: &[f32], // [m × k], row stride a_rs
-    a_rs: usize,
-    b: &[f32], // [k × n], row stride b_rs
-    b_rs: usize,
-    m: usize,
-    k: usize,
-    n: usize,
+    out: RowsMut<'_>,
+    a: Rows<'_>,
+    b: Rows<'_>,
+    shape: Shape,
     accumulate: bool,
 ) {
+    let Shape { m, n, .. } = shape;
     if m == 0 || n == 0 {
         return;
     }
     // `gemm_raw_epilogue` checks the path, the strides, `a` and `b`; the
     // output block is checked here, where it is a slice.
     assert!(
-        m == 1 || out_rs >= n,
-        "gemm: out row stride {out_rs} narrower than n={n}"
+        m == 1 || out.rs >= n,
+        "gemm: out row stride {} narrower than n={n}",
+        out.rs
     );
     assert!(
-        span(m, out_rs, n).is_some_and(|len| len <= out.len()),
-        "gemm: out has {} elements, too few for m={m} n={n} stride {out_rs}",
-        out.len()
+        span(m, out.rs, n).is_some_and(|len| len <= out.data.len()),
+        "gemm: out has {} elements, too few for m={m} n={n} stride {}",
+        out.data.len(),
+        out.rs
     );
+    let ep = if accumulate {
+        Epilogue::Add
+    } else {
+        Epilogue::Replace
+    };
     // SAFETY: the span of `out` was checked above and `out` is exclusively
     // borrowed, so it is valid, exclusive and disjoint from `a` and `b`.
-    unsafe {
-        gemm_raw_epilogue(
-            path,
-            out.as_mut_ptr(),
-            out_rs,
-            a,
-            a_rs,
-            b,
-            b_rs,
-            m,
-            k,
-            n,
-            accumulate,
-            &Epilogue::NONE,
-        )
-    }
+    unsafe { gemm_raw_epilogue(path, RawRows::of(out), a, b, shape, ep) }
 }
 
-/// [`gemm_with`] on the path this process runs ([`crate::path::selected`]):
-/// attention's Q·Kᵀ (against the transposed keys) and P·V.
-#[allow(clippy::too_many_arguments)]
-#[inline]
-pub(crate) fn gemm_nn_strided(
-    out: &mut [f32], // [m × n], row stride out_rs
-    out_rs: usize,
-    a: &[f32], // [m × k], row stride a_rs
-    a_rs: usize,
-    b: &[f32], // [k × n], row stride b_rs
-    b_rs: usize,
-    m: usize,
-    k: usize,
-    n: usize,
-    accumulate: bool,
-) {
-    gemm_with(
-        crate::path::selected(),
-        out,
-        out_rs,
-        a,
-        a_rs,
-        b,
-        b_rs,
-        m,
-        k,
-        n,
-        accumulate,
-    );
-}
-
-/// What [`gemm_raw_epilogue`] does with each element's sum `acc` of
-/// products (when it does not `accumulate` into `out`): `out = acc`, or
-/// `bias[j] + acc`, or `(residual[i, j] + bias[j]) + acc`, then `max(·, 0)`
-/// with `relu` (NaN kept). Exactly the arithmetic of filling `out` with the
-/// bias (plus residual) and accumulating the product into it, without the
-/// separate passes over memory.
+/// What [`gemm_raw_epilogue`] stores for each element's sum `acc` of
+/// products. `Bias` is exactly the arithmetic of filling `out` with the bias
+/// (plus residual), accumulating the product into it and then the ReLU,
+/// without the separate passes over memory.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct Epilogue<'a> {
-    /// `[n]`, the bias of the call's columns.
-    pub(crate) bias: Option<&'a [f32]>,
-    /// `(residual, row stride)`, `[m × n]` (needs `bias`).
-    pub(crate) residual: Option<(&'a [f32], usize)>,
-    /// ReLU after the rest.
-    pub(crate) relu: bool,
+pub(crate) enum Epilogue<'a> {
+    /// `out = acc`
+    Replace,
+    /// `out = out + acc`
+    Add,
+    /// `out = bias[j] + acc`, or `(residual[i, j] + bias[j]) + acc` with a
+    /// residual (`[m × n]`), then `max(·, 0)` with `relu` (NaN kept);
+    /// `bias` is the `[n]` of the call's columns.
+    Bias {
+        bias: &'a [f32],
+        residual: Option<Rows<'a>>,
+        relu: bool,
+    },
 }
 
-impl Epilogue<'_> {
-    /// No epilogue: `out = acc` (or `out + acc`).
-    pub(crate) const NONE: Epilogue<'static> = Epilogue {
-        bias: None,
-        residual: None,
-        relu: false,
-    };
-}
-
-/// `out (+)= a · b` with an [`Epilogue`], on `path`, writing through a raw
-/// `out` pointer (row stride `out_rs`): so that it can also be one thread's
-/// block of a matrix whose other column blocks other threads write at the
-/// same time (a `&mut` slice of the block's span would alias theirs). `a`,
-/// `b` and the epilogue's slices are checked as in [`gemm_with`].
+/// `out (+)= a · b` with an [`Epilogue`], on `path`, writing through raw
+/// `out` rows: so that it can also be one thread's block of a matrix whose
+/// other column blocks other threads write at the same time. `a`, `b` and
+/// the epilogue's slices are checked as in [`gemm_with`].
 ///
 /// # Safety
 ///
-/// For i < m, j < n, `out + i·out_rs + j` is valid for reads and writes,
-/// no other thread accesses those elements during the call, and they
-/// overlap none of the slices passed.
-#[allow(clippy::too_many_arguments)]
+/// For i < m, j < n, `out.ptr + i·out.rs + j` is valid for reads and
+/// writes, no other thread accesses those elements during the call, and
+/// they overlap none of the slices passed.
 pub(crate) unsafe fn gemm_raw_epilogue(
     path: Path,
-    out: *mut f32,
-    out_rs: usize,
-    a: &[f32],
-    a_rs: usize,
-    b: &[f32],
-    b_rs: usize,
-    m: usize,
-    k: usize,
-    n: usize,
-    accumulate: bool,
-    ep: &Epilogue<'_>,
+    out: RawRows,
+    a: Rows<'_>,
+    b: Rows<'_>,
+    shape: Shape,
+    ep: Epilogue<'_>,
 ) {
     assert!(
         path.is_supported(),
         "gemm: path {path:?} not supported here"
     );
+    let Shape { m, k, n } = shape;
+    let (out_rs, a_rs, b_rs) = (out.rs, a.rs, b.rs);
+    let out = out.ptr;
     if m == 0 || n == 0 {
         return;
     }
@@ -204,19 +150,26 @@ pub(crate) unsafe fn gemm_raw_epilogue(
         (m == 1 || (out_rs >= n && a_rs >= k)) && (k <= 1 || b_rs >= n),
         "gemm: row strides out {out_rs}, a {a_rs}, b {b_rs} narrower than m={m} k={k} n={n}"
     );
-    if let Some(bias) = ep.bias {
+    let (accumulate, bias, residual, relu) = match ep {
+        Epilogue::Replace => (false, None, None, false),
+        Epilogue::Add => (true, None, None, false),
+        Epilogue::Bias {
+            bias,
+            residual,
+            relu,
+        } => (false, Some(bias), residual.map(|r| (r.data, r.rs)), relu),
+    };
+    if let Some(bias) = bias {
         assert!(
-            bias.len() >= n && !accumulate,
-            "gemm: bias has {} elements for n={n} (and needs accumulate off)",
+            bias.len() >= n,
+            "gemm: bias has {} elements for n={n}",
             bias.len()
         );
     }
-    if let Some((r, r_rs)) = ep.residual {
+    if let Some((r, r_rs)) = residual {
         assert!(
-            ep.bias.is_some()
-                && (m == 1 || r_rs >= n)
-                && span(m, r_rs, n).is_some_and(|len| len <= r.len()),
-            "gemm: residual has {} elements, stride {r_rs}, for m={m} n={n} (and needs a bias)",
+            (m == 1 || r_rs >= n) && span(m, r_rs, n).is_some_and(|len| len <= r.len()),
+            "gemm: residual has {} elements, stride {r_rs}, for m={m} n={n}",
             r.len()
         );
     }
@@ -226,7 +179,7 @@ pub(crate) unsafe fn gemm_raw_epilogue(
         for i in 0..m {
             // SAFETY: row i < m, columns < n of the caller's block.
             let row = unsafe { std::slice::from_raw_parts_mut(out.add(i * out_rs), n) };
-            match (ep.bias, ep.residual) {
+            match (bias, residual) {
                 (Some(bias), Some((r, r_rs))) => {
                     for ((o, &rv), &bv) in row.iter_mut().zip(&r[i * r_rs..i * r_rs + n]).zip(bias)
                     {
@@ -239,6 +192,7 @@ pub(crate) unsafe fn gemm_raw_epilogue(
             }
         }
     }
+    let (a, b) = (a.data, b.data);
     if k > 0 {
         assert!(
             span(m, a_rs, k).is_some_and(|len| len <= a.len())
@@ -254,16 +208,21 @@ pub(crate) unsafe fn gemm_raw_epilogue(
             b_rs,
             k,
             accumulate,
-            bias: ep.bias.map_or(std::ptr::null(), <[f32]>::as_ptr),
-            res: ep.residual.map_or(std::ptr::null(), |(r, _)| r.as_ptr()),
-            res_rs: ep.residual.map_or(0, |(_, rs)| rs),
-            relu: ep.relu,
+            bias: bias.map_or(std::ptr::null(), <[f32]>::as_ptr),
+            res: residual.map_or(std::ptr::null(), |(r, _)| r.as_ptr()),
+            res_rs: residual.map_or(0, |(_, rs)| rs),
+            relu,
         };
         match path {
             Path::Faer => {
-                let acc = accumulate || ep.bias.is_some();
+                let acc = accumulate || bias.is_some();
+                let (a, b) = (Rows::new(a, a_rs), Rows::new(b, b_rs));
+                let out = RawRows {
+                    ptr: out,
+                    rs: out_rs,
+                };
                 // SAFETY: the caller's contract.
-                unsafe { crate::gemm::faer_nn_raw_out(out, out_rs, a, a_rs, b, b_rs, m, k, n, acc) }
+                unsafe { crate::gemm::faer_nn_raw_out(out, a, b, shape, acc) }
             }
             #[cfg(target_arch = "x86_64")]
             // SAFETY: AVX-512F was detected (`is_supported` asserted above).
@@ -279,7 +238,7 @@ pub(crate) unsafe fn gemm_raw_epilogue(
             _ => unreachable!("only Faer is supported off x86-64"),
         }
     }
-    if ep.relu && portable_epilogue {
+    if relu && portable_epilogue {
         for i in 0..m {
             // SAFETY: as for the fill above.
             let row = unsafe { std::slice::from_raw_parts_mut(out.add(i * out_rs), n) };

@@ -1,37 +1,53 @@
 //! The feed-forward block of a transformer encoder layer, residual fused.
 
-use crate::linear::{linear_relu_t, linear_residual_t};
+use crate::linear::{linear_t_on, Fuse, PanelCols};
+use crate::path::{selected, Path};
+use crate::view::Rows;
 
 /// `out[rows×d] = x + relu(x · w1ᵀ + b1) · w2ᵀ + b2`, both weights
-/// transposed at load (`w1t = w1ᵀ [d×f]`, `w2t = w2ᵀ [f×d]`, panel-major).
+/// transposed at load ([`PanelCols`]: `ff1` is `w1ᵀ [d × f]` with `b1`,
+/// `ff2` is `w2ᵀ [f × d]` with `b2`; `f = ff1.n`, `d = ff2.n`). `hidden`
+/// holds at least `rows × f` elements.
 ///
 /// Bias and ReLU are fused into the first product's epilogue, bias and
 /// residual into the second's.
-#[allow(clippy::too_many_arguments)]
 pub fn mlp_residual_t(
     out: &mut [f32], // [rows × d]
     x: &[f32],       // [rows × d]
-    w1t: &[f32],     // [d × f]
-    b1: &[f32],      // [f]
-    w2t: &[f32],     // [f × d]
-    b2: &[f32],      // [d]
-    rows: usize,
-    d: usize,
-    f: usize,
+    ff1: PanelCols<'_>,
+    ff2: PanelCols<'_>,
     hidden: &mut [f32], // >= [rows × f]
+    rows: usize,
 ) {
-    let hidden = hidden_rows(hidden, rows, f);
-    linear_relu_t(hidden, x, w1t, b1, rows, d, f);
-    linear_residual_t(out, hidden, w2t, b2, x, rows, f, d);
+    mlp_residual_t_on(selected(), out, x, ff1, ff2, hidden, rows);
 }
 
-/// The first `rows × f` elements of the hidden scratch (checked).
-fn hidden_rows(hidden: &mut [f32], rows: usize, f: usize) -> &mut [f32] {
+/// [`mlp_residual_t`] on `path`.
+pub(crate) fn mlp_residual_t_on(
+    path: Path,
+    out: &mut [f32], // [rows × d]
+    x: &[f32],       // [rows × d]
+    ff1: PanelCols<'_>,
+    ff2: PanelCols<'_>,
+    hidden: &mut [f32], // >= [rows × f]
+    rows: usize,
+) {
+    let (d, f) = (ff2.n, ff1.n);
     assert!(
         hidden.len() >= rows * f,
         "mlp_residual: hidden has {} elements, needs {} (rows={rows} f={f})",
         hidden.len(),
         rows * f
     );
-    &mut hidden[..rows * f]
+    let hidden = &mut hidden[..rows * f];
+    linear_t_on(path, hidden, x, ff1, Fuse::Relu, rows, d);
+    linear_t_on(
+        path,
+        out,
+        hidden,
+        ff2,
+        Fuse::Residual(Rows::new(x, d)),
+        rows,
+        f,
+    );
 }

@@ -40,15 +40,32 @@ pub fn layer_norm(
     d: usize,
     eps: f32,
 ) {
+    layer_norm_on(selected(), x, gamma, beta, rows, d, eps);
+}
+
+/// [`layer_norm`] on `path` (the same bits on every path: see `rows_generic`).
+pub(crate) fn layer_norm_on(
+    path: Path,
+    x: &mut [f32], // [rows × d]
+    gamma: &[f32], // [d]
+    beta: &[f32],  // [d]
+    rows: usize,
+    d: usize,
+    eps: f32,
+) {
     check_norm(x.len(), gamma, beta, rows, d, "layer_norm");
+    assert!(
+        path.is_supported(),
+        "layer_norm: path {path:?} not supported here"
+    );
     if d == 0 {
         return;
     }
     #[cfg(target_arch = "x86_64")]
-    match selected() {
-        // SAFETY: AVX-512F was detected by `selected`.
+    match path {
+        // SAFETY: AVX-512F is available (`is_supported`, asserted above).
         Path::Avx512 => return unsafe { rows_avx512(x, gamma, beta, d, eps) },
-        // SAFETY: AVX2 and FMA were detected by `selected`.
+        // SAFETY: AVX2 and FMA are available (asserted above).
         Path::Avx2Fma => return unsafe { rows_avx2(x, gamma, beta, d, eps) },
         Path::Faer => {}
     }

@@ -164,29 +164,23 @@ impl Layer {
         k::linear_t(
             &mut self.hidden[..sf],
             &self.x,
-            &self.w1t,
-            &self.b1,
+            k::PanelCols::all(&self.w1t, &self.b1),
             s,
             d,
-            f,
         );
         k::linear_relu_t(
             &mut self.hidden[..sf],
             &self.x,
-            &self.w1t,
-            &self.b1,
+            k::PanelCols::all(&self.w1t, &self.b1),
             s,
             d,
-            f,
         );
         k::linear_residual_t(
             &mut self.out,
             &self.x,
-            &self.out_t,
-            &self.out_b,
+            k::PanelCols::all(&self.out_t, &self.out_b),
             &self.y,
             s,
-            d,
             d,
         );
         k::layer_norm(&mut self.out, &self.gamma, &self.beta, s, d, 1e-5);
@@ -196,27 +190,25 @@ impl Layer {
         k::attention_block_residual_t(
             &mut self.out[..bq * d],
             &self.x[..bq * d],
-            &self.kv,
-            &self.kt,
+            k::KeysValues {
+                kv: &self.kv,
+                kt: &self.kt,
+                s,
+                d,
+                heads,
+            },
             w,
-            s,
-            bq,
-            d,
-            heads,
             &mut self.scratch,
             None,
+            bq,
         );
         k::mlp_residual_t(
             &mut self.out,
             &self.x,
-            &self.w1t,
-            &self.b1,
-            &self.w2t,
-            &self.b2,
-            s,
-            d,
-            f,
+            k::PanelCols::all(&self.w1t, &self.b1),
+            k::PanelCols::all(&self.w2t, &self.b2),
             &mut self.hidden,
+            s,
         );
         let layer = EncoderWeights {
             attention: w,

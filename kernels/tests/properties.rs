@@ -48,18 +48,18 @@ fn linears_of_zeros_are_exactly_the_bias() {
             assert_eq!(row, &b[..], "linear of zeros ({case})");
         }
         out.fill(f32::NAN);
-        k::linear_t(&mut out, &a, &wt, &b, m, kk, n);
+        k::linear_t(&mut out, &a, k::PanelCols::all(&wt, &b), m, kk);
         for row in out.chunks_exact(n) {
             assert_eq!(row, &b[..], "linear_t of zeros ({case})");
         }
         out.fill(f32::NAN);
-        k::linear_relu_t(&mut out, &a, &wt, &b, m, kk, n);
+        k::linear_relu_t(&mut out, &a, k::PanelCols::all(&wt, &b), m, kk);
         for row in out.chunks_exact(n) {
             let want: Vec<f32> = b.iter().map(|&v| if v < 0.0 { 0.0 } else { v }).collect();
             assert_eq!(row, &want[..], "linear_relu_t of zeros ({case})");
         }
         out.fill(f32::NAN);
-        k::linear_residual_t(&mut out, &a, &wt, &b, &r, m, kk, n);
+        k::linear_residual_t(&mut out, &a, k::PanelCols::all(&wt, &b), &r, m, kk);
         for (i, &v) in out.iter().enumerate() {
             assert_eq!(v, r[i] + b[i % n], "linear_residual_t of zeros ({case})");
         }
@@ -75,13 +75,13 @@ fn zero_depth_gives_the_bias() {
     k::linear(&mut out, &[], &[], &b, 2, 0, 3);
     assert_eq!(out, [1.5, -2.0, 0.25, 1.5, -2.0, 0.25]);
     out.fill(f32::NAN);
-    k::linear_t(&mut out, &[], &[], &b, 2, 0, 3);
+    k::linear_t(&mut out, &[], k::PanelCols::all(&[], &b), 2, 0);
     assert_eq!(out, [1.5, -2.0, 0.25, 1.5, -2.0, 0.25]);
     out.fill(f32::NAN);
-    k::linear_relu_t(&mut out, &[], &[], &b, 2, 0, 3);
+    k::linear_relu_t(&mut out, &[], k::PanelCols::all(&[], &b), 2, 0);
     assert_eq!(out, [1.5, 0.0, 0.25, 1.5, 0.0, 0.25]);
     out.fill(f32::NAN);
-    k::linear_residual_t(&mut out, &[], &[], &b, &r, 2, 0, 3);
+    k::linear_residual_t(&mut out, &[], k::PanelCols::all(&[], &b), &r, 2, 0);
     assert_eq!(out, [2.5, 0.0, 3.25, 5.5, 3.0, 6.25]);
 }
 
@@ -111,7 +111,14 @@ fn mlp_of_zeros_with_negative_first_bias_is_exactly_the_second_bias() {
     let x = vec![0.0; rows * d];
     let mut hidden = vec![f32::NAN; rows * f];
     let mut out = vec![f32::NAN; rows * d];
-    k::mlp_residual_t(&mut out, &x, &w1t, &b1, &w2t, &b2, rows, d, f, &mut hidden);
+    k::mlp_residual_t(
+        &mut out,
+        &x,
+        k::PanelCols::all(&w1t, &b1),
+        k::PanelCols::all(&w2t, &b2),
+        &mut hidden,
+        rows,
+    );
     for row in out.chunks_exact(d) {
         assert_eq!(row, &b2[..]);
     }
@@ -171,15 +178,17 @@ impl Mha {
             k::attention_block_residual_t(
                 &mut out[r0 * d..(r0 + bq) * d],
                 &x[r0 * d..(r0 + bq) * d],
-                kv,
-                kt,
+                k::KeysValues {
+                    kv,
+                    kt,
+                    s,
+                    d,
+                    heads,
+                },
                 w,
-                s,
-                bq,
-                d,
-                heads,
                 block,
                 None,
+                bq,
             );
         }
         out
@@ -378,7 +387,7 @@ fn column_blocks_are_columns_of_the_whole_linear() {
     let wt = t(&rng.vec(n * kk, 1.0), n, kk);
     let b = rng.vec(n, 1.0);
     let mut whole = vec![0.0; m * n];
-    k::linear_t(&mut whole, &a, &wt, &b, m, kk, n);
+    k::linear_t(&mut whole, &a, k::PanelCols::all(&wt, &b), m, kk);
     for block in [64, 50, 7] {
         let mut out = vec![f32::NAN; m * n];
         {

@@ -57,10 +57,22 @@ fn column_blocks_give_the_bits_of_the_whole_product() {
     let b = rng.vec(n, 1.0);
     let wt = t(&w, n, kk);
     let mut whole = vec![0.0; m * n];
-    k::linear_t(&mut whole, &a, &wt, &b, m, kk, n);
+    k::linear_t(&mut whole, &a, k::PanelCols::all(&wt, &b), m, kk);
     for (c0, nc) in [(0, 64), (5, 7), (60, 10), (64, 136), (100, 100), (199, 1)] {
         let mut part = vec![0.0; m * nc];
-        k::linear_t_cols(&mut part, &a, &wt, n, c0, &b[c0..c0 + nc], m, kk, nc);
+        k::linear_t(
+            &mut part,
+            &a,
+            k::PanelCols {
+                wt: &wt,
+                n_total: n,
+                c0,
+                n: nc,
+                bias: &b[c0..c0 + nc],
+            },
+            m,
+            kk,
+        );
         for i in 0..m {
             for j in 0..nc {
                 assert_eq!(
@@ -91,13 +103,13 @@ fn transposed_linears_and_mlp_match_naive() {
         let wt = t(&w, n, kk);
         let (mut f, mut g) = (vec![0.0; m * n], vec![0.0; m * n]);
         let case = format!("m={m} k={kk} n={n}");
-        k::linear_t(&mut f, &a, &wt, &b, m, kk, n);
+        k::linear_t(&mut f, &a, k::PanelCols::all(&wt, &b), m, kk);
         naive::linear(&mut g, &a, &w, &b, m, kk, n);
         assert_close(&format!("linear_t {case}"), &f, &g, CLOSE);
-        k::linear_relu_t(&mut f, &a, &wt, &b, m, kk, n);
+        k::linear_relu_t(&mut f, &a, k::PanelCols::all(&wt, &b), m, kk);
         naive::linear_relu(&mut g, &a, &w, &b, m, kk, n);
         assert_close(&format!("linear_relu_t {case}"), &f, &g, CLOSE);
-        k::linear_residual_t(&mut f, &a, &wt, &b, &r, m, kk, n);
+        k::linear_residual_t(&mut f, &a, k::PanelCols::all(&wt, &b), &r, m, kk);
         naive::linear_residual(&mut g, &a, &w, &b, &r, m, kk, n);
         assert_close(&format!("linear_residual_t {case}"), &f, &g, CLOSE);
     }
@@ -112,7 +124,14 @@ fn transposed_linears_and_mlp_match_naive() {
         let (w1t, w2t) = (t(&w1, ff, d), t(&w2, d, ff));
         let (mut f, mut g) = (vec![0.0; rows * d], vec![0.0; rows * d]);
         let mut hidden = vec![0.0; rows * ff];
-        k::mlp_residual_t(&mut f, &x, &w1t, &b1, &w2t, &b2, rows, d, ff, &mut hidden);
+        k::mlp_residual_t(
+            &mut f,
+            &x,
+            k::PanelCols::all(&w1t, &b1),
+            k::PanelCols::all(&w2t, &b2),
+            &mut hidden,
+            rows,
+        );
         naive::mlp_residual(&mut g, &x, &w1, &b1, &w2, &b2, rows, d, ff, &mut hidden);
         assert_close(
             &format!("mlp_residual_t rows={rows} d={d} f={ff}"),
@@ -165,15 +184,17 @@ fn transposed_attention_matches_naive() {
             k::attention_block_residual_t(
                 &mut fast[start * d..(start + bq) * d],
                 &x[start * d..(start + bq) * d],
-                &kv,
-                &kt,
+                k::KeysValues {
+                    kv: &kv,
+                    kt: &kt,
+                    s,
+                    d,
+                    heads,
+                },
                 wt,
-                s,
-                bq,
-                d,
-                heads,
                 &mut scratch,
                 None,
+                bq,
             );
         }
         let mut want = vec![0.0; nq * d];

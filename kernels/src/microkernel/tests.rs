@@ -6,6 +6,7 @@
 use super::{gemm_raw_epilogue, gemm_with, Epilogue};
 use crate::path::{selected, Path};
 use crate::testing::{assert_close, Rng};
+use crate::view::{RawRows, Rows, RowsMut, Shape};
 
 /// f32 FMA chains vs the f64 reference, relative to max(1, |value|); inputs
 /// are in [-1, 1), so |sum| ≤ k and the rounding error grows like k·2⁻²⁴.
@@ -82,15 +83,14 @@ impl Case {
         let mut out = self.out.clone();
         gemm_with(
             path,
-            &mut out,
-            self.out_rs,
-            &self.a,
-            self.a_rs,
-            &self.b,
-            self.b_rs,
-            self.m,
-            self.k,
-            self.n,
+            RowsMut::new(&mut out, self.out_rs),
+            Rows::new(&self.a, self.a_rs),
+            Rows::new(&self.b, self.b_rs),
+            Shape {
+                m: self.m,
+                k: self.k,
+                n: self.n,
+            },
             accumulate,
         );
         out
@@ -203,11 +203,32 @@ fn engine_shapes_match_reference() {
 fn zero_depth_and_empty_shapes() {
     for path in paths() {
         let mut out = vec![1.0f32; 6];
-        gemm_with(path, &mut out, 3, &[], 0, &[], 3, 2, 0, 3, true);
+        gemm_with(
+            path,
+            RowsMut::new(&mut out, 3),
+            Rows::new(&[], 0),
+            Rows::new(&[], 3),
+            Shape { m: 2, k: 0, n: 3 },
+            true,
+        );
         assert_eq!(out, [1.0; 6]);
-        gemm_with(path, &mut out, 3, &[], 0, &[], 3, 2, 0, 3, false);
+        gemm_with(
+            path,
+            RowsMut::new(&mut out, 3),
+            Rows::new(&[], 0),
+            Rows::new(&[], 3),
+            Shape { m: 2, k: 0, n: 3 },
+            false,
+        );
         assert_eq!(out, [0.0; 6]);
-        gemm_with(path, &mut [], 0, &[], 0, &[], 0, 0, 5, 0, true);
+        gemm_with(
+            path,
+            RowsMut::new(&mut [], 0),
+            Rows::new(&[], 0),
+            Rows::new(&[], 0),
+            Shape { m: 0, k: 5, n: 0 },
+            true,
+        );
     }
 }
 
@@ -224,9 +245,9 @@ fn run_epilogue(
     let mut out = case.out.clone();
     for j0 in (0..case.n).step_by(cb) {
         let nc = cb.min(case.n - j0);
-        let ep = Epilogue {
-            bias: Some(&bias[j0..j0 + nc]),
-            residual: residual.map(|(r, rs)| (&r[j0..], rs)),
+        let ep = Epilogue::Bias {
+            bias: &bias[j0..j0 + nc],
+            residual: residual.map(|(r, rs)| Rows::new(&r[j0..], rs)),
             relu,
         };
         // SAFETY: the block j0..j0+nc of every row lies inside `out` (its
@@ -234,17 +255,18 @@ fn run_epilogue(
         unsafe {
             gemm_raw_epilogue(
                 path,
-                out.as_mut_ptr().add(j0),
-                case.out_rs,
-                &case.a,
-                case.a_rs,
-                &case.b[j0..],
-                case.b_rs,
-                case.m,
-                case.k,
-                nc,
-                false,
-                &ep,
+                RawRows {
+                    ptr: out.as_mut_ptr().add(j0),
+                    rs: case.out_rs,
+                },
+                Rows::new(&case.a, case.a_rs),
+                Rows::new(&case.b[j0..], case.b_rs),
+                Shape {
+                    m: case.m,
+                    k: case.k,
+                    n: nc,
+                },
+                ep,
             )
         };
     }
@@ -282,15 +304,10 @@ fn fused_epilogue_is_the_fill_then_accumulate_arithmetic() {
                 }
                 gemm_with(
                     path,
-                    &mut want,
-                    case.out_rs,
-                    &case.a,
-                    case.a_rs,
-                    &case.b,
-                    case.b_rs,
-                    m,
-                    k,
-                    n,
+                    RowsMut::new(&mut want, case.out_rs),
+                    Rows::new(&case.a, case.a_rs),
+                    Rows::new(&case.b, case.b_rs),
+                    Shape { m, k, n },
                     true,
                 );
                 if relu {
@@ -342,15 +359,10 @@ fn simd_paths_agree_bit_for_bit_and_rows_are_split_invariant() {
                     let rows = block.min(m - i0);
                     gemm_with(
                         path,
-                        &mut out[i0 * case.out_rs..],
-                        case.out_rs,
-                        &case.a[i0 * case.a_rs..],
-                        case.a_rs,
-                        &case.b,
-                        case.b_rs,
-                        rows,
-                        k,
-                        n,
+                        RowsMut::new(&mut out[i0 * case.out_rs..], case.out_rs),
+                        Rows::new(&case.a[i0 * case.a_rs..], case.a_rs),
+                        Rows::new(&case.b, case.b_rs),
+                        Shape { m: rows, k, n },
                         true,
                     );
                 }
@@ -371,15 +383,10 @@ fn short_out_panics() {
     let mut out = vec![0.0f32; 5];
     gemm_with(
         selected(),
-        &mut out,
-        3,
-        &[0.0; 4],
-        2,
-        &[0.0; 6],
-        3,
-        2,
-        2,
-        3,
+        RowsMut::new(&mut out, 3),
+        Rows::new(&[0.0; 4], 2),
+        Rows::new(&[0.0; 6], 3),
+        Shape { m: 2, k: 2, n: 3 },
         true,
     );
 }
@@ -390,15 +397,10 @@ fn short_b_panics() {
     let mut out = vec![0.0f32; 6];
     gemm_with(
         selected(),
-        &mut out,
-        3,
-        &[0.0; 4],
-        2,
-        &[0.0; 5],
-        3,
-        2,
-        2,
-        3,
+        RowsMut::new(&mut out, 3),
+        Rows::new(&[0.0; 4], 2),
+        Rows::new(&[0.0; 5], 3),
+        Shape { m: 2, k: 2, n: 3 },
         true,
     );
 }
@@ -409,15 +411,10 @@ fn narrow_stride_panics() {
     let mut out = vec![0.0f32; 64];
     gemm_with(
         selected(),
-        &mut out,
-        2,
-        &[0.0; 64],
-        2,
-        &[0.0; 64],
-        3,
-        2,
-        2,
-        3,
+        RowsMut::new(&mut out, 2),
+        Rows::new(&[0.0; 64], 2),
+        Rows::new(&[0.0; 64], 3),
+        Shape { m: 2, k: 2, n: 3 },
         true,
     );
 }
@@ -460,7 +457,14 @@ fn time_paths_at_engine_shapes() {
                     let t = Instant::now();
                     for r in 0..reps {
                         let b = &bs[if cold == 1 { r % copies } else { 0 }];
-                        gemm_with(path, &mut out, n, &a, a_rs, b, b_rs, m, k, n, true);
+                        gemm_with(
+                            path,
+                            RowsMut::new(&mut out, n),
+                            Rows::new(&a, a_rs),
+                            Rows::new(b, b_rs),
+                            Shape { m, k, n },
+                            true,
+                        );
                     }
                     *best = best.min(t.elapsed().as_secs_f64() / reps as f64);
                 }
