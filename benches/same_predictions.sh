@@ -9,6 +9,8 @@
 # Builds BASE in a temporary git worktree (its own target dir, kept in
 # $SAME_TARGET or /tmp/same-predictions-target between runs); the inputs are
 # always the work tree's (fixtures, examples, weights) and ../shared/data.
+# Needs the Python venv (.venv, converter/setup_venv.sh) to export the
+# original-format checkpoints.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 base=${1:?usage: same_predictions.sh BASE [NEW]}
@@ -24,7 +26,7 @@ build() {
     mkdir -p "$dir/examples"
     cp "$root/examples/dump_predictions.rs" "$dir/examples/"
     cp "$root/tests/common/mod.rs" "$dir/tests/common/mod.rs"
-    (cd "$dir" && CARGO_TARGET_DIR=$target cargo build --release --quiet --bins --example dump_predictions)
+    (cd "$dir" && CARGO_TARGET_DIR=$target cargo build --release --quiet --workspace --bins --example dump_predictions)
 }
 
 git -C "$root" worktree add --detach "$work/base" "$base" >/dev/null
@@ -38,16 +40,29 @@ else
 fi
 build "$new_dir" "$new_target"
 
+# The fixtures, plus the models of the original-format checkpoints
+# (`*-orig.pth.tar`), which the tests export at run time.
+cp -r "$root/tests/fixtures" "$work/fixtures"
+for checkpoint in "$work"/fixtures/*-orig.pth.tar; do
+    stem=$(basename "$checkpoint" .pth.tar)
+    "$root/.venv/bin/python" "$root/converter/export.py" "$checkpoint" \
+        "$work/fixtures/$stem.weights.safetensors" > /dev/null
+done
+
 # run NAME TARGET: every output of one build into $work/NAME/.
 run() {
-    local out="$work/$1" bin="$2/release/transmotion" dump="$2/release/examples/dump_predictions"
+    local out="$work/out-$1" bin="$2/release/transmotion" dump="$2/release/examples/dump_predictions"
     mkdir -p "$out"
-    "$dump" "$root/tests/fixtures" > "$out/fixtures.txt"
+    "$dump" "$work/fixtures" > "$out/fixtures.txt"
     for scene in "$root"/examples/*.json; do
         case "$scene" in *.truth.json) continue ;; esac
         for threads in 1 2; do
-            "$bin" predict --all --threads "$threads" --input "$scene" \
-                > "$out/$(basename "$scene" .json).$threads.json"
+            for all in "" --all; do
+                # Errors (an agent that cannot be a primary under --all) are
+                # compared too: output, message and exit status.
+                { "$bin" predict $all --threads "$threads" --input "$scene" 2>&1 || echo "exit $?"; } \
+                    > "$out/$(basename "$scene" .json)$all.$threads.json"
+            done
         done
     done
     for fold in eth hotel; do
@@ -59,16 +74,16 @@ run base "$base_target"
 run new "$new_target"
 
 status=0
-for f in "$work"/base/*; do
+for f in "$work"/out-base/*; do
     name=$(basename "$f")
-    if cmp -s "$f" "$work/new/$name"; then
+    if cmp -s "$f" "$work/out-new/$name"; then
         echo "same   $name ($(wc -l < "$f") lines)"
     else
         echo "DIFFER $name"
-        diff <(head -c 2000 "$f") <(head -c 2000 "$work/new/$name") | head -5 || true
+        diff <(head -c 2000 "$f") <(head -c 2000 "$work/out-new/$name") | head -5 || true
         status=1
     fi
 done
-cases=$(wc -l < "$work/base/fixtures.txt")
+cases=$(wc -l < "$work/out-base/fixtures.txt")
 [ "$status" = 0 ] && echo "same bits: $cases fixture case runs, every example, eval on eth and hotel ($base vs ${new:-work tree})"
 exit "$status"

@@ -15,9 +15,8 @@
 //! class="attention">` per observed frame of the heat strip. Grid, scale bar
 //! and legend use `<line>`, `<rect>` and `<text>` only.
 
-use crate::config::Cue;
-use crate::scene::Scene;
 use std::fmt::Write;
+use transmotion::{Cue, Scene};
 
 /// One agent of a plot.
 #[derive(Debug, Clone, Default)]
@@ -54,17 +53,14 @@ impl Plot {
         let agents = (0..scene.agents())
             .map(|a| {
                 let observed = (0..t_obs)
-                    .map(|t| {
-                        let (v, present) = scene.point(Cue::Trajectory, a, t);
-                        present.then(|| [v[0], v[1]])
-                    })
+                    .map(|t| scene.get(Cue::Trajectory, a, t, 0).map(|v| [v[0], v[1]]))
                     .collect();
                 let pose = if has_pose {
                     (0..joints)
                         .filter_map(|j| {
-                            let (v, present) =
-                                scene.point(Cue::Pose3d, a, (t_obs - 1) * joints + j);
-                            present.then(|| [v[0], v[1]])
+                            scene
+                                .get(Cue::Pose3d, a, t_obs - 1, j)
+                                .map(|v| [v[0], v[1]])
                         })
                         .collect()
                 } else {

@@ -1,4 +1,4 @@
-//! `transmotion plot` and `transmotion::plot`: the SVG parses as XML and holds
+//! `transmotion plot` and `transmotion_cli::plot`: the SVG parses as XML and holds
 //! exactly the elements the scene calls for (one observed polyline per agent,
 //! one prediction path per predicted agent, one truth polyline, one pose group
 //! per agent with a 3D pose, one heat-strip cell per observed frame); and
@@ -6,8 +6,8 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
-use transmotion::plot::Plot;
 use transmotion::{Model, Scene};
+use transmotion_cli::plot::Plot;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")

@@ -37,7 +37,6 @@ mod forward;
 pub mod json;
 mod model;
 mod normalise;
-pub mod plot;
 pub mod scene;
 mod session;
 mod weights;

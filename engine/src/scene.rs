@@ -233,6 +233,18 @@ impl Scene {
         Ok(())
     }
 
+    /// The values of one point of `cue` (a position, a box, or joint `joint`
+    /// of a pose; `joint` 0 otherwise) as [`Scene::set`] stored them, or
+    /// None where missing or out of range.
+    pub fn get(&self, cue: Cue, agent: usize, frame: usize, joint: usize) -> Option<&[f64]> {
+        let joints = if cue.is_pose() { self.joints } else { 1 };
+        if agent >= self.agents || frame >= self.t_obs || joint >= joints {
+            return None;
+        }
+        let (values, present) = self.point(cue, agent, frame * joints + joint);
+        present.then_some(values)
+    }
+
     /// The values of one point and whether it is present.
     pub(crate) fn point(&self, cue: Cue, agent: usize, point: usize) -> (&[f64], bool) {
         let ch = cue.channels();

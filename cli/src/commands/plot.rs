@@ -1,8 +1,8 @@
 //! `transmotion plot`: a scene (and its predictions) as an SVG picture.
 
 use super::{usage_error, write_output, Failure, Options};
-use transmotion::plot::Plot;
 use transmotion::{json, AttentionMaps, Scene};
+use transmotion_cli::plot::Plot;
 
 /// `plot [--weights W] --input SCENE.json [--truth FUTURE.json] [--output scene.svg] [--all] [--attention]`.
 /// `--attention` is a flag here (a file name in `predict`), so it is taken
