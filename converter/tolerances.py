@@ -10,8 +10,10 @@ library versions wrote them.
 A value passes when |fresh - reference| <= abs + rel * |reference|, as in the
 Rust golden tests (tests/common/mod.rs).  "Measured" below is the worst
 difference over every committed fixture, between the three kernel sets
-available when these were set: the committed files' writer (AVX-512), and a
-Zen 3 regenerating them with ATEN_CPU_CAPABILITY=avx2 and =default.  Each
+available when these were set: the writer of the fixtures as committed before
+they recorded it (by the project's history a Zen 4, whose PyTorch runs its
+AVX-512 kernels), and a Zen 3 regenerating them with ATEN_CPU_CAPABILITY=avx2
+and =default.  Each
 tolerance leaves a margin of about 3x-6x over that, and each stays below what
 a change of 1e-4 to a single weight of the fixture recipe does to the values it
 covers (converter/tests/test_fixtures.py checks this with a perturbed recipe).
