@@ -630,7 +630,7 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
         L.append(f"| {preset} N={n} | " + " | ".join(f"{diffs[k]:.1e}" for k in names) + " |")
     L.append("")
     L.append("## FLOPs\n")
-    L.append("2 × multiply-adds of every GEMM of the computation the engine does (model.md, with the exact "
+    L.append("2 × multiply-adds of every GEMM of the computation the engine does (docs/model.md §10, with the exact "
              "last-layer pruning). D = 128, F = 1024, S tokens per agent, T = T_obs + T_pred, N agents, "
              "L_cmt = 6, L_st = 3:\n")
     L.append("```text\nlayer(r, q) = 2·r·D·2D          K, V projections of all r rows\n"

@@ -5,7 +5,7 @@
 
 CHECKPOINT is either
   * an original checkpoint, `{'model': state_dict, 'optimizer', 'epoch',
-    'config': cfg}` (model.md §7): the preset comes from
+    'config': cfg}` (docs/model.md §12.1): the preset comes from
     cfg['MODEL']['token_num'] (47 jta, 2 jrdb, 1 traj), the rest of the config
     from cfg['MODEL'] and cfg['TRAIN'];
   * or this project's trainer checkpoint, `{'model': state_dict,

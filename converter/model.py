@@ -1,16 +1,17 @@
 """Reference PyTorch model of Social-Transmotion (Saadatnejad et al., ICLR 2024).
 
 This module is the project's definition of the computation in
-`/work/shared/docs/model.md`: the Rust engine, the golden fixtures and the
+`docs/model.md` (checked against the original's behaviour, which
+`../shared/docs/model.md` describes): the Rust engine, the golden fixtures and the
 trainer all agree with it.  It differs from the released original code only
-where model.md says so:
+where docs/model.md §17 says so:
 
 * it is general in the number of observed / predicted frames (the original
   hardcodes 9 + 12) and in the person-table size;
-* padded agents of a batch are excluded with *boolean* masks (model.md §6), so
+* padded agents of a batch are excluded with *boolean* masks (docs/model.md §11), so
   a scene's prediction does not depend on the scenes it is batched with;
 * in train mode it applies the modality- and meta-masking the paper describes
-  (model.md §8; the released code has the rates hard-coded to 0).
+  (docs/model.md §16; the released code has the rates hard-coded to 0).
 
 Parameter names are exactly the original's, so `load_state_dict(strict=True)`
 of an original checkpoint's `model` entry works for every preset.  Like the
@@ -27,7 +28,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-#: Cues of each preset, in CMT order (model.md §1, §3).
+#: Cues of each preset, in CMT order (docs/model.md §2.1, §2.2).
 PRESET_CUES: dict[str, tuple[str, ...]] = {
     "jta": ("traj", "box_3d", "box_2d", "pose_3d", "pose_2d"),
     "jrdb": ("traj", "box_2d"),
@@ -70,7 +71,7 @@ class ModelConfig:
     """Everything that fixes the model's computation (and its training-only rates).
 
     `cue_scale=None` resolves to the preset's default (1.0 for jta/traj, 0.25
-    for jrdb, model.md §2) in `__post_init__`, so `dataclasses.asdict` always
+    for jrdb, docs/model.md §2.2, §4) in `__post_init__`, so `dataclasses.asdict` always
     holds the number actually used.
     """
 
@@ -121,7 +122,7 @@ class ModelConfig:
         return self.t_obs + self.t_pred
 
     def cue_tokens(self, cue: str) -> int:
-        """CMT tokens of one cue per agent (model.md §3)."""
+        """CMT tokens of one cue per agent (docs/model.md §2.1, §5)."""
         if cue == "traj":
             return self.t_total
         if cue in BOX_CUES:
@@ -140,7 +141,7 @@ class ModelConfig:
 
     @classmethod
     def from_original(cls, cfg: dict, preset: str | None = None) -> "ModelConfig":
-        """Config of an original training config dict (model.md §7).
+        """Config of an original training config dict (docs/model.md §12.1).
 
         The preset comes from `cfg['MODEL']['token_num']`; `preset`, when
         given, must agree with it (or stands in for a missing token_num).
@@ -315,7 +316,7 @@ class _EncoderStack(nn.Module):
 
 
 class SocialTransmotion(nn.Module):
-    """Social-Transmotion for one preset (model.md §1-6, training masks §8).
+    """Social-Transmotion for one preset (docs/model.md §2-11, training masks §16).
 
     `forward(inputs, agent_mask)` takes normalised float32 cues (see
     `converter/normalise.py`) for a batch of scenes padded to N agents:
@@ -336,7 +337,7 @@ class SocialTransmotion(nn.Module):
     rounding of differently sized matrix products.
 
     Train mode (`model.train()`) drops inputs as the paper's training does
-    (model.md §8), by zeroing the normalised values exactly as a missing value
+    (docs/model.md §16), by zeroing the normalised values exactly as a missing value
     is zeroed at inference:
       * modality masking: each (agent, non-trajectory cue) is dropped for all
         frames with probability `modality_mask_rate`;
@@ -428,7 +429,7 @@ class SocialTransmotion(nn.Module):
         return out
 
     def _embed(self, cues: dict[str, Tensor]) -> Tensor:
-        """CMT input tokens [B, N, S, D] (model.md §3)."""
+        """CMT input tokens [B, N, S, D] (docs/model.md §5)."""
         traj = cues["traj"]
         batch, agents = traj.shape[:2]
         queries = traj[:, :, -1:].expand(batch, agents, self.cfg.t_pred, 2)

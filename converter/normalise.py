@@ -1,4 +1,4 @@
-"""Scene normalisation (model.md §2): the one implementation the fixtures, the
+"""Scene normalisation (docs/model.md §4): the one implementation the fixtures, the
 trainer and the evaluation use, and that the Rust engine replicates bit for bit.
 
 Input: a scene dict with world / image values for N agents over the t_obs

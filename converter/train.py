@@ -3,7 +3,7 @@
     python converter/train.py --config converter/configs/eth-ucy.yaml --fold eth --out runs/eth [overrides]
     torchrun --nproc_per_node 2 converter/train.py ...          # DistributedDataParallel
 
-What it does (model.md §8): Adam (lr 1e-4 by default), learning rate x0.1 after
+What it does (docs/model.md §16): Adam (lr 1e-4 by default), learning rate x0.1 after
 80% of the epochs, gradient clipping at norm 1, modality- and meta-masking (done
 by the model itself in train mode, at the rates of the model config), a random
 rotation of every training scene about the vertical axis through the origin of

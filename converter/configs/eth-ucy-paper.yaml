@@ -1,5 +1,5 @@
 # Social-Transmotion, trajectory only, ETH-UCY (8 observed + 12 predicted frames at 2.5 fps).
-# The paper's model size (model.md): d_model 128, 4 heads, feed-forward 1024, 6 CMT + 3 ST layers.
+# The paper's model size (docs/model.md §2.3): d_model 128, 4 heads, feed-forward 1024, 6 CMT + 3 ST layers.
 model:
   preset: traj
   t_obs: 8

@@ -1,4 +1,4 @@
-"""Normalisation rules (model.md §2, normalise.py docstring)."""
+"""Normalisation rules (docs/model.md §4, normalise.py docstring)."""
 
 from __future__ import annotations
 
