@@ -274,12 +274,6 @@ fn bench_attention(c: &mut Criterion) {
         out_proj_weight: &out_w,
         out_proj_bias: &out_b,
     };
-    let naive_w = k::naive::AttentionWeights {
-        in_proj_weight: &in_w,
-        in_proj_bias: &in_b,
-        out_proj_weight: &out_w,
-        out_proj_bias: &out_b,
-    };
     let mut in_t = vec![0.0; 3 * D * D];
     k::transpose_in_proj(&mut in_t, &in_w, D);
     let out_t = transposed(&out_w, D, D);
@@ -310,22 +304,29 @@ fn bench_attention(c: &mut Criterion) {
             BenchmarkId::new("attention_residual/unfused", &label),
             |bch| bch.iter(|| unfused.run(&mut out, black_box(&x), &w, s, nq)),
         );
-        // The scalar (f64-accumulating) twin: slow; only the pruned shapes.
+        // The scalar (f64-accumulating) twins: slow; only the pruned shapes.
         if nq < s {
-            let mut scratch = vec![0.0; k::naive::attention_scratch_len(s, D)];
+            let (mut kv, mut kt) = (vec![0.0; s * 2 * D], vec![0.0; s * D]);
             g.bench_function(
                 BenchmarkId::new("attention_residual/naive", &label),
                 |bch| {
                     bch.iter(|| {
-                        k::naive::attention_residual(
-                            &mut out,
-                            black_box(&x),
-                            naive_w,
+                        k::naive::attention_kv_t(&mut kv, black_box(&x), wt, s, D);
+                        k::naive::transpose_keys(&mut kt, &kv, s, D);
+                        let keys = k::KeysValues {
+                            kv: &kv,
+                            kt: &kt,
                             s,
+                            d: D,
+                            heads: HEADS,
+                        };
+                        k::naive::attention_block_residual_t(
+                            &mut out,
+                            &x[..nq * D],
+                            keys,
+                            wt,
+                            None,
                             nq,
-                            D,
-                            HEADS,
-                            &mut scratch,
                         )
                     })
                 },

@@ -332,6 +332,16 @@ pub(crate) fn softmax_rows(path: Path, scores: &mut [f32], s: usize, scale: f32,
     softmax_rows_generic(scores, s, scale, sums, exp_nonpositive);
 }
 
+/// The scalar exponential [`softmax_rows`] uses on `path` (the AVX-512
+/// rows run a vector copy of [`exp_nonpositive_fma`] with its bits).
+#[cfg(test)]
+pub(crate) fn softmax_exp(path: Path) -> fn(f32) -> f32 {
+    match path {
+        Path::Avx512 | Path::Avx2Fma => exp_nonpositive_fma,
+        Path::Faer => exp_nonpositive,
+    }
+}
+
 /// The AVX-512 softmax rows: 16 lanes with masked tails, the same bits as
 /// [`softmax_rows_generic`] with [`exp_nonpositive_fma`] (the same
 /// operations per element; the sum in `reduce::sum16`'s order: one vector

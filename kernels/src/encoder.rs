@@ -23,8 +23,12 @@
 //!   ([`run_team`]), so that a layer of a few rows still uses every thread.
 //!
 //! Both compute every output element with the same kernels, operands and
-//! summation order, so the results are bit-identical whatever the schedule
-//! and the thread count.
+//! summation order, so the results are bit-identical whatever the thread
+//! count, and on the micro-kernel paths whatever the schedule too (faer, on
+//! the portable path, may order a product by its shape; there only the
+//! thread count is sure not to matter, and the schedule follows from the
+//! shapes anyway). `twins::encoder_layer_matches_its_twin_on_every_schedule_and_thread_count`
+//! checks both.
 
 use crate::attention::{
     attention_block_residual_t_on, attention_block_scratch_len, attention_head_on,
@@ -551,9 +555,10 @@ impl Step {
 
 /// Rows per block for `rows` rows: blocks of at most `ROW_BLOCK`, their
 /// count rounded up to even so that two threads get equal shares (435 rows:
-/// 8 blocks of 55 rather than 6 of 64 and one of 51). Every kernel computes
-/// each row independently of the block it falls in, so the block size
-/// changes no result.
+/// 8 blocks of 55 rather than 6 of 64 and one of 51). On the micro-kernel
+/// paths every kernel computes each row independently of the block it falls
+/// in, so the block size changes no result; on every path it depends on the
+/// row count alone.
 fn row_block(rows: usize) -> usize {
     let n = rows.div_ceil(ROW_BLOCK).max(1);
     let n = if n > 1 && n % 2 == 1 { n + 1 } else { n };

@@ -36,8 +36,10 @@
 //!   (faer, behind [`linear`] and the portable path, may choose its order by
 //!   the shape: there a different split of the rows can change last bits,
 //!   so splits must depend on the shapes alone, as the encoder's do.)
-//! - Each kernel has a scalar twin in [`naive`] with the same signature whose
-//!   doc comment states the formula; the tests compare the two.
+//! - Each kernel that runs has a scalar twin in [`naive`] (its name and
+//!   arguments, less scratch and thread-sharing) whose doc comment states
+//!   the formula; the unit tests of `twins.rs` run each kernel on every
+//!   kernel path the CPU has against its twin, under a named tolerance.
 //!
 //! ## Modules
 //!
@@ -52,14 +54,14 @@
 //! 4. `microkernel`: the AVX-512 / AVX2 micro-kernels and their dispatch;
 //! 5. `linear`, `norm`, then `attention` (which uses `linear`) and `mlp`;
 //! 6. `encoder`: the encoder layer and its thread schedules;
-//! 7. `naive`: the scalar twins (they share only the argument checks).
+//! 7. `naive`: the scalar twins (they share only the views, the weight
+//!    structs and `linear`'s argument check); then, for tests only,
+//!    `testing` (helpers, tolerances) and `twins`.
 
 mod exp;
 mod path;
 mod reduce;
 mod shared;
-#[cfg(test)]
-mod testing;
 mod view;
 
 mod gemm;
@@ -76,6 +78,11 @@ mod norm;
 mod encoder;
 
 pub mod naive;
+
+#[cfg(test)]
+mod testing;
+#[cfg(test)]
+mod twins;
 
 pub use attention::{
     attention_block_residual_t, attention_block_scratch_len, attention_head, attention_kv_t,

@@ -1,32 +1,21 @@
-//! Scalar twins of every kernel: same names, same signatures, same scratch,
-//! written as the formula in each doc comment with nothing clever. They are
-//! the reference the fast kernels are tested against (and a fallback).
-//! Dot products, means and softmax sums accumulate in f64, so a twin is
-//! closer to the exact value than either f32 implementation under test.
+//! Scalar twins of the kernels the engine runs, written as the formula in
+//! each doc comment with nothing clever: the reference the fast kernels are
+//! tested against, on every kernel path. Each has its kernel's name and
+//! arguments, less the scratch and the thread-sharing ones (a block's
+//! `OutBlock` becomes its rows, `Probs` a plain slice). Dot products, means
+//! and softmax sums accumulate in f64, so a twin is closer to the exact
+//! value than any f32 implementation under test. Twins are slow and may
+//! allocate; nothing on the prediction path calls them.
+//!
+//! Notation: `wt⟨c, j⟩` is element `(c, j)` of a panel-major transposed
+//! weight ([`panel_at`]), i.e. `w[j, c]` of the PyTorch-layout weight.
 
-use crate::linear::check_linear;
+use crate::attention::{AttentionWeightsT, KeysValues};
+use crate::encoder::{AttentionProbe, EncoderWeights, Sequences};
+use crate::linear::{check_linear, Fuse, PanelCols, PANEL};
+use crate::view::{Rows, RowsMut};
 
-/// Weights of one `torch.nn.MultiheadAttention` in PyTorch layout (packed
-/// in_proj as `[Wq; Wk; Wv]`), for [`attention_residual`].
-#[derive(Clone, Copy, Debug)]
-pub struct AttentionWeights<'a> {
-    /// `[3d × d]`: rows `0..d` are Wq, `d..2d` Wk, `2d..3d` Wv.
-    pub in_proj_weight: &'a [f32],
-    /// `[3d]`: bq, bk, bv.
-    pub in_proj_bias: &'a [f32],
-    /// `[d × d]`
-    pub out_proj_weight: &'a [f32],
-    /// `[d]`
-    pub out_proj_bias: &'a [f32],
-}
-
-/// Elements of [`attention_residual`]'s scratch: `kv [s × 2d]`, one query
-/// row `[d]` and its probabilities `[s]`.
-pub fn attention_scratch_len(s: usize, d: usize) -> usize {
-    2 * s * d + d + s
-}
-
-/// `out[i,j] = bias[j] + Σ_c a[i,c] · w[j,c]`
+/// `out[i,j] = bias[j] + Σ_c a[i,c] · w[j,c]` (PyTorch layout, `w[n × k]`).
 pub fn linear(
     out: &mut [f32], // [m × n]
     a: &[f32],       // [m × k]
@@ -48,47 +37,247 @@ pub fn linear(
     }
 }
 
-/// `out[i,j] = max(0, bias[j] + Σ_c a[i,c] · w[j,c])`
-pub fn linear_relu(
-    out: &mut [f32], // [m × n]
-    a: &[f32],       // [m × k]
-    w: &[f32],       // [n × k]
-    bias: &[f32],    // [n]
-    m: usize,
-    k: usize,
-    n: usize,
-) {
-    linear(out, a, w, bias, m, k, n);
-    for v in out.iter_mut() {
-        if *v < 0.0 {
-            *v = 0.0;
+/// `wt⟨c, j⟩`, element `(c, j)` of the transposed weight `wt` of `n` columns
+/// and `k` rows in the panel-major layout: column `j` lies in panel
+/// `p = j / 64`, of width `min(64, n − 64p)`, a row-major block starting at
+/// `64·p·k`, so `wt⟨c, j⟩ = wt[64·p·k + c·width + j − 64p]`.
+pub fn panel_at(wt: &[f32], n: usize, k: usize, c: usize, j: usize) -> f32 {
+    let p = j / PANEL;
+    let width = PANEL.min(n - p * PANEL);
+    wt[p * PANEL * k + c * width + (j - p * PANEL)]
+}
+
+/// `wt⟨c, j⟩ = w[j, c]` for the PyTorch-layout `w[n × k]` ([`panel_at`]).
+pub fn transpose(wt: &mut [f32], w: &[f32], n: usize, k: usize) {
+    assert!(wt.len() == n * k && w.len() == n * k, "transpose: lengths");
+    for j in 0..n {
+        for c in 0..k {
+            let p = j / PANEL;
+            let width = PANEL.min(n - p * PANEL);
+            wt[p * PANEL * k + c * width + (j - p * PANEL)] = w[j * k + c];
         }
     }
 }
 
-/// `out[i,j] = residual[i,j] + bias[j] + Σ_c a[i,c] · w[j,c]`
-#[allow(clippy::too_many_arguments)]
-pub fn linear_residual(
-    out: &mut [f32],  // [m × n]
-    a: &[f32],        // [m × k]
-    w: &[f32],        // [n × k]
-    bias: &[f32],     // [n]
-    residual: &[f32], // [m × n]
+/// `Wqᵀ`, `Wkᵀ`, `Wvᵀ` one after another, each the [`transpose`] of its
+/// `[d × d]` block of `w[3d × d]`.
+pub fn transpose_in_proj(wt: &mut [f32], w: &[f32], d: usize) {
+    assert!(
+        wt.len() == 3 * d * d && w.len() == 3 * d * d,
+        "transpose_in_proj: lengths"
+    );
+    for i in 0..3 {
+        let r = i * d * d..(i + 1) * d * d;
+        transpose(&mut wt[r.clone()], &w[r], d, d);
+    }
+}
+
+/// `bias[j] + Σ_c a[i·a_rs + c] · wt⟨c, c0 + j⟩` in f64, for the columns
+/// of `w`.
+fn dot_t(a: Rows<'_>, w: PanelCols<'_>, k: usize, i: usize, j: usize) -> f64 {
+    let mut acc = w.bias[j] as f64;
+    for c in 0..k {
+        acc += a.data[i * a.rs + c] as f64 * panel_at(w.wt, w.n_total, k, c, w.c0 + j) as f64;
+    }
+    acc
+}
+
+/// `out[i, j] = fuse(bias[j] + Σ_c a[i, c] · wt⟨c, c0 + j⟩)` for `i < m`,
+/// `j < w.n`: nothing, `max(0, ·)` (NaN kept) or `residual[i, j] + ·`.
+pub fn linear_t_block(
+    out: RowsMut<'_>,
+    a: Rows<'_>,
+    w: PanelCols<'_>,
+    fuse: Fuse<'_>,
     m: usize,
     k: usize,
-    n: usize,
 ) {
-    check_linear(out, a, w, bias, m, k, n);
-    assert_eq!(residual.len(), m * n, "linear_residual: residual length");
     for i in 0..m {
-        for j in 0..n {
-            let mut acc = bias[j] as f64;
-            for c in 0..k {
-                acc += a[i * k + c] as f64 * w[j * k + c] as f64;
-            }
-            out[i * n + j] = (residual[i * n + j] as f64 + acc) as f32;
+        for j in 0..w.n {
+            let acc = dot_t(a, w, k, i, j);
+            out.data[i * out.rs + j] = match fuse {
+                Fuse::None => acc as f32,
+                Fuse::Relu => {
+                    let v = acc as f32;
+                    if v < 0.0 {
+                        0.0
+                    } else {
+                        v
+                    }
+                }
+                Fuse::Residual(r) => (r.data[i * r.rs + j] as f64 + acc) as f32,
+            };
         }
     }
+}
+
+/// `out[i, j] = bias[j] + Σ_c a[i, c] · wt⟨c, c0 + j⟩` (`out[m × w.n]`).
+pub fn linear_t(out: &mut [f32], a: &[f32], w: PanelCols<'_>, m: usize, k: usize) {
+    let n = w.n;
+    linear_t_block(RowsMut::new(out, n), Rows::new(a, k), w, Fuse::None, m, k);
+}
+
+/// `out[i, j] = max(0, bias[j] + Σ_c a[i, c] · wt⟨c, c0 + j⟩)`, NaN kept.
+pub fn linear_relu_t(out: &mut [f32], a: &[f32], w: PanelCols<'_>, m: usize, k: usize) {
+    let n = w.n;
+    linear_t_block(RowsMut::new(out, n), Rows::new(a, k), w, Fuse::Relu, m, k);
+}
+
+/// `out[i, j] = residual[i, j] + bias[j] + Σ_c a[i, c] · wt⟨c, c0 + j⟩`.
+pub fn linear_residual_t(
+    out: &mut [f32],
+    a: &[f32],
+    w: PanelCols<'_>,
+    residual: &[f32],
+    m: usize,
+    k: usize,
+) {
+    let n = w.n;
+    let fuse = Fuse::Residual(Rows::new(residual, n));
+    linear_t_block(RowsMut::new(out, n), Rows::new(a, k), w, fuse, m, k);
+}
+
+/// `kv[j] = [x_j · Wkᵀ + bk | x_j · Wvᵀ + bv]` for each of the `rows` rows
+/// (`kv[rows × 2d]`).
+pub fn attention_kv_t(kv: &mut [f32], x: &[f32], w: AttentionWeightsT<'_>, rows: usize, d: usize) {
+    let dd = d * d;
+    for (i, col) in [(1, 0), (2, d)] {
+        let proj = PanelCols::all(
+            &w.in_proj_t[i * dd..(i + 1) * dd],
+            &w.in_proj_bias[i * d..(i + 1) * d],
+        );
+        let out = RowsMut::new(&mut kv[col..], 2 * d);
+        linear_t_block(out, Rows::new(x, d), proj, Fuse::None, rows, d);
+    }
+}
+
+/// `kt[c · s + j] = kv[j · 2d + c]`: feature `c` of key `j`, for `c < d`,
+/// `j < s`.
+pub fn transpose_keys(kt: &mut [f32], kv: &[f32], s: usize, d: usize) {
+    for j in 0..s {
+        for c in 0..d {
+            kt[c * s + j] = kv[j * 2 * d + c];
+        }
+    }
+}
+
+/// `e^x`, in f64.
+pub fn exp(x: f32) -> f32 {
+    (x as f64).exp() as f32
+}
+
+/// Per row of `scores[rows × s]`: `x_j = exp(scale·x_j − scale·max_j x_j)`
+/// and `sums[r] = Σ_j x_j` (f64 throughout).
+pub fn softmax_rows(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
+    if s == 0 {
+        return;
+    }
+    for (row, sum) in scores.chunks_exact_mut(s).zip(sums) {
+        let max = row.iter().copied().fold(f32::NEG_INFINITY, f32::max) as f64;
+        let mut total = 0.0f64;
+        for v in row.iter_mut() {
+            let e = (scale as f64 * *v as f64 - scale as f64 * max).exp();
+            total += e;
+            *v = e as f32;
+        }
+        *sum = total as f32;
+    }
+}
+
+/// One head `head` of `bq` query rows: with `dh = d / heads`, `col = head·dh`
+/// and `q_i = ctx[i, ..dh]` on entry,
+/// `score_j = Σ_c q_i[c] · k_j[col + c] / sqrt(dh)`,
+/// `p_j = exp(score_j − max score) / Σ_j' exp(score_j' − max score)`,
+/// `ctx[i, c] = Σ_j p_j · v_j[col + c]` (`k_j`, `v_j` from `keys.kv`). With
+/// `probs`, row `i < rows` of `p` goes to `probs[i · s..]` (`rows` from the
+/// slice's length).
+pub fn attention_head(
+    ctx: RowsMut<'_>, // [bq × dh]
+    keys: KeysValues<'_>,
+    head: usize,
+    mut probs: Option<&mut [f32]>,
+    bq: usize,
+) {
+    let (s, d) = (keys.s, keys.d);
+    let dh = d / keys.heads;
+    let col = head * dh;
+    let scale = 1.0 / (dh as f64).sqrt();
+    let mut p = vec![0.0f64; s];
+    for i in 0..bq {
+        let q = &ctx.data[i * ctx.rs..i * ctx.rs + dh];
+        for (j, pj) in p.iter_mut().enumerate() {
+            let key = &keys.kv[j * 2 * d + col..j * 2 * d + col + dh];
+            *pj = q
+                .iter()
+                .zip(key)
+                .map(|(&a, &b)| a as f64 * b as f64)
+                .sum::<f64>()
+                * scale;
+        }
+        let max = p.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let total: f64 = p.iter().map(|&v| (v - max).exp()).sum();
+        for v in p.iter_mut() {
+            *v = (*v - max).exp() / total;
+        }
+        if let Some(out) = probs.as_deref_mut() {
+            if (i + 1) * s <= out.len() {
+                for (o, &v) in out[i * s..(i + 1) * s].iter_mut().zip(&p) {
+                    *o = v as f32;
+                }
+            }
+        }
+        for c in 0..dh {
+            let v: f64 = (0..s)
+                .map(|j| p[j] * keys.kv[j * 2 * d + d + col + c] as f64)
+                .sum();
+            ctx.data[i * ctx.rs + c] = v as f32;
+        }
+    }
+}
+
+/// `out = xq + MHA(xq; keys)` for `bq` query rows: `q = xq · Wqᵀ + bq`, each
+/// head's context by [`attention_head`], heads side by side, then
+/// `out = xq + ctx · Woᵀ + bo`. With `probs = (buf, rows)`, head `h`'s
+/// probabilities of the first `rows` query rows go to `buf[h · rows · s..]`.
+pub fn attention_block_residual_t(
+    out: &mut [f32], // [bq × d]
+    xq: &[f32],      // [bq × d]
+    keys: KeysValues<'_>,
+    w: AttentionWeightsT<'_>,
+    mut probs: Option<(&mut [f32], usize)>,
+    bq: usize,
+) {
+    if bq == 0 {
+        return;
+    }
+    let (s, d) = (keys.s, keys.d);
+    let dh = d / keys.heads;
+    let mut q = vec![0.0f32; bq * d];
+    let wq = PanelCols::all(&w.in_proj_t[..d * d], &w.in_proj_bias[..d]);
+    linear_t(&mut q, xq, wq, bq, d);
+    for h in 0..keys.heads {
+        let head_probs = probs
+            .as_mut()
+            .map(|(buf, rows)| &mut buf[h * *rows * s..(h + 1) * *rows * s]);
+        attention_head(RowsMut::new(&mut q[h * dh..], d), keys, h, head_probs, bq);
+    }
+    let wo = PanelCols::all(w.out_proj_t, w.out_proj_bias);
+    linear_residual_t(out, &q, wo, xq, bq, d);
+}
+
+/// `out = x + relu(x · W1ᵀ + b1) · W2ᵀ + b2` (`ff1`: `W1ᵀ [d × f]` with
+/// `b1`, `ff2`: `W2ᵀ [f × d]` with `b2`).
+pub fn mlp_residual_t(
+    out: &mut [f32],
+    x: &[f32],
+    ff1: PanelCols<'_>,
+    ff2: PanelCols<'_>,
+    rows: usize,
+) {
+    let (d, f) = (ff2.n, ff1.n);
+    let mut hidden = vec![0.0f32; rows * f];
+    linear_relu_t(&mut hidden, x, ff1, rows, d);
+    linear_residual_t(out, &hidden, ff2, x, rows, f);
 }
 
 /// Per row `r`: `mean = Σ x / d`, `var = Σ (x - mean)² / d`,
@@ -116,121 +305,45 @@ pub fn layer_norm(
     }
 }
 
-/// For each query `i < nq` and head `h` (columns `h·dh .. (h+1)·dh`,
-/// `dh = d / heads`), with `q = x[..nq]·Wqᵀ + bq`, `k = x·Wkᵀ + bk`,
-/// `v = x·Wvᵀ + bv`:
-/// `score_j = Σ_c q[i,c] k[j,c] / sqrt(dh)`,
-/// `p_j = exp(score_j - max score) / Σ_j' exp(score_j' - max score)`,
-/// `ctx[i,c] = Σ_j p_j v[j,c]`; then `out = x[..nq] + ctx·Woᵀ + bo`.
-/// One query at a time, in `scratch` ([`attention_scratch_len`]).
-#[allow(clippy::too_many_arguments)]
-pub fn attention_residual(
-    out: &mut [f32], // [nq × d]
-    x: &[f32],       // [s × d]
-    w: AttentionWeights<'_>,
-    s: usize,
-    nq: usize,
-    d: usize,
-    heads: usize,
-    scratch: &mut [f32], // >= attention_scratch_len(s, d)
+/// The post-norm encoder layer, one sequence at a time: for sequence `m`
+/// (rows `x_m`), `kv = attention_kv_t(x_m)`, `kt = transpose_keys(kv)`, and
+/// for its query rows `xq = x_m[queries]`:
+/// `a = attention_block_residual_t(xq)`, `a = LayerNorm1(a)`,
+/// `out_m = LayerNorm2(mlp_residual_t(a))`. With a probe, the
+/// probabilities of the first `rows` query rows of sequence 0, every head
+/// (`[heads × rows × len]`).
+pub fn encoder_layer(
+    out: &mut [f32], // [count · q × d]
+    x: &[f32],       // [count · len × d]
+    seq: &Sequences,
+    w: &EncoderWeights<'_>,
+    mut probe: Option<AttentionProbe<'_>>,
 ) {
-    assert!(
-        heads > 0 && d % heads == 0 && nq <= s,
-        "attention: heads={heads} d={d} nq={nq} s={s}"
-    );
-    assert!(
-        out.len() == nq * d && x.len() == s * d && scratch.len() >= attention_scratch_len(s, d),
-        "attention: out {} x {} scratch {} for s={s} nq={nq} d={d}",
-        out.len(),
-        x.len(),
-        scratch.len()
-    );
-    if nq == 0 {
-        return;
+    let d = w.dims().0;
+    let (s, q) = (seq.len, seq.queries.len());
+    let mut kv = vec![0.0f32; s * 2 * d];
+    let mut kt = vec![0.0f32; s * d];
+    let mut a = vec![0.0f32; q * d];
+    for m in 0..seq.count {
+        let x_m = &x[m * s * d..(m + 1) * s * d];
+        attention_kv_t(&mut kv, x_m, w.attention, s, d);
+        transpose_keys(&mut kt, &kv, s, d);
+        let keys = KeysValues {
+            kv: &kv,
+            kt: &kt,
+            s,
+            d,
+            heads: w.heads,
+        };
+        let xq = &x_m[seq.queries.start * d..seq.queries.end * d];
+        let probs = probe
+            .as_mut()
+            .filter(|_| m == 0)
+            .map(|p| (&mut *p.probs, p.rows.min(q)));
+        attention_block_residual_t(&mut a, xq, keys, w.attention, probs, q);
+        layer_norm(&mut a, w.norm1.0, w.norm1.1, q, d, w.eps);
+        let out_m = &mut out[m * q * d..(m + 1) * q * d];
+        mlp_residual_t(out_m, &a, w.ff1(), w.ff2(), q);
+        layer_norm(out_m, w.norm2.0, w.norm2.1, q, d, w.eps);
     }
-    // kv [s × 2d], then one query row [d] and its probabilities [s].
-    let (kv, rest) = scratch.split_at_mut(2 * s * d);
-    let (q, rest) = rest.split_at_mut(d);
-    let p = &mut rest[..s];
-    let dh = d / heads;
-    let scale = 1.0 / (dh as f64).sqrt();
-    linear(
-        kv,
-        x,
-        &w.in_proj_weight[d * d..],
-        &w.in_proj_bias[d..],
-        s,
-        d,
-        2 * d,
-    );
-    for i in 0..nq {
-        let xi = &x[i * d..(i + 1) * d];
-        linear(
-            q,
-            xi,
-            &w.in_proj_weight[..d * d],
-            &w.in_proj_bias[..d],
-            1,
-            d,
-            d,
-        );
-        for h in 0..heads {
-            let col = h * dh;
-            for j in 0..s {
-                let mut acc = 0.0f64;
-                for c in col..col + dh {
-                    acc += q[c] as f64 * kv[j * 2 * d + c] as f64;
-                }
-                p[j] = (acc * scale) as f32;
-            }
-            let max = p.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let mut sum = 0.0f64;
-            for v in p.iter_mut() {
-                let e = ((*v - max) as f64).exp();
-                sum += e;
-                *v = e as f32;
-            }
-            for v in p.iter_mut() {
-                *v = (*v as f64 / sum) as f32;
-            }
-            // q[head h] is not read again: the context replaces it.
-            for c in col..col + dh {
-                let mut acc = 0.0f64;
-                for j in 0..s {
-                    acc += p[j] as f64 * kv[j * 2 * d + d + c] as f64;
-                }
-                q[c] = acc as f32;
-            }
-        }
-        linear_residual(
-            &mut out[i * d..(i + 1) * d],
-            q,
-            w.out_proj_weight,
-            w.out_proj_bias,
-            xi,
-            1,
-            d,
-            d,
-        );
-    }
-}
-
-/// `out = x + relu(x·w1ᵀ + b1)·w2ᵀ + b2`, `hidden[rows×f]` holding the ReLU.
-#[allow(clippy::too_many_arguments)]
-pub fn mlp_residual(
-    out: &mut [f32], // [rows × d]
-    x: &[f32],       // [rows × d]
-    w1: &[f32],      // [f × d]
-    b1: &[f32],      // [f]
-    w2: &[f32],      // [d × f]
-    b2: &[f32],      // [d]
-    rows: usize,
-    d: usize,
-    f: usize,
-    hidden: &mut [f32], // >= [rows × f]
-) {
-    assert!(hidden.len() >= rows * f, "mlp_residual: hidden length");
-    let hidden = &mut hidden[..rows * f];
-    linear_relu(hidden, x, w1, b1, rows, d, f);
-    linear_residual(out, hidden, w2, b2, x, rows, f, d);
 }

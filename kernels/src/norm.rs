@@ -74,7 +74,7 @@ pub(crate) fn layer_norm_on(
 
 /// Every row of `x` normalised. Inlined into the SIMD builds below: the
 /// same source, and Rust never contracts `a·b + c` into an FMA, so every
-/// build gives the same bits (tested).
+/// build gives the same bits (`twins::layer_norm_matches_its_twin`).
 #[inline(always)]
 fn rows_generic(x: &mut [f32], gamma: &[f32], beta: &[f32], d: usize, eps: f32) {
     for row in x.chunks_exact_mut(d) {
@@ -96,49 +96,4 @@ unsafe fn rows_avx512(x: &mut [f32], gamma: &[f32], beta: &[f32], d: usize, eps:
 #[target_feature(enable = "avx2,fma")]
 unsafe fn rows_avx2(x: &mut [f32], gamma: &[f32], beta: &[f32], d: usize, eps: f32) {
     rows_generic(x, gamma, beta, d, eps);
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn simd_builds_have_the_generic_bits() {
-        for d in [1usize, 7, 8, 9, 16, 31, 128, 200] {
-            let rows = 5;
-            let x: Vec<f32> = (0..rows * d)
-                .map(|i| {
-                    ((i * 7919 % 1013) as f32 / 101.0 - 5.0) * if i % 3 == 0 { 40.0 } else { 1.0 }
-                })
-                .collect();
-            let gamma: Vec<f32> = (0..d).map(|j| 0.5 + j as f32 / 97.0).collect();
-            let beta: Vec<f32> = (0..d).map(|j| j as f32 / 31.0 - 1.0).collect();
-            let mut want = x.clone();
-            rows_generic(&mut want, &gamma, &beta, d, 1e-5);
-            let same = |a: &[f32]| a.iter().zip(&want).all(|(p, q)| p.to_bits() == q.to_bits());
-            let mut got = x.clone();
-            layer_norm(&mut got, &gamma, &beta, rows, d, 1e-5);
-            assert!(
-                same(&got),
-                "d={d}: layer_norm differs from the generic build"
-            );
-            #[cfg(target_arch = "x86_64")]
-            {
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    let mut got = x.clone();
-                    // SAFETY: AVX-512F detected just above.
-                    unsafe { rows_avx512(&mut got, &gamma, &beta, d, 1e-5) };
-                    assert!(same(&got), "d={d}: AVX-512 build differs");
-                }
-                if std::arch::is_x86_feature_detected!("avx2")
-                    && std::arch::is_x86_feature_detected!("fma")
-                {
-                    let mut got = x.clone();
-                    // SAFETY: AVX2 and FMA detected just above.
-                    unsafe { rows_avx2(&mut got, &gamma, &beta, d, 1e-5) };
-                    assert!(same(&got), "d={d}: AVX2 build differs");
-                }
-            }
-        }
-    }
 }
