@@ -802,3 +802,33 @@ fn huge_inputs_through_json_never_give_nan() {
         }
     }
 }
+
+/// `Scene::get` reads back what `Scene::set` stored, and is None (never a
+/// panic) for a missing point or any index out of range.
+#[test]
+fn scene_get_reads_back_points_and_none_out_of_range() {
+    let mut scene = Scene::new(3, 2);
+    let a = scene.add_agent("a");
+    scene.set_position(a, 1, [1.5, -2.0]).unwrap();
+    scene.set_joint_3d(a, 2, 1, [0.1, 0.2, 0.3]).unwrap();
+    assert_eq!(scene.get(Cue::Trajectory, a, 1, 0), Some(&[1.5, -2.0][..]));
+    assert_eq!(scene.get(Cue::Pose3d, a, 2, 1), Some(&[0.1, 0.2, 0.3][..]));
+    assert_eq!(scene.get(Cue::Trajectory, a, 0, 0), None, "never set");
+    assert_eq!(scene.get(Cue::Box2d, a, 0, 0), None, "a cue not given");
+    assert_eq!(
+        scene.get(Cue::Trajectory, 1, 1, 0),
+        None,
+        "agent out of range"
+    );
+    assert_eq!(
+        scene.get(Cue::Trajectory, a, 3, 0),
+        None,
+        "frame out of range"
+    );
+    assert_eq!(
+        scene.get(Cue::Trajectory, a, 1, 1),
+        None,
+        "a trajectory has no joint 1"
+    );
+    assert_eq!(scene.get(Cue::Pose3d, a, 2, 2), None, "joint out of range");
+}
