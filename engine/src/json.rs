@@ -45,13 +45,7 @@ pub fn scene_from_value(value: &Value, config: &Config, scene: &mut Scene) -> Re
     if agents.is_empty() {
         return Err(Error::scene("agents", "the list is empty"));
     }
-    if agents.len() > config.person_rows {
-        return Err(Error::TooManyAgents {
-            agents: agents.len(),
-            max: config.person_rows,
-            limit: "rows of the model's person table",
-        });
-    }
+    config.check_person_rows(agents.len())?;
     let mut seen = HashSet::new();
     for (i, agent) in agents.iter().enumerate() {
         let here = format!("agents[{i}]");
