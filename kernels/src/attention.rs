@@ -163,7 +163,7 @@ pub fn attention_block_residual_t(
 }
 
 /// [`attention_block_residual_t`] on `path`.
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments)] // the public kernel's seven, and the path
 pub(crate) fn attention_block_residual_t_on(
     path: Path,
     out: &mut [f32], // [bq × d]

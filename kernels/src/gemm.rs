@@ -1,4 +1,4 @@
-//! faer's GEMM, the crate's only use of it: the PyTorch-layout [`crate::linear`]
+//! faer's GEMM, the crate's only use of it: the PyTorch-layout [`crate::linear()`]
 //! (`w[n × k]`, [`gemm_nt`]: the engine's embeddings and head) and the
 //! portable path of the micro-kernel's entry points ([`faer_nn_raw_out`],
 //! `b` row-major `[k × n]`). Every view is built over the caller's row-major

@@ -33,7 +33,7 @@
 //!   on the inputs only; each output element of the micro-kernels and the
 //!   softmax is computed in one fixed order whatever the block it falls in,
 //!   so callers may split rows, column blocks or heads over threads freely.
-//!   (faer, behind [`linear`] and the portable path, may choose its order by
+//!   (faer, behind [`linear()`] and the portable path, may choose its order by
 //!   the shape: there a different split of the rows can change last bits,
 //!   so splits must depend on the shapes alone, as the encoder's do.)
 //! - Each kernel that runs has a scalar twin in [`naive`] (its name and
@@ -48,7 +48,7 @@
 //! 1. `path` (which [`Path`] runs), `view` ([`Rows`], [`RowsMut`] and the
 //!    crate's raw-row and shape views), `shared` ([`SharedMut`]), `reduce`
 //!    (lane-parallel sums), `exp` (the softmax's exponential): no imports;
-//! 2. `gemm`: faer's GEMM (the PyTorch-layout [`linear`], the portable path,
+//! 2. `gemm`: faer's GEMM (the PyTorch-layout [`linear()`], the portable path,
 //!    [`warm_up_thread`]);
 //! 3. `pool`: the thread pool ([`Pool`]; each worker warms up its GEMM);
 //! 4. `microkernel`: the AVX-512 / AVX2 micro-kernels and their dispatch;

@@ -142,7 +142,6 @@ pub(crate) unsafe fn gemm_raw_epilogue(
     );
     let Shape { m, k, n } = shape;
     let (out_rs, a_rs, b_rs) = (out.rs, a.rs, b.rs);
-    let out = out.ptr;
     if m == 0 || n == 0 {
         return;
     }
@@ -178,7 +177,7 @@ pub(crate) unsafe fn gemm_raw_epilogue(
         // Fill, then accumulate the product, then the ReLU.
         for i in 0..m {
             // SAFETY: row i < m, columns < n of the caller's block.
-            let row = unsafe { std::slice::from_raw_parts_mut(out.add(i * out_rs), n) };
+            let row = unsafe { std::slice::from_raw_parts_mut(out.ptr.add(i * out_rs), n) };
             match (bias, residual) {
                 (Some(bias), Some((r, r_rs))) => {
                     for ((o, &rv), &bv) in row.iter_mut().zip(&r[i * r_rs..i * r_rs + n]).zip(bias)
@@ -192,14 +191,13 @@ pub(crate) unsafe fn gemm_raw_epilogue(
             }
         }
     }
-    let (a, b) = (a.data, b.data);
     if k > 0 {
         assert!(
-            span(m, a_rs, k).is_some_and(|len| len <= a.len())
-                && span(k, b_rs, n).is_some_and(|len| len <= b.len()),
+            span(m, a_rs, k).is_some_and(|len| len <= a.data.len())
+                && span(k, b_rs, n).is_some_and(|len| len <= b.data.len()),
             "gemm: a has {}, b {} elements, too few for m={m} k={k} n={n} strides {a_rs}, {b_rs}",
-            a.len(),
-            b.len()
+            a.data.len(),
+            b.data.len()
         );
         #[cfg(target_arch = "x86_64")]
         let dims = Dims {
@@ -216,11 +214,6 @@ pub(crate) unsafe fn gemm_raw_epilogue(
         match path {
             Path::Faer => {
                 let acc = accumulate || bias.is_some();
-                let (a, b) = (Rows::new(a, a_rs), Rows::new(b, b_rs));
-                let out = RawRows {
-                    ptr: out,
-                    rs: out_rs,
-                };
                 // SAFETY: the caller's contract.
                 unsafe { crate::gemm::faer_nn_raw_out(out, a, b, shape, acc) }
             }
@@ -230,10 +223,14 @@ pub(crate) unsafe fn gemm_raw_epilogue(
             // the offsets i·a_rs + p, p·b_rs + j, j (bias) and i·res_rs + j
             // (residual) are within their slices; `out`'s block is valid and
             // exclusive by the caller's contract.
-            Path::Avx512 => unsafe { avx512::gemm(out, a.as_ptr(), b.as_ptr(), m, n, &dims) },
+            Path::Avx512 => unsafe {
+                avx512::gemm(out.ptr, a.data.as_ptr(), b.data.as_ptr(), m, n, &dims)
+            },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as for AVX-512, with AVX2 and FMA detected.
-            Path::Avx2Fma => unsafe { avx2::gemm(out, a.as_ptr(), b.as_ptr(), m, n, &dims) },
+            Path::Avx2Fma => unsafe {
+                avx2::gemm(out.ptr, a.data.as_ptr(), b.data.as_ptr(), m, n, &dims)
+            },
             #[cfg(not(target_arch = "x86_64"))]
             _ => unreachable!("only Faer is supported off x86-64"),
         }
@@ -241,7 +238,7 @@ pub(crate) unsafe fn gemm_raw_epilogue(
     if relu && portable_epilogue {
         for i in 0..m {
             // SAFETY: as for the fill above.
-            let row = unsafe { std::slice::from_raw_parts_mut(out.add(i * out_rs), n) };
+            let row = unsafe { std::slice::from_raw_parts_mut(out.ptr.add(i * out_rs), n) };
             for v in row {
                 *v = if *v < 0.0 { 0.0 } else { *v };
             }

@@ -35,7 +35,7 @@ pub(crate) fn mlp_residual_t_on(
     let (d, f) = (ff2.n, ff1.n);
     assert!(
         hidden.len() >= rows * f,
-        "mlp_residual: hidden has {} elements, needs {} (rows={rows} f={f})",
+        "mlp_residual_t: hidden has {} elements, needs {} (rows={rows} f={f})",
         hidden.len(),
         rows * f
     );

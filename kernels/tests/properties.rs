@@ -157,7 +157,6 @@ impl Mha {
 
     /// The first `nq` rows of attention over `x[s × d]` with the residual,
     /// block by block of 64 query rows, in `scratch` as given.
-    #[allow(clippy::too_many_arguments)]
     fn attend(
         &self,
         x: &[f32],
