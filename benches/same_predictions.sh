@@ -23,9 +23,11 @@ trap 'git -C "$root" worktree remove --force "$work/base" >/dev/null 2>&1 || tru
 build() {
     local dir=$1 target=$2
     # The dump program uses only the public API: the same file at every commit.
-    mkdir -p "$dir/examples"
-    cp "$root/examples/dump_predictions.rs" "$dir/examples/"
-    cp "$root/tests/common/mod.rs" "$dir/tests/common/mod.rs"
+    if [ "$dir" != "$root" ]; then
+        mkdir -p "$dir/examples"
+        cp "$root/examples/dump_predictions.rs" "$dir/examples/"
+        cp "$root/tests/common/mod.rs" "$dir/tests/common/mod.rs"
+    fi
     (cd "$dir" && CARGO_TARGET_DIR=$target cargo build --release --quiet --workspace --bins --example dump_predictions)
 }
 

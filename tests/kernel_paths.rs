@@ -2,7 +2,7 @@
 //! that lets `.ci/run` put the AVX2 and portable paths through the golden
 //! and thread tests on a machine whose best path is AVX-512.
 
-use transmotion_kernels::microkernel::{Path, PATH_ENV};
+use transmotion_kernels::{Path, PATH_ENV};
 
 #[test]
 fn the_requested_path_runs_when_the_cpu_has_it() {

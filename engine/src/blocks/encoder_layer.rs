@@ -112,16 +112,15 @@ impl EncoderStack {
         &self.layers
     }
 
-    pub(crate) fn len(&self) -> usize {
-        self.layers.len()
-    }
-
     /// Runs every layer on the `seqs` sequences of `s` rows stacked in `a`,
     /// ping-ponging between `a` and `b`; the last layer computes only rows
     /// `keep` of each sequence (the exact pruning of docs/model.md §10).
     /// With `probs` (`[layers × heads × rows × s]`), each layer also writes
-    /// the attention probabilities of the first `rows` rows of sequence 0.
-    /// `on_layer(i, out)` sees each layer's output (`[seqs·s × D]`, the last
+    /// the attention probabilities of the first `rows` rows of sequence 0;
+    /// where the pruned last layer does not compute those rows, one more
+    /// pass of it computes them for the maps alone, so the output is the
+    /// pruned layer's, bit for bit, on every kernel path. `on_layer(i, out)`
+    /// sees each layer's output (`[seqs·s × D]`, the last
     /// `[seqs·keep.len() × D]`), which is returned.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward<'a>(
@@ -137,27 +136,43 @@ impl EncoderStack {
         mut on_layer: impl FnMut(usize, &[f32]),
     ) -> &'a [f32] {
         let last = self.layers.len() - 1;
+        let per_layer = probs
+            .as_ref()
+            .map_or(0, |(all, _)| all.len() / self.layers.len());
         let (mut cur, mut next) = (a, b);
         for (i, layer) in self.layers.iter().enumerate() {
+            let weights = layer.weights(w);
             let queries = if i == last { keep.clone() } else { 0..s };
+            let mut probe = probs.as_mut().map(|(all, rows)| k::AttentionProbe {
+                probs: &mut all[i * per_layer..(i + 1) * per_layer],
+                rows: *rows,
+            });
+            if probe
+                .as_ref()
+                .is_some_and(|p| queries.start > 0 || queries.end < p.rows)
+            {
+                // The maps need rows the pruned layer skips: a pass over
+                // rows 0..rows for them alone (its output is overwritten).
+                let rows = probe.as_ref().map_or(0, |p| p.rows);
+                let seq = k::Sequences {
+                    count: seqs,
+                    len: s,
+                    queries: 0..rows,
+                };
+                let p = probe.take();
+                k::encoder_layer(next, cur, &seq, &weights, run.ws, run.pool, run.scratch, p);
+            }
             let rows = seqs * queries.len();
             let seq = k::Sequences {
                 count: seqs,
                 len: s,
                 queries,
             };
-            let probe = probs.as_mut().map(|(all, rows)| {
-                let per_layer = all.len() / self.layers.len();
-                k::AttentionProbe {
-                    probs: &mut all[i * per_layer..(i + 1) * per_layer],
-                    rows: *rows,
-                }
-            });
             k::encoder_layer(
                 next,
                 cur,
                 &seq,
-                &layer.weights(w),
+                &weights,
                 run.ws,
                 run.pool,
                 run.scratch,
