@@ -782,8 +782,11 @@ mod tests {
         // The worker joins a team only if it is awake within a few
         // microseconds: try until one team had both threads (the worker
         // spins right after each job, so the second try almost always does).
+        // Bounded by time, not by a count of tries: on a loaded machine the
+        // worker can be off its core for longer than a thousand quick tries.
         let mut panicked = false;
-        for _ in 0..1000 {
+        let start = std::time::Instant::now();
+        while start.elapsed() < std::time::Duration::from_secs(20) {
             let r = catch_unwind(AssertUnwindSafe(|| {
                 run_team(Some(&pool), &mut states, |team, _| {
                     assert!(team.tid() != 1, "boom");
@@ -795,7 +798,7 @@ mod tests {
                 break;
             }
         }
-        assert!(panicked, "no team of two formed in 1000 tries");
+        assert!(panicked, "no team of two formed in 20 s of tries");
         let hits = AtomicUsize::new(0);
         pool.broadcast(&|_| {
             hits.fetch_add(1, Ordering::SeqCst);
