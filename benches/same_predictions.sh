@@ -26,7 +26,7 @@ build() {
     if [ "$dir" != "$root" ]; then
         mkdir -p "$dir/examples"
         cp "$root/examples/dump_predictions.rs" "$dir/examples/"
-        cp "$root/tests/common/mod.rs" "$dir/tests/common/mod.rs"
+        cp "$root"/tests/common/*.rs "$dir/tests/common/"
     fi
     (cd "$dir" && CARGO_TARGET_DIR=$target cargo build --release --quiet --workspace --bins --example dump_predictions)
 }

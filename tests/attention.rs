@@ -6,9 +6,8 @@
 
 mod common;
 
+use common::counting::{self, allocations};
 use common::*;
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use transmotion::{AttentionMaps, Cue, Model};
 
 /// Attention probabilities: the forward pass's own float32 softmax (its
@@ -24,32 +23,8 @@ const ATTENTION: Tolerance = Tolerance {
 /// A softmax row's sum: each value `e_j · (1/Σe)` rounded to f32.
 const ROW_SUM: f32 = 1e-5;
 
-struct Counting;
-thread_local! {
-    static COUNT: Cell<usize> = const { Cell::new(0) };
-}
-// SAFETY: forwards to the system allocator; only counts calls on this thread.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
 #[global_allocator]
-static GLOBAL: Counting = Counting;
-
-fn allocations(f: impl FnOnce()) -> usize {
-    let before = COUNT.with(|c| c.get());
-    f();
-    COUNT.with(|c| c.get()) - before
-}
+static GLOBAL: counting::Counting = counting::Counting;
 
 /// Scene index of the agent at model index `m` when `primary` goes first.
 fn scene_agent(m: usize, primary: usize) -> usize {

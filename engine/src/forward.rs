@@ -189,15 +189,16 @@ pub(crate) fn forward<T: Tracer>(
         |layer, rows| tracer.record(TracePoint::St { layer }, rows),
     );
     tracer.record(TracePoint::StOut, &ws.queries);
+    if let Some(maps) = maps {
+        // Scene order and per-agent sums of the ST maps just written.
+        maps.finish(n, primary);
+    }
 
     // 5. The head (§9): 2D positions in the normalised frame.
     model.head.forward(w, &mut ws.prediction, &ws.queries);
     tracer.record(TracePoint::PredictionNormalised, &ws.prediction);
 
     // 6. De-normalise (§9): add the primary's last position back, in float64.
-    if let Some(maps) = maps {
-        maps.finish(n, primary);
-    }
     if !to_world(out, &ws.prediction, origin) {
         return Err(Error::NonFiniteOutput { agent: primary });
     }

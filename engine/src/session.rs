@@ -190,7 +190,12 @@ impl<'m> Session<'m> {
     ) -> Result<()> {
         maps.clear();
         maps.check(self.model.config(), scene.agents())?;
-        self.run(scene, agent, out, Some(maps), &mut NoTrace)
+        let result = self.run(scene, agent, out, Some(&mut *maps), &mut NoTrace);
+        if result.is_err() {
+            // Maps of a prediction that failed are not handed out.
+            maps.clear();
+        }
+        result
     }
 
     /// [`Session::predict_agent`], handing every intermediate tensor to

@@ -3,6 +3,8 @@
 //! tolerances, reporting the tensor, its first values and the worst difference.
 #![allow(dead_code)]
 
+pub mod counting;
+
 use safetensors::tensor::{Dtype, SafeTensors};
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
