@@ -39,12 +39,31 @@ What a sample holds (``Sample``):
 Neighbours: every *other* pedestrian that has a row in at least one
 **observed** frame of the window (other primaries included). Future frames are
 never used to choose or order neighbours. Order: ascending pedestrian id (as a
-number). If there are more than ``max_agents - 1`` neighbours (``max_agents`` =
-the model's ``person_rows``, 1000 by default), the ones nearest to the primary
-(Euclidean distance between the primary's last observed position and the
-neighbour's last observed position; ties by id) are kept, and the kept ones are
-again ordered by id. The trainer additionally shuffles neighbour order (agent
-0 stays the primary), because the model should do equally well for any order.
+number). The trainer additionally shuffles neighbour order (agent 0 stays the
+primary), because the model should do equally well for any order.
+
+Neighbour caps (``select_neighbours``; ``evaluate.py --neighbours K --radius M``,
+``transmotion eval --neighbours K --radius M``, the same rule in Rust's
+``eth_ucy::select_neighbours``). A neighbour's distance is the Euclidean
+distance (``hypot``) between its *last observed position* and the primary's
+(the primary is in every frame, so its last position is that of frame
+``t_obs - 1``). A neighbour's last observed position is its position in the
+latest observed frame it has a row in, which may be earlier than ``t_obs - 1``
+(it is not extrapolated; in ETH-UCY every neighbour has one, since it has a
+row in an observed frame; a candidate with none would count as infinitely
+far). Then, for each primary:
+
+1. ``radius`` M (> 0, finite): keep the neighbours with distance ``<= M``;
+2. ``neighbours`` K (integer >= 0): of those, keep the K nearest, ties by
+   pedestrian id (ascending); K = 0 leaves the primary alone;
+3. the person table: at most ``max_agents - 1`` neighbours (``max_agents`` =
+   the model's ``person_rows``, 1000 by default), chosen the same way as K
+   (so the K used is ``min(K, max_agents - 1)``; without K the table's limit
+   alone applies, as it always did).
+
+The kept neighbours stay in ascending id order behind the primary (the order
+of the uncapped protocol). The caps choose neighbours only: windows, primaries
+and so the samples and their count do not change.
 
 Evaluation metrics: ADE = mean over samples of the mean over the ``t_pred``
 predicted frames of the L2 error (metres); FDE = mean over samples of the L2
@@ -146,27 +165,80 @@ def txt_files(path: str) -> List[str]:
     return [path]
 
 
-def _select_neighbours(obs_xy, obs_mask, primary_col, cols, max_agents, ped_ids):
+def check_caps(neighbours: Optional[int] = None, radius: Optional[float] = None):
+    """``(neighbours, radius)`` validated: K an integer >= 0, M a finite number > 0 (or None)."""
+    if neighbours is not None:
+        if isinstance(neighbours, bool) or not isinstance(neighbours, (int, np.integer)) or neighbours < 0:
+            raise ValueError(f"neighbours expects an integer >= 0, got {neighbours!r}")
+        neighbours = int(neighbours)
+    if radius is not None:
+        try:
+            ok = not isinstance(radius, bool) and math.isfinite(radius) and radius > 0
+        except TypeError:
+            ok = False
+        if not ok:
+            raise ValueError(f"radius expects a finite number of metres > 0, got {radius!r}")
+        radius = float(radius)
+    return neighbours, radius
+
+
+def _within_table(neighbours: Optional[int], max_agents: int) -> int:
+    """K of the caps with the person table's limit: at most ``max_agents - 1`` neighbours."""
+    table = max(max_agents - 1, 0)
+    return table if neighbours is None else min(neighbours, table)
+
+
+def select_neighbours(ids, last_pos, primary_pos, neighbours: Optional[int] = None,
+                      radius: Optional[float] = None) -> List[int]:
+    """The neighbour rule (``transmotion eval --neighbours K --radius M``; Rust
+    ``eth_ucy::select_neighbours``, number for number).
+
+    ``ids``: the candidates' pedestrian ids, in id order (the primary not among
+    them); ``last_pos``: each one's last observed position ``(x, y)`` or None;
+    ``primary_pos``: the primary's last observed position. Returns the indices
+    of the kept candidates, ascending (the kept ones stay in id order).
+
+    Distance = ``hypot`` of the difference of the last observed positions; a
+    candidate without a position is infinitely far. ``radius`` M keeps those at
+    distance <= M (never one without a position); then ``neighbours`` K keeps
+    the K nearest of those, ties by id. Without caps every candidate is kept.
+    """
+    px, py = float(primary_pos[0]), float(primary_pos[1])
+
+    def dist(q):
+        return math.inf if q is None else float(np.hypot(float(q[0]) - px, float(q[1]) - py))
+
+    kept = [(dist(q), pid, i) for i, (pid, q) in enumerate(zip(ids, last_pos))]
+    if radius is not None:
+        kept = [k for k in kept if k[0] <= radius]
+    if neighbours is not None and len(kept) > neighbours:
+        kept.sort()
+        kept = kept[:neighbours]
+    return sorted(i for _, _, i in kept)
+
+
+def _select_neighbours(obs_xy, obs_mask, primary_col, cols, max_agents, ped_ids,
+                       neighbours=None, radius=None):
     """Neighbour columns (excluding the primary) seen in an observed frame, id order, capped."""
     seen = obs_mask[:, cols].any(axis=0)
     neigh = [c for c, s in zip(cols, seen) if s and c != primary_col]
     neigh.sort(key=lambda c: ped_ids[c])
-    cap = max_agents - 1
-    if len(neigh) > cap:
-        p_last = obs_xy[-1, primary_col]
-        def last_pos(c):
-            idx = np.nonzero(obs_mask[:, c])[0][-1]
-            return obs_xy[idx, c]
-        dist = [(float(np.hypot(*(last_pos(c) - p_last))), ped_ids[c], c) for c in neigh]
-        dist.sort()
-        neigh = sorted((c for _, _, c in dist[:cap]), key=lambda c: ped_ids[c])
-    return neigh
+
+    def last_pos(c):   # the latest observed frame the neighbour has a row in (it has one)
+        idx = np.nonzero(obs_mask[:, c])[0]
+        return obs_xy[idx[-1], c] if len(idx) else None
+
+    kept = select_neighbours([ped_ids[c] for c in neigh], [last_pos(c) for c in neigh],
+                             obs_xy[-1, primary_col], _within_table(neighbours, max_agents), radius)
+    return [neigh[i] for i in kept]
 
 
 def windows_from_array(data: np.ndarray, t_obs: int = T_OBS, t_pred: int = T_PRED,
                        max_agents: int = DEFAULT_MAX_AGENTS, name: str = "",
-                       min_primaries: int = MIN_PRIMARIES) -> List[Sample]:
+                       min_primaries: int = MIN_PRIMARIES, neighbours: Optional[int] = None,
+                       radius: Optional[float] = None) -> List[Sample]:
     """All samples of one file's rows (see the module docstring for the protocol)."""
+    neighbours, radius = check_caps(neighbours, radius)
     seq_len = t_obs + t_pred
     if data.shape[0] == 0:
         return []
@@ -187,7 +259,7 @@ def windows_from_array(data: np.ndarray, t_obs: int = T_OBS, t_pred: int = T_PRE
         obs_xy = xy[w:w + t_obs]
         cols = np.nonzero(obs_mask.any(axis=0))[0].tolist()
         for pc in sorted(primaries.tolist(), key=lambda c: peds[c]):
-            neigh = _select_neighbours(obs_xy, obs_mask, pc, cols, max_agents, peds)
+            neigh = _select_neighbours(obs_xy, obs_mask, pc, cols, max_agents, peds, neighbours, radius)
             order = [pc] + neigh
             traj = obs_xy[:, order].transpose(1, 0, 2).copy()
             mask = obs_mask[:, order].T.copy()
@@ -199,11 +271,13 @@ def windows_from_array(data: np.ndarray, t_obs: int = T_OBS, t_pred: int = T_PRE
 
 
 def load_eth_ucy(path: str, t_obs: int = T_OBS, t_pred: int = T_PRED,
-                 max_agents: int = DEFAULT_MAX_AGENTS) -> List[Sample]:
+                 max_agents: int = DEFAULT_MAX_AGENTS, neighbours: Optional[int] = None,
+                 radius: Optional[float] = None) -> List[Sample]:
     """Samples of a txt file or of every ``*.txt`` in a folder (sorted by name)."""
     out: List[Sample] = []
     for f in txt_files(path):
-        out.extend(windows_from_array(read_txt(f), t_obs, t_pred, max_agents, os.path.basename(f)))
+        out.extend(windows_from_array(read_txt(f), t_obs, t_pred, max_agents, os.path.basename(f),
+                                      neighbours=neighbours, radius=radius))
     return out
 
 
@@ -243,8 +317,10 @@ def read_ndjson(path: str):
 
 def load_ndjson(path: str, t_obs: int = 9, t_pred: int = 12,
                 cues: Sequence[str] = ("box_3d", "box_2d", "pose_3d", "pose_2d"),
-                max_agents: int = DEFAULT_MAX_AGENTS) -> List[Sample]:
+                max_agents: int = DEFAULT_MAX_AGENTS, neighbours: Optional[int] = None,
+                radius: Optional[float] = None) -> List[Sample]:
     """Samples (one per scene row) of a TrajNet++ ndjson file, or every ``*.ndjson`` of a folder."""
+    neighbours, radius = check_caps(neighbours, radius)
     if os.path.isdir(path):
         files = sorted(os.path.join(path, f) for f in os.listdir(path) if f.endswith(".ndjson"))
     else:
@@ -265,16 +341,18 @@ def load_ndjson(path: str, t_obs: int = 9, t_pred: int = 12,
                 for t in tracks[fr]:
                     rows[(i, t["p"])] = t
             obs_peds = sorted({p for (i, p) in rows if i < t_obs and p != prim})
-            # last observed positions for the cap
+            # last observed positions for the caps: the latest observed row with a position
             def last_obs(p):
                 for i in range(t_obs - 1, -1, -1):
-                    if (i, p) in rows:
-                        return np.array([rows[(i, p)]["x"], rows[(i, p)]["y"]], dtype=np.float64)
+                    t = rows.get((i, p))
+                    if t is not None and _num(t.get("x")) and _num(t.get("y")):
+                        return (float(t["x"]), float(t["y"]))
                 return None
-            if len(obs_peds) > max_agents - 1:
-                pl = last_obs(prim)
-                d = sorted((float(np.hypot(*(last_obs(p) - pl))), p) for p in obs_peds)
-                obs_peds = sorted(p for _, p in d[:max_agents - 1])
+            pl = last_obs(prim)
+            if pl is not None:   # else: no sample (the primary's last position is required)
+                kept = select_neighbours(obs_peds, [last_obs(p) for p in obs_peds], pl,
+                                         _within_table(neighbours, max_agents), radius)
+                obs_peds = [obs_peds[i] for i in kept]
             order = [prim] + obs_peds
             N = len(order)
             traj = np.zeros((N, t_obs, 2))
@@ -319,14 +397,18 @@ def load_ndjson(path: str, t_obs: int = 9, t_pred: int = 12,
 
 
 def load_samples(path: str, t_obs: int = T_OBS, t_pred: int = T_PRED,
-                 max_agents: int = DEFAULT_MAX_AGENTS, cues: Optional[Sequence[str]] = None) -> List[Sample]:
-    """ETH-UCY txt (file or folder) or TrajNet++ ndjson (file or folder), by content."""
+                 max_agents: int = DEFAULT_MAX_AGENTS, cues: Optional[Sequence[str]] = None,
+                 neighbours: Optional[int] = None, radius: Optional[float] = None) -> List[Sample]:
+    """ETH-UCY txt (file or folder) or TrajNet++ ndjson (file or folder), by content.
+
+    ``neighbours`` K / ``radius`` M cap each primary's neighbours (``select_neighbours``).
+    """
     is_nd = path.endswith(".ndjson") or (os.path.isdir(path) and any(
         f.endswith(".ndjson") for f in os.listdir(path)))
     if is_nd:
         return load_ndjson(path, t_obs, t_pred, cues if cues is not None else
-                           ("box_3d", "box_2d", "pose_3d", "pose_2d"), max_agents)
-    return load_eth_ucy(path, t_obs, t_pred, max_agents)
+                           ("box_3d", "box_2d", "pose_3d", "pose_2d"), max_agents, neighbours, radius)
+    return load_eth_ucy(path, t_obs, t_pred, max_agents, neighbours, radius)
 
 
 # ---------------------------------------------------------------- metrics and baseline

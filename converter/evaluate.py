@@ -1,10 +1,14 @@
 """ADE / FDE of a Social-Transmotion model (or of constant velocity) on ETH-UCY / TrajNet++ data.
 
     python converter/evaluate.py --weights W.safetensors|CKPT.pt --data DIR [--baseline cv]
+                                 [--neighbours K] [--radius M]
 
 DIR is a folder of ETH-UCY ``*.txt`` files (e.g. ``eth-ucy/eth/test``), one such
 file, or TrajNet++ ``*.ndjson`` data. Samples, neighbours and metrics follow the
-protocol documented in ``data.py`` (the one ``transmotion eval`` replicates).
+protocol documented in ``data.py`` (the one ``transmotion eval`` replicates);
+``--neighbours K`` keeps each primary's K nearest other agents (by last observed
+position, ties by id), ``--radius M`` those within M metres, both apply both
+(``data.select_neighbours``).
 The model runs in eval mode (no masking, no dropout), scenes batched with
 boolean agent masks (a scene's prediction does not depend on its batch).
 The last line printed is exactly ``ade=<f> fde=<f> samples=<n>``.
@@ -14,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -136,11 +141,35 @@ def metrics(preds, samples):
     return float(ade.mean()), float(fde.mean())
 
 
+def _neighbours(s: str) -> int:
+    try:
+        k = int(s)
+    except ValueError:
+        k = -1
+    if k < 0:
+        raise argparse.ArgumentTypeError(f"expects an integer >= 0, got {s!r}")
+    return k
+
+
+def _radius(s: str) -> float:
+    try:
+        m = float(s)
+    except ValueError:
+        m = math.nan
+    if not (math.isfinite(m) and m > 0):
+        raise argparse.ArgumentTypeError(f"expects a finite number of metres > 0, got {s!r}")
+    return m
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--weights", help="exported .safetensors or trainer checkpoint (.pt)")
     ap.add_argument("--data", required=True, help="folder (or file) of ETH-UCY txt / TrajNet++ ndjson")
     ap.add_argument("--baseline", choices=["cv"], help="evaluate constant velocity instead of a model")
+    ap.add_argument("--neighbours", type=_neighbours, metavar="K",
+                    help="keep each primary's K nearest other agents (0: the primary alone)")
+    ap.add_argument("--radius", type=_radius, metavar="M",
+                    help="keep only the other agents within M metres of the primary")
     ap.add_argument("--batch-size", type=int, default=64)
     ap.add_argument("--threads", type=int, default=0, help="torch threads (0: torch default)")
     ap.add_argument("--max-samples", type=int, default=0, help="evaluate only the first N samples (0: all)")
@@ -152,7 +181,7 @@ def main(argv=None):
     t0 = time.time()
     try:
         if args.baseline == "cv":
-            samples = D.load_samples(args.data)
+            samples = D.load_samples(args.data, neighbours=args.neighbours, radius=args.radius)
             if args.max_samples:
                 samples = samples[:args.max_samples]
             preds = predict_cv(samples)
@@ -161,7 +190,8 @@ def main(argv=None):
             if args.threads:
                 torch.set_num_threads(args.threads)
             model, cfg = load_model(args.weights, args.device)
-            samples = D.load_samples(args.data, cfg.t_obs, cfg.t_pred, cfg.person_rows)
+            samples = D.load_samples(args.data, cfg.t_obs, cfg.t_pred, cfg.person_rows,
+                                     neighbours=args.neighbours, radius=args.radius)
             if args.max_samples:
                 samples = samples[:args.max_samples]
             preds = predict_model(model, cfg, samples, args.batch_size, args.device, progress=sys.stderr.isatty())
@@ -173,6 +203,7 @@ def main(argv=None):
         with open(args.json, "w") as f:
             json.dump({"ade": ade, "fde": fde, "samples": len(samples), "data": args.data,
                        "weights": args.weights, "baseline": args.baseline,
+                       "neighbours": args.neighbours, "radius": args.radius,
                        "seconds": time.time() - t0}, f, indent=1)
     print(f"ade={ade:.4f} fde={fde:.4f} samples={len(samples)}")
     return 0

@@ -82,6 +82,93 @@ def test_neighbour_cap_keeps_nearest(tmp_path):
     assert s[0].ids == ["ped-1", "ped-2", "ped-5"]      # the two nearest of 2, 3, 4, 5, in id order
 
 
+# The primary at the origin; distances 5, 5, 1, none, 10 (the same cases as the Rust unit test
+# `eth_ucy::tests::the_neighbour_rule_by_hand`).
+RULE_IDS = [2.0, 5.0, 7.0, 9.0, 11.0]
+RULE_POS = [(3.0, 4.0), (0.0, -5.0), (1.0, 0.0), None, (-6.0, 8.0)]
+
+
+@pytest.mark.parametrize("k, radius, kept", [
+    (None, None, [0, 1, 2, 3, 4]),        # no caps: every candidate
+    (0, None, []),                        # K = 0: the primary alone
+    (1, None, [2]),
+    (2, None, [0, 2]),                    # ids 2 and 5 tie at 5 m: id 2 wins; id order kept
+    (3, None, [0, 1, 2]),
+    (4, None, [0, 1, 2, 4]),              # no position: infinitely far, after every placed one
+    (5, None, [0, 1, 2, 3, 4]),
+    (100, None, [0, 1, 2, 3, 4]),         # K beyond the count
+    (None, 5.0, [0, 1, 2]),               # the boundary is inside (<= M)
+    (None, 4.999999, [2]),
+    (None, 0.5, []),
+    (None, 1e300, [0, 1, 2, 4]),          # never a candidate without a position
+    (2, 5.0, [0, 2]),                     # both: the radius first, then the K nearest
+    (3, 1.0, [2]),
+    (4, 10.0, [0, 1, 2, 4]),
+])
+def test_select_neighbours_rule(k, radius, kept):
+    assert D.select_neighbours(RULE_IDS, RULE_POS, (0.0, 0.0), k, radius) == kept
+
+
+def test_select_neighbours_edges():
+    assert D.select_neighbours([], [], (1.0, 2.0), 3, 1.0) == []
+    # the distance is to the primary's position, not to the origin
+    assert D.select_neighbours(RULE_IDS, RULE_POS, (-6.0, 8.0), 1) == [4]
+    # numpy positions and ids (as the windowing passes them) give the same
+    assert D.select_neighbours(np.array(RULE_IDS), [None if p is None else np.array(p) for p in RULE_POS],
+                               np.zeros(2), 2, 5.0) == [0, 2]
+
+
+@pytest.mark.parametrize("bad", [dict(neighbours=-1), dict(neighbours=1.5), dict(neighbours="3"),
+                                 dict(neighbours=True), dict(radius=0.0), dict(radius=-1.0),
+                                 dict(radius=float("nan")), dict(radius=float("inf")), dict(radius="2")])
+def test_bad_caps_are_errors(bad):
+    with pytest.raises(ValueError):
+        D.windows_from_array(np.array(caps_rows(), dtype=float), **bad)
+
+
+def caps_rows():
+    """One 20-frame window (the rows of the Rust unit test `caps_in_a_window`): peds 1 and 2 are
+    the primaries (ped 1 ends its observation at (3.5, 0)); ped 3 is seen in observed frames 0
+    and 2 only, its last observed position (3.5, -1.5) 1.5 m away (its first, (3.5, 0.2), would be
+    nearer); ped 4 stays at (3.5, 1) (1 m); ped 2 is 5 m away."""
+    rows = []
+    for k in range(20):
+        rows += [(10 * k, 1, 0.5 * k, 0.0), (10 * k, 2, 0.5 * k, 5.0)]
+        if k < 8:
+            rows.append((10 * k, 4, 3.5, 1.0))
+    return rows + [(0, 3, 3.5, 0.2), (20, 3, 3.5, -1.5)]
+
+
+@pytest.mark.parametrize("max_agents, k, radius, ids", [
+    (1000, None, None, [1, 2, 3, 4]),
+    (1000, 1, None, [1, 4]),              # nearest is ped 4: ped 3 counts from its last observed frame
+    (1000, 2, None, [1, 3, 4]),           # kept in id order, not in distance order
+    (1000, 0, None, [1]),
+    (1000, 9, None, [1, 2, 3, 4]),
+    (1000, None, 1.5, [1, 3, 4]),
+    (1000, None, 1.49, [1, 4]),
+    (1000, 1, 4.0, [1, 4]),
+    (3, None, None, [1, 3, 4]),           # the person table caps the same way
+    (2, 5, None, [1, 4]),
+    (3, 1, None, [1, 4]),
+])
+def test_caps_in_a_window(max_agents, k, radius, ids):
+    s = D.windows_from_array(np.array(caps_rows(), dtype=float), max_agents=max_agents,
+                             neighbours=k, radius=radius)
+    assert [x.ids[0] for x in s] == ["ped-1", "ped-2"]      # the caps never change the samples
+    assert s[0].ids == [f"ped-{i}" for i in ids]
+    for a, name in enumerate(s[0].ids):   # a kept agent keeps all its observed frames
+        want = [1, 0, 1, 0, 0, 0, 0, 0] if name == "ped-3" else [1] * 8
+        np.testing.assert_array_equal(s[0].trajectory_mask[a], want)
+
+
+def test_caps_through_the_loaders(tmp_path):
+    path = write_txt(tmp_path / "c.txt", caps_rows())
+    assert D.load_eth_ucy(path, neighbours=1)[0].ids == ["ped-1", "ped-4"]
+    assert D.load_samples(path, radius=1.5)[0].ids == ["ped-1", "ped-3", "ped-4"]
+    assert D.load_samples(path, neighbours=0, radius=1.5)[0].ids == ["ped-1"]
+
+
 def test_constant_velocity_by_hand(tmp_path):
     frames = [10 * i for i in range(20)]
     # ped 1 accelerates: x = 0.01 k^2; the last observed step is k = 6 -> 7
@@ -140,3 +227,23 @@ def test_ndjson_reader_cues_and_masks(tmp_path):
     # a model with fewer cues gets only its own from scene(keys)
     assert set(sc.scene(["trajectory", "box_2d"])) == {"trajectory", "trajectory_mask", "primary",
                                                         "box_2d", "box_2d_mask"}
+
+
+def test_ndjson_caps(tmp_path):
+    # primary 1 ends its observation at (0.8, 0); ped 8's last observed row (frame 4) is 1 m away,
+    # ped 6's (frame 8) 2 m, ped 7's position is missing in its last row, so its frame 1 counts (3 m)
+    lines = [{"scene": {"id": 0, "p": 1, "s": 0, "e": 30}}]
+    for f in range(25):
+        lines.append({"track": {"f": f, "p": 1, "x": 0.1 * f, "y": 0.0}})
+    lines += [{"track": {"f": 2, "p": 8, "x": 0.8, "y": 9.0}}, {"track": {"f": 4, "p": 8, "x": 0.8, "y": 1.0}},
+              {"track": {"f": 8, "p": 6, "x": 0.8, "y": -2.0}},
+              {"track": {"f": 1, "p": 7, "x": 0.8, "y": 3.0}}, {"track": {"f": 5, "p": 7, "x": None, "y": None}}]
+    p = tmp_path / "x.ndjson"
+    p.write_text("\n".join(json.dumps(l) for l in lines) + "\n")
+    load = lambda **kw: D.load_ndjson(str(p), t_obs=9, t_pred=12, cues=(), **kw)[0].ids
+    assert load() == ["1", "6", "7", "8"]
+    assert load(neighbours=1) == ["1", "8"]
+    assert load(neighbours=2) == ["1", "6", "8"]
+    assert load(radius=2.0) == ["1", "6", "8"]
+    assert load(neighbours=0) == ["1"]
+    assert load(max_agents=3) == ["1", "6", "8"]

@@ -1,8 +1,10 @@
-"""evaluate.py: CV baseline by hand, output line, model evaluation independent of batching."""
+"""evaluate.py: CV baseline by hand, output line, model evaluation independent of batching, neighbour caps."""
 
 from __future__ import annotations
 
+import json
 import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -84,3 +86,44 @@ def test_errors_are_one_line(tmp_path, capsys):
     assert E.main(["--data", str(tmp_path / "nowhere"), "--baseline", "cv"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("evaluate:")
+
+
+def test_neighbour_caps_on_the_command_line(tmp_path, capsys):
+    # a primary with neighbours 1 m and 2 m away (every window), and a second primary far off
+    rows = []
+    for k in range(22):
+        rows += [(10 * k, 1, 0.3 * k, 0.0), (10 * k, 2, 0.3 * k, 1.0), (10 * k, 3, 0.3 * k, -2.0),
+                 (10 * k, 4, 0.3 * k, 40.0)]
+    write(tmp_path / "s.txt", rows)
+    weights = str(Path(E.__file__).resolve().parent.parent / "tests/fixtures/traj-tiny.weights.safetensors")
+
+    def run(*extra):
+        out = tmp_path / "out.json"
+        assert E.main(["--weights", weights, "--data", str(tmp_path), "--json", str(out), *extra]) == 0
+        m = LINE.match(capsys.readouterr().out.strip().splitlines()[-1])
+        assert m
+        return json.loads(out.read_text())
+
+    base = run()
+    assert base["samples"] == 12 and base["neighbours"] is None and base["radius"] is None
+    for extra in (["--neighbours", "0"], ["--neighbours", "1"], ["--radius", "1.5"],
+                  ["--neighbours", "1", "--radius", "5"]):
+        r = run(*extra)
+        assert r["samples"] == base["samples"], extra        # the caps choose neighbours, not samples
+        assert (r["ade"], r["fde"]) != (base["ade"], base["fde"]), extra
+    assert run("--neighbours", "1")["neighbours"] == 1 and run("--radius", "1.5")["radius"] == 1.5
+    # caps that keep everyone give the uncapped numbers
+    for extra in (["--neighbours", "3"], ["--radius", "1000"]):
+        r = run(*extra)
+        assert (r["ade"], r["fde"], r["samples"]) == (base["ade"], base["fde"], base["samples"]), extra
+
+
+@pytest.mark.parametrize("flag, value", [("--neighbours", "-1"), ("--neighbours", "1.5"), ("--neighbours", "x"),
+                                         ("--radius", "nan"), ("--radius", "0"), ("--radius", "-2"),
+                                         ("--radius", "inf")])
+def test_bad_caps_on_the_command_line(tmp_path, capsys, flag, value):
+    with pytest.raises(SystemExit) as e:
+        E.main(["--data", str(tmp_path), "--baseline", "cv", flag, value])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert flag in err and value in err
