@@ -1,6 +1,9 @@
 //! `transmotion eval` agrees with the Python evaluation through the reference
 //! (`converter/evaluate.py`) to 1e-4, on a small ETH-UCY-format file made here
-//! (gaps in frame ids, pedestrians entering and leaving, missing frames).
+//! (gaps in frame ids, pedestrians entering and leaving, missing frames) and
+//! on the Hotel fold's test scene with its shipped model, with and without the
+//! neighbour caps (`--neighbours K`, `--radius M`); bad cap values are
+//! one-line usage errors.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -70,46 +73,161 @@ fn write_data(dir: &Path) {
     std::fs::write(dir.join("made_up.txt"), text).unwrap();
 }
 
+/// `eval` through the engine and through the reference with the same options
+/// (run side by side); both must succeed. Returns (rust, python) metrics.
+fn both(weights: &Path, data: &Path, extra: &[&str]) -> ((f64, f64, usize), (f64, f64, usize)) {
+    let rust = spawn(
+        Command::new(env!("CARGO_BIN_EXE_transmotion"))
+            .args(["eval", "--weights"])
+            .arg(weights)
+            .arg("--data")
+            .arg(data)
+            .args(extra),
+    );
+    let py = spawn(
+        Command::new(python())
+            .arg(root().join("converter/evaluate.py"))
+            .arg("--weights")
+            .arg(weights)
+            .arg("--data")
+            .arg(data)
+            .args(extra),
+    );
+    let (r, p) = (
+        rust.wait_with_output().unwrap(),
+        py.wait_with_output().unwrap(),
+    );
+    assert!(
+        r.status.success(),
+        "rust eval {extra:?}: {}",
+        String::from_utf8_lossy(&r.stderr)
+    );
+    assert!(
+        p.status.success(),
+        "python eval {extra:?}: {}",
+        String::from_utf8_lossy(&p.stderr)
+    );
+    (metrics(&r.stdout), metrics(&p.stdout))
+}
+
+/// Starts `cmd` with its output captured (collected by `wait_with_output`).
+fn spawn(cmd: &mut Command) -> std::process::Child {
+    use std::process::Stdio;
+    cmd.stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+#[track_caller]
+fn agree(what: &str, r: (f64, f64, usize), p: (f64, f64, usize)) {
+    let ((ra, rf, rn), (pa, pf, pn)) = (r, p);
+    assert_eq!(rn, pn, "sample counts ({what})");
+    assert!(
+        (ra - pa).abs() <= 1e-4 && (rf - pf).abs() <= 1e-4,
+        "{what}: rust {ra}/{rf}, python {pa}/{pf}"
+    );
+}
+
 #[test]
 fn rust_and_python_evaluations_agree() {
     let dir = std::env::temp_dir().join(format!("transmotion-eval-{}", std::process::id()));
     write_data(&dir);
     let weights = root().join("tests/fixtures/traj-tiny.weights.safetensors");
-    for baseline in [false, true] {
-        let mut rust = Command::new(env!("CARGO_BIN_EXE_transmotion"));
-        rust.args(["eval", "--weights"])
-            .arg(&weights)
-            .arg("--data")
-            .arg(&dir);
-        let mut py = Command::new(python());
-        py.arg(root().join("converter/evaluate.py"))
-            .arg("--weights")
-            .arg(&weights)
-            .arg("--data")
-            .arg(&dir);
-        if baseline {
-            rust.args(["--baseline", "cv"]);
-            py.args(["--baseline", "cv"]);
+    let cases: [&[&str]; 7] = [
+        &[],
+        &["--baseline", "cv"],
+        &["--neighbours", "0"],
+        &["--neighbours", "2"],
+        &["--radius", "1.5"],
+        &["--neighbours", "1", "--radius", "3"],
+        &["--baseline", "cv", "--neighbours", "1"],
+    ];
+    let mut uncapped = None;
+    for extra in cases {
+        let (r, p) = both(&weights, &dir, extra);
+        assert!(r.2 > 10, "too few samples ({}) to mean anything", r.2);
+        agree(&format!("{extra:?}"), r, p);
+        let base = *uncapped.get_or_insert(r);
+        assert_eq!(r.2, base.2, "{extra:?}: the caps never change the samples");
+        if extra.first() == Some(&"--neighbours") || extra.first() == Some(&"--radius") {
+            assert_ne!((r.0, r.1), (base.0, base.1), "{extra:?} changed nothing");
         }
-        let (r, p) = (rust.output().unwrap(), py.output().unwrap());
-        assert!(
-            r.status.success(),
-            "rust eval: {}",
-            String::from_utf8_lossy(&r.stderr)
-        );
-        assert!(
-            p.status.success(),
-            "python eval: {}",
-            String::from_utf8_lossy(&p.stderr)
-        );
-        let (ra, rf, rn) = metrics(&r.stdout);
-        let (pa, pf, pn) = metrics(&p.stdout);
-        assert!(rn > 10, "too few samples ({rn}) to mean anything");
-        assert_eq!(rn, pn, "sample counts (baseline {baseline})");
-        assert!(
-            (ra - pa).abs() <= 1e-4 && (rf - pf).abs() <= 1e-4,
-            "baseline {baseline}: rust {ra}/{rf}, python {pa}/{pf}"
-        );
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The Hotel fold's test scene (1053 samples) with its shipped model: the
+/// caps choose the same neighbours in Rust and Python (the engine's numbers
+/// depend on which agents and in what order). About 15 s in all. The data
+/// is `$TRANSMOTION_ETH_UCY` (default `../shared/data/eth-ucy`); skipped
+/// where it is not there.
+#[test]
+fn capped_evaluations_agree_on_a_real_fold() {
+    let data = std::env::var_os("TRANSMOTION_ETH_UCY")
+        .map_or_else(|| root().join("../shared/data/eth-ucy"), PathBuf::from)
+        .join("hotel/test");
+    if !data.is_dir() {
+        eprintln!("skipped: {} is not there", data.display());
+        return;
+    }
+    let weights = root().join("weights/eth-ucy-hotel.safetensors");
+    let uncapped = Command::new(env!("CARGO_BIN_EXE_transmotion"))
+        .args(["eval", "--weights"])
+        .arg(&weights)
+        .arg("--data")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert!(uncapped.status.success());
+    let base = metrics(&uncapped.stdout);
+    for extra in [
+        &["--neighbours", "2"][..],
+        &["--radius", "1.5"],
+        &["--neighbours", "3", "--radius", "2.5"],
+    ] {
+        let (r, p) = both(&weights, &data, extra);
+        agree(&format!("hotel {extra:?}"), r, p);
+        assert_eq!(r.2, base.2, "{extra:?}: the caps never change the samples");
+        assert!(
+            (r.0 - base.0).abs() > 2e-4 || (r.1 - base.1).abs() > 2e-4,
+            "{extra:?} changed too little to test anything: {r:?} vs {base:?}"
+        );
+    }
+}
+
+#[test]
+fn bad_cap_values_are_one_line_usage_errors() {
+    let weights = root().join("tests/fixtures/traj-tiny.weights.safetensors");
+    for (flag, value) in [
+        ("--neighbours", Some("-1")),
+        ("--neighbours", Some("1.5")),
+        ("--neighbours", Some("many")),
+        ("--neighbours", None),
+        ("--radius", Some("nan")),
+        ("--radius", Some("0")),
+        ("--radius", Some("-2")),
+        ("--radius", Some("inf")),
+        ("--radius", None),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_transmotion"))
+            .args(["eval", "--weights"])
+            .arg(&weights)
+            .args(["--data", "nowhere"])
+            .arg(flag)
+            .args(value)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag} {value:?}: {err}");
+        assert!(out.stdout.is_empty(), "{flag} {value:?}");
+        assert_eq!(err.lines().count(), 1, "not one line: {err:?}");
+        assert!(
+            err.starts_with(&format!("transmotion: error: {flag} ")),
+            "{err}"
+        );
+        if let Some(v) = value {
+            assert!(err.contains(&format!("`{v}`")), "{err}");
+        }
+    }
 }

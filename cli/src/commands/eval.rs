@@ -1,13 +1,39 @@
-//! `transmotion eval --weights W --data DIR [--baseline cv]`: ADE / FDE on
-//! ETH-UCY text files through the engine, on the samples of
-//! `transmotion_cli::eth_ucy` (the Social-GAN windowing of `converter/data.py`).
+//! `transmotion eval --weights W --data DIR [--baseline cv] [--neighbours K]
+//! [--radius M]`: ADE / FDE on ETH-UCY text files through the engine, on the
+//! samples of `transmotion_cli::eth_ucy` (the Social-GAN windowing of
+//! `converter/data.py`), each primary's neighbours capped by `--neighbours`
+//! / `--radius` (`eth_ucy::select_neighbours` has the rule).
 //! The last line is exactly `ade=<f> fde=<f> samples=<n>`.
 
 use super::{usage_error, Failure, Options};
 use transmotion::Scene;
-use transmotion_cli::eth_ucy::{self, DEFAULT_T_OBS, DEFAULT_T_PRED};
+use transmotion_cli::eth_ucy::{self, NeighbourCaps, DEFAULT_T_OBS, DEFAULT_T_PRED};
 
-pub(crate) fn run(o: &Options) -> Result<(), Failure> {
+/// The common options, and `--neighbours K` / `--radius M` (eval's own).
+pub(crate) fn parse(args: &[String]) -> Result<(Options, NeighbourCaps), Failure> {
+    let mut caps = NeighbourCaps::default();
+    let mut rest = Vec::with_capacity(args.len());
+    let mut it = args.iter();
+    while let Some(flag) = it.next() {
+        let mut value = |name: &str| {
+            it.next()
+                .ok_or_else(|| usage_error(format!("{name} needs a value")))
+        };
+        match flag.as_str() {
+            "--neighbours" => {
+                caps.nearest =
+                    Some(NeighbourCaps::parse_nearest(value(flag)?).map_err(usage_error)?)
+            }
+            "--radius" => {
+                caps.radius = Some(NeighbourCaps::parse_radius(value(flag)?).map_err(usage_error)?)
+            }
+            _ => rest.push(flag.clone()),
+        }
+    }
+    Ok((Options::parse(&rest)?, caps))
+}
+
+pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
     let data = o
         .data
         .as_ref()
@@ -38,7 +64,7 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
             );
         }
     }
-    let samples = eth_ucy::load(data, t_obs, t_pred, max_agents)?;
+    let samples = eth_ucy::load_with(data, t_obs, t_pred, max_agents, caps)?;
     if samples.is_empty() {
         return Err(format!(
             "{}: no evaluation windows (need {} consecutive frames)",

@@ -17,7 +17,7 @@ const USAGE: &str = "usage:
   transmotion predict [--weights FILE] --input SCENE.json|SCENES.jsonl [--output FILE] [--all] [--threads N]
   transmotion inspect [--weights FILE]
   transmotion bench   [--weights FILE] --agents N [--threads N] [--iters K] [--cues LIST]
-  transmotion eval    [--weights FILE] --data DIR|FILE.txt [--baseline cv] [--threads N]
+  transmotion eval    [--weights FILE] --data DIR|FILE.txt [--baseline cv] [--threads N] [--neighbours K] [--radius M]
   transmotion plot    [--weights FILE] --input SCENE.json [--truth FUTURE.json] [--output scene.svg] [--all] [--attention]
 predict --attention FILE also writes the primary's attention maps (every agent's with --all) as JSON.
 Without --weights, $TRANSMOTION_WEIGHTS or the shipped weights/default.safetensors is used.";
@@ -50,7 +50,7 @@ pub fn main() -> ExitCode {
         Some("predict") => Options::parse(&args[1..]).and_then(|o| predict::run(&o)),
         Some("inspect") => Options::parse(&args[1..]).and_then(|o| inspect::run(&o)),
         Some("bench") => Options::parse(&args[1..]).and_then(|o| bench::run(&o)),
-        Some("eval") => Options::parse(&args[1..]).and_then(|o| eval::run(&o)),
+        Some("eval") => eval::parse(&args[1..]).and_then(|(o, caps)| eval::run(&o, caps)),
         Some("plot") => plot::parse(&args[1..]).and_then(|(o, attention)| plot::run(&o, attention)),
         Some("-h" | "--help" | "help") => {
             println!("{USAGE}");
