@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Convert a Social-Transmotion checkpoint into the engine's weights file.
 
-    python3 converter/export.py CHECKPOINT OUT.safetensors [--preset jta|jrdb|traj]
+    python3 converter/export.py CHECKPOINT OUT.safetensors [--preset jta|jrdb|traj] [--dt SECONDS]
 
 CHECKPOINT is either
   * an original checkpoint, `{'model': state_dict, 'optimizer', 'epoch',
@@ -13,6 +13,9 @@ CHECKPOINT is either
 A `module.` prefix on every state-dict key (DDP) is removed.  The file is read
 with `torch.load(weights_only=True)`: a checkpoint never runs code.  `--preset`
 must agree with what the checkpoint says (or supplies a missing token_num).
+`--dt` is the model's step in seconds (default 0.4: the 2.5 fps at which
+ETH-UCY, JTA and JRDB are annotated for Social-Transmotion); neither
+checkpoint format records it.
 
 OUT.safetensors (docs/format.md, "Weights file", format version 1):
   * tensors under the original names, all float32, row-major, linear weights
@@ -23,8 +26,9 @@ OUT.safetensors (docs/format.md, "Weights file", format version 1):
   * `id_encoder.*` and the tensors of cues the preset does not use dropped;
   * `__metadata__`: format, format_version, preset, cues, frames, widths,
     layer counts, joints, person_rows, seq_len, cue_scale, output_scale,
-    layer_norm_eps, embedding_max_norm, source and the checkpoint's whole
-    config as JSON (source_config).
+    layer_norm_eps, embedding_max_norm, dt (seconds per frame, finite and
+    positive; the engine reads 0.4 from a file without it), source and the
+    checkpoint's whole config as JSON (source_config).
 It is written to a temporary file next to OUT and renamed, so a failure leaves
 no OUT behind.  Any malformed input ends with one line on stderr,
 `export.py: error: ...`, and exit status 1.
@@ -34,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import struct
 import sys
@@ -44,6 +49,12 @@ import torch
 from safetensors.torch import save
 
 from model import PRESET_CUES, ModelConfig, SocialTransmotion, renormalise_table_
+
+
+#: Seconds between two frames of the model when the caller says nothing: the
+#: 2.5 fps of ETH-UCY, JTA and JRDB as Social-Transmotion uses them (and the
+#: engine's default for a file without `dt`, engine/src/config.rs DEFAULT_DT).
+DEFAULT_DT = 0.4
 
 
 class ExportError(Exception):
@@ -165,26 +176,41 @@ def write_weights(tensors: dict[str, torch.Tensor], metadata: dict[str, str], ou
         raise
 
 
+def _dt_metadata(dt: float | None) -> dict[str, str]:
+    """The `dt` entry of `__metadata__` (none for None), checked: finite and positive."""
+    if dt is None:
+        return {}
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+        raise ExportError(f"dt must be a finite, positive number of seconds, got {dt!r}")
+    return {"dt": repr(float(dt))}
+
+
 def export_state_dict(state: dict[str, torch.Tensor], cfg: ModelConfig, out: Path,
-                      source: str, source_config: dict, extra_metadata: dict[str, str] | None = None) -> None:
+                      source: str, source_config: dict, extra_metadata: dict[str, str] | None = None,
+                      dt: float | None = None) -> None:
     """Convert a state dict of `cfg`'s model and write it to `out` (the shared export path).
 
     `extra_metadata` adds keys to `__metadata__` (the fixtures' `writer_*`); it may not replace one.
+    `dt` (seconds per frame) is written when given; `export_checkpoint` always gives it, the
+    fixtures (written before the key existed, compared key for key) do not.
     """
-    metadata = cfg.to_metadata(source, source_config)
+    metadata = {**cfg.to_metadata(source, source_config), **_dt_metadata(dt)}
+    metadata = dict(sorted(metadata.items()))
     clash = sorted(set(metadata) & set(extra_metadata or {}))
     if clash:
         raise ValueError(f"extra metadata would replace {clash}")
     write_weights(convert_state_dict(state, cfg), {**metadata, **(extra_metadata or {})}, out)
 
 
-def export_checkpoint(path: str | Path, out: str | Path, preset: str | None = None) -> ModelConfig:
+def export_checkpoint(path: str | Path, out: str | Path, preset: str | None = None,
+                      dt: float = DEFAULT_DT) -> ModelConfig:
     """Convert checkpoint `path` into weights file `out`; raises ExportError on bad input."""
     if preset is not None and preset not in PRESET_CUES:
         raise ExportError(f"unknown preset {preset!r} (expected one of {', '.join(PRESET_CUES)})")
+    _dt_metadata(dt)  # a bad dt is refused before the checkpoint is read
     ckpt = _load_checkpoint(Path(path))
     cfg, source, source_config = _config_of(ckpt, preset)
-    export_state_dict(_clean_state_dict(ckpt["model"]), cfg, Path(out), source, source_config)
+    export_state_dict(_clean_state_dict(ckpt["model"]), cfg, Path(out), source, source_config, dt=dt)
     return cfg
 
 
@@ -200,10 +226,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("checkpoint", help="original (*.pth.tar) or trainer checkpoint")
     parser.add_argument("out", help="weights file to write (*.safetensors)")
     parser.add_argument("--preset", choices=sorted(PRESET_CUES), help="expected preset (checked against the checkpoint)")
+    parser.add_argument("--dt", type=float, default=DEFAULT_DT, metavar="SECONDS",
+                        help=f"seconds between two frames of the model (default {DEFAULT_DT}: 2.5 fps)")
     args = parser.parse_args(argv)
     torch.set_num_threads(1)
     try:
-        export_checkpoint(args.checkpoint, args.out, args.preset)
+        export_checkpoint(args.checkpoint, args.out, args.preset, args.dt)
     except ExportError as err:
         print(f"export.py: error: {' '.join(str(err).split())}", file=sys.stderr)
         return 1

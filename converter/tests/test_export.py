@@ -154,3 +154,57 @@ def test_extra_metadata_adds_keys_but_replaces_none(tmp_path):
     assert md["writer_cpu"] == "X" and md == {**cfg.to_metadata("fixtures", {}), "writer_cpu": "X"}
     with pytest.raises(ValueError, match="replace"):
         export.export_state_dict(state, cfg, tmp_path / "v.safetensors", "fixtures", {}, {"source": "other"})
+
+
+def test_dt_is_written_default_or_given(tmp_path):
+    orig = tmp_path / "o.pth.tar"
+    write_original_checkpoint(orig, "jrdb", seed=3)
+    cases = [([], "0.4"), (["--dt", "0.1"], "0.1"), (["--dt", "1e-2"], "0.01"), (["--dt", "2"], "2.0")]
+    for extra, written in cases:
+        out = tmp_path / "w.safetensors"
+        assert export.main([str(orig), str(out), *extra]) == 0, extra
+        with safe_open(str(out), framework="pt") as f:
+            md = f.metadata()
+        assert md["dt"] == written, extra
+        assert float(md["dt"]) > 0 and export.DEFAULT_DT == 0.4
+    # the other keys are exactly the config's: dt is the only addition
+    cfg = tiny_config("traj", t_obs=8)
+    ckpt = tmp_path / "t.pt"
+    _trainer_checkpoint(ckpt, cfg)
+    export.export_checkpoint(ckpt, out)
+    with safe_open(str(out), framework="pt") as f:
+        md = f.metadata()
+    assert md == {**cfg.to_metadata("transmotion-trainer", dataclasses.asdict(cfg)), "dt": "0.4"}
+
+
+def test_dt_is_left_out_where_not_given(tmp_path):
+    """The fixtures' path (export_state_dict without dt): their files predate the key."""
+    cfg = tiny_config("traj", t_obs=8)
+    state = SocialTransmotion(cfg).state_dict()
+    out = tmp_path / "w.safetensors"
+    export.export_state_dict(state, cfg, out, "fixtures", {})
+    with safe_open(str(out), framework="pt") as f:
+        assert "dt" not in f.metadata()
+    export.export_state_dict(state, cfg, out, "fixtures", {}, dt=0.25)
+    with safe_open(str(out), framework="pt") as f:
+        assert f.metadata()["dt"] == "0.25"
+    with pytest.raises(ValueError, match="replace"):
+        export.export_state_dict(state, cfg, out, "fixtures", {}, {"dt": "1"}, dt=0.4)
+
+
+def test_bad_dt_is_refused_in_one_line(tmp_path, capsys):
+    orig = tmp_path / "o.pth.tar"
+    write_original_checkpoint(orig, "jrdb", seed=3)
+    out = tmp_path / "w.safetensors"
+    for bad in ["0", "-0.4", "nan", "inf", "-inf"]:
+        assert export.main([str(orig), str(out), f"--dt={bad}"]) == 1, bad  # `=`: "-inf" is a value
+        err = capsys.readouterr().err
+        assert err.startswith("export.py: error: dt must be a finite, positive number of seconds"), err
+        assert err.count("\n") == 1 and not out.exists(), bad
+    for bad in ["fast", "", "0.4s"]:
+        run = _run_cli(str(orig), str(out), "--dt", bad)
+        assert run.returncode != 0 and run.stderr.count("\n") == 1, (bad, run.stderr)
+        assert "--dt" in run.stderr and not out.exists(), bad
+    with pytest.raises(export.ExportError, match="dt must be"):
+        export.export_checkpoint(tmp_path / "not-read.pth.tar", out, dt=0.0)
+    assert not [p for p in tmp_path.iterdir() if p.name.endswith(".tmp")]

@@ -8,6 +8,12 @@ use std::collections::HashMap;
 /// The weights format version this engine reads.
 pub const FORMAT_VERSION: u32 = 1;
 
+/// The model step in seconds when the metadata has no `dt` (every file
+/// written before the key existed): 0.4 s, the 2.5 fps at which ETH-UCY, JTA
+/// and JRDB are annotated (resampled) for Social-Transmotion, and so the rate
+/// of every model this project has trained or shipped.
+pub const DEFAULT_DT: f64 = 0.4;
+
 /// A cue: one kind of per-agent input (docs/model.md §2.1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Cue {
@@ -100,6 +106,11 @@ pub struct Config {
     /// `h = CMT(x) * output_scale + x` (docs/model.md §7-8).
     pub output_scale: f32,
     pub layer_norm_eps: f32,
+    /// Seconds between two consecutive frames of the model (observed and
+    /// predicted): metadata `dt`, finite and positive, [`DEFAULT_DT`] when
+    /// absent. The engine never reads it; the tracker (`crate::tracker`)
+    /// resamples tracks to it.
+    pub dt: f64,
     pub format_version: u32,
     pub source: String,
     /// Every metadata entry, as found (for `inspect`).
@@ -258,6 +269,20 @@ impl Config {
                 format!("must be positive, found `{}`", get("layer_norm_eps")?),
             ));
         }
+        // Optional (files written before it existed have none); seconds per model step.
+        let dt = match md.get("dt") {
+            None => DEFAULT_DT,
+            Some(text) => {
+                let v = float("dt")?;
+                if v <= 0.0 {
+                    return Err(Error::metadata(
+                        "dt",
+                        format!("expected a positive number of seconds per step, found `{text}`"),
+                    ));
+                }
+                v
+            }
+        };
         let config = Config {
             preset: get("preset")?.to_string(),
             cues,
@@ -273,6 +298,7 @@ impl Config {
             cue_scale,
             output_scale,
             layer_norm_eps,
+            dt,
             format_version,
             source: md.get("source").cloned().unwrap_or_default(),
             raw: {
@@ -301,4 +327,57 @@ fn parse<T: std::str::FromStr>(s: &str, key: &str) -> Result<T> {
     s.trim()
         .parse()
         .map_err(|_| Error::metadata(key, format!("cannot parse `{s}`")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The metadata of a committed fixture (written before `dt` existed).
+    fn fixture_metadata() -> HashMap<String, String> {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../tests/fixtures/traj-tiny.weights.safetensors"
+        );
+        let bytes = std::fs::read(path).unwrap();
+        let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        md.metadata().clone().unwrap()
+    }
+
+    #[test]
+    fn dt_defaults_to_the_annotation_rate_when_absent() {
+        let md = fixture_metadata();
+        assert!(!md.contains_key("dt"));
+        assert_eq!(Config::from_metadata(&md).unwrap().dt, DEFAULT_DT);
+        assert_eq!(DEFAULT_DT, 0.4);
+    }
+
+    #[test]
+    fn dt_is_read_when_present() {
+        let mut md = fixture_metadata();
+        for (text, value) in [("0.4", 0.4), ("0.1", 0.1), (" 1e-2 ", 0.01), ("2", 2.0)] {
+            md.insert("dt".into(), text.into());
+            assert_eq!(Config::from_metadata(&md).unwrap().dt, value, "{text}");
+        }
+    }
+
+    #[test]
+    fn bad_dt_is_refused_naming_the_key() {
+        let mut md = fixture_metadata();
+        for (text, message) in [
+            ("0", "weights metadata `dt`: expected a positive number of seconds per step, found `0`"),
+            ("-0", "weights metadata `dt`: expected a positive number of seconds per step, found `-0`"),
+            ("-0.4", "weights metadata `dt`: expected a positive number of seconds per step, found `-0.4`"),
+            ("nan", "weights metadata `dt`: NaN is not finite"),
+            ("inf", "weights metadata `dt`: inf is not finite"),
+            ("", "weights metadata `dt`: cannot parse ``"),
+            ("0.4s", "weights metadata `dt`: cannot parse `0.4s`"),
+            ("fast", "weights metadata `dt`: cannot parse `fast`"),
+        ] {
+            md.insert("dt".into(), text.into());
+            let e = Config::from_metadata(&md).unwrap_err();
+            assert!(matches!(&e, Error::Metadata { key, .. } if key == "dt"), "{text}: {e}");
+            assert_eq!(e.to_string(), message, "{text}");
+        }
+    }
 }
