@@ -39,6 +39,7 @@ mod model;
 mod normalise;
 pub mod scene;
 mod session;
+pub mod tracker;
 mod weights;
 
 pub use attention::AttentionMaps;
@@ -48,6 +49,7 @@ pub use forward::{NoTrace, TracePoint, Tracer};
 pub use model::Model;
 pub use scene::Scene;
 pub use session::{Session, MAX_THREADS};
+pub use tracker::{Neighbours, Observation, Tracker, TrackerCapacity, TrackerError};
 /// Thread placement for [`Session::pinned`]: pin the calling thread, and
 /// list the CPUs this process may use (Linux; an error elsewhere).
 pub use transmotion_kernels::{allowed_cpus, pin_current_thread};
