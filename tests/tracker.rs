@@ -1070,7 +1070,7 @@ fn every_bad_frame_is_refused_with_its_error_and_changes_nothing() {
         );
         // it converts to the library's error, the message kept
         let lib: Error = e.into();
-        assert_eq!(lib.to_string(), format!("invalid argument: {message}"));
+        assert_eq!(lib.to_string(), format!("tracker: {message}"));
     }
 
     // Cues the model does not have (a jrdb model: trajectory and 2D box).

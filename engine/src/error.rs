@@ -48,6 +48,8 @@ pub enum Error {
     InvalidArgument(String),
     /// The forward pass produced a NaN or infinite value (inputs of absurd magnitude).
     NonFiniteOutput { agent: usize },
+    /// The tracker refused a frame or a request (it is unchanged).
+    Tracker(crate::tracker::TrackerError),
 }
 
 impl Error {
@@ -135,6 +137,7 @@ impl fmt::Display for Message<'_> {
                 f,
                 "prediction for agent {agent} is not finite (inputs of absurd magnitude?)"
             ),
+            Error::Tracker(e) => write!(f, "tracker: {e}"),
         }
     }
 }
@@ -143,6 +146,7 @@ impl std::error::Error for Error {
     fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
         match self {
             Error::Io { source, .. } => Some(source),
+            Error::Tracker(e) => Some(e),
             _ => None,
         }
     }

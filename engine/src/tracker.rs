@@ -368,7 +368,7 @@ impl std::error::Error for TrackerError {}
 
 impl From<TrackerError> for Error {
     fn from(e: TrackerError) -> Error {
-        Error::InvalidArgument(e.to_string())
+        Error::Tracker(e)
     }
 }
 
