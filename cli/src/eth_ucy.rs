@@ -188,6 +188,34 @@ pub fn load_with(
     Ok(samples)
 }
 
+/// [`load_with`] with each sample's key: the frame id that ends its
+/// observation (its window's `t_obs`-th frame) and its primary's pedestrian
+/// id, as in the file. The samples, their order and their neighbours are
+/// [`load_with`]'s (`transmotion stream` scores its predictions on them).
+pub fn load_keyed(
+    path: &Path,
+    t_obs: usize,
+    t_pred: usize,
+    max_agents: usize,
+    caps: NeighbourCaps,
+) -> Result<Vec<(SampleKey, Sample)>, String> {
+    let caps = caps.within_table(max_agents);
+    let mut samples = Vec::new();
+    let mut keys = Vec::new();
+    for file in txt_files(path)? {
+        let rows = read_rows(&file)?;
+        windows_keyed(&rows, t_obs, t_pred, caps, &mut samples, Some(&mut keys));
+    }
+    Ok(keys.into_iter().zip(samples).collect())
+}
+
+/// Which sample: the frame id ending its observation and its primary's id.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleKey {
+    pub frame: f64,
+    pub ped: f64,
+}
+
 /// A file, or the `*.txt` files of a folder in name order.
 fn txt_files(path: &Path) -> Result<Vec<PathBuf>, String> {
     if !path.is_dir() {
@@ -254,6 +282,18 @@ fn windows(
     caps: NeighbourCaps,
     out: &mut Vec<Sample>,
 ) {
+    windows_keyed(rows, t_obs, t_pred, caps, out, None)
+}
+
+/// [`windows`], and with `keys` each sample's [`SampleKey`] appended to it.
+fn windows_keyed(
+    rows: &[[f64; 4]],
+    t_obs: usize,
+    t_pred: usize,
+    caps: NeighbourCaps,
+    out: &mut Vec<Sample>,
+    mut keys: Option<&mut Vec<SampleKey>>,
+) {
     let seq = t_obs + t_pred;
     let (frames, f_idx) = unique_index(rows.iter().map(|r| r[0]));
     let (peds, p_idx) = unique_index(rows.iter().map(|r| r[1]));
@@ -310,6 +350,12 @@ fn windows(
                 }
             }
             let future = (w + t_obs..w + seq).map(|f| xy[f * np + primary]).collect();
+            if let Some(keys) = keys.as_deref_mut() {
+                keys.push(SampleKey {
+                    frame: frames[w + t_obs - 1],
+                    ped: peds[primary],
+                });
+            }
             out.push(Sample {
                 trajectory,
                 present: mask,

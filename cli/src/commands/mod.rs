@@ -8,6 +8,7 @@ mod eval;
 mod inspect;
 mod plot;
 mod predict;
+mod stream;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -19,6 +20,7 @@ const USAGE: &str = "usage:
   transmotion bench   [--weights FILE] --agents N [--threads N] [--iters K] [--cues LIST]
   transmotion eval    [--weights FILE] --data DIR|FILE.txt [--baseline cv] [--threads N] [--neighbours K] [--radius M]
   transmotion plot    [--weights FILE] --input SCENE.json [--truth FUTURE.json] [--output scene.svg] [--all] [--attention]
+  transmotion stream  [--weights FILE] --input TRACKS.txt|FRAMES.jsonl [--output FILE] [--neighbours K] [--radius M] [--threads N]
 predict --attention FILE also writes the primary's attention maps (every agent's with --all) as JSON.
 Without --weights, $TRANSMOTION_WEIGHTS or the shipped weights/default.safetensors is used.";
 
@@ -51,6 +53,7 @@ pub fn main() -> ExitCode {
         Some("inspect") => Options::parse(&args[1..]).and_then(|o| inspect::run(&o)),
         Some("bench") => Options::parse(&args[1..]).and_then(|o| bench::run(&o)),
         Some("eval") => eval::parse(&args[1..]).and_then(|(o, caps)| eval::run(&o, caps)),
+        Some("stream") => stream::parse(&args[1..]).and_then(|(o, caps)| stream::run(&o, caps)),
         Some("plot") => plot::parse(&args[1..]).and_then(|(o, attention)| plot::run(&o, attention)),
         Some("-h" | "--help" | "help") => {
             println!("{USAGE}");

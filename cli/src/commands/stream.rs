@@ -1,0 +1,572 @@
+//! `transmotion stream [--weights W] --input TRACKS.txt|FRAMES.jsonl
+//! [--output FILE] [--neighbours K] [--radius M] [--threads N]`: a recording
+//! replayed one frame at a time through a [`Tracker`], every track of each
+//! frame predicted as the primary (interfaces.md, "transmotion stream").
+//!
+//! - `.txt`: ETH-UCY rows `frame ped x y`, frames in increasing order; the
+//!   i-th distinct frame id is fed at `t = i·dt`, so each (frame, track) scene
+//!   is the one `eval` builds for the window ending at that frame. Pedestrian
+//!   ids become tracker ids in increasing order (eval's neighbour order and
+//!   tie rule) and are printed back as numbers (`1.0` prints `"1"`).
+//! - `.jsonl`: one frame per line, `{"t": s, "tracks": [{"id": "17", "xy":
+//!   [x, y], "box_3d"|"box_2d": [..4], "pose_3d"|"pose_2d": [joint|null, ..]}]}`,
+//!   cues `null` or absent when not available; string ids (a table maps them
+//!   to tracker ids: numeric ones first by value, then the others by text).
+//!
+//! The whole input is read and checked before anything is predicted: a bad
+//! line is one error naming `FILE:LINE`, and nothing is written. Capacity:
+//! `min(distinct ids, 1024)` tracks (more live at once is an error naming the
+//! frame's line), each holding every observation a window can need at the
+//! input's densest rate; one session for `min(tracks, person table)` agents.
+//!
+//! Output (stdout or `--output`, written whole at the end): one line per frame
+//! `{"frame": id|t, "predictions": [{"id", "trajectory"}], "us": µs}` (`us`:
+//! the frame's observe + scene fills + predictions, wall clock), then
+//! `frames=<n> max_tracks=<n> median_us=<f> p99_us=<f> max_us=<f> ade=<f>
+//! fde=<f> samples=<n>` (`max_tracks`: the most tracks in one frame;
+//! percentiles as `bench` picks them). ADE / FDE: for a `.txt`, on exactly
+//! `eval`'s samples (`eth_ucy::load_keyed`, same caps), each scored with the
+//! stream's prediction for its (end-of-observation frame, primary), summed
+//! in eval's sample order, so the printed digits are eval's; `nan` / 0 for
+//! a `.jsonl` (no future in it). With `--output`, the last line is also
+//! printed on stdout.
+
+use super::{usage_error, write_output, Failure, Options};
+use std::collections::HashMap;
+use std::io::{IsTerminal, Write};
+use std::path::Path;
+use std::time::Instant;
+use transmotion::{Config, Cue, Neighbours, Observation, Tracker, TrackerCapacity};
+use transmotion_cli::eth_ucy::{self, NeighbourCaps};
+use transmotion_cli::json::write_prediction;
+
+/// The most tracks the stream's tracker holds at once.
+pub(crate) const MAX_TRACKS: usize = 1024;
+
+/// eval's options: the common ones and `--neighbours` / `--radius`.
+pub(crate) fn parse(args: &[String]) -> Result<(Options, NeighbourCaps), Failure> {
+    super::eval::parse(args)
+}
+
+/// One track in one frame, as read.
+struct Track {
+    id: u64,
+    xy: [f64; 2],
+    box_3d: Option<[f64; 4]>,
+    box_2d: Option<[f64; 4]>,
+    pose_3d: Option<Vec<Option<[f64; 3]>>>,
+    pose_2d: Option<Vec<Option<[f64; 2]>>>,
+}
+
+/// One input frame: its (first) line, its label (`frame`), its time.
+struct Frame {
+    line: usize,
+    label: String,
+    /// The ETH-UCY frame id (`.txt` only): the key of eval's samples.
+    frame_id: f64,
+    t: f64,
+    tracks: Vec<Track>,
+}
+
+/// The whole input: frames, and the printed name of each tracker id.
+struct Input {
+    frames: Vec<Frame>,
+    names: Vec<String>,
+    /// `.txt`: each tracker id's pedestrian id.
+    peds: Vec<f64>,
+}
+
+pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
+    let input = o
+        .input
+        .as_ref()
+        .ok_or_else(|| usage_error("stream needs --input TRACKS.txt|FRAMES.jsonl"))?;
+    let txt = match input.extension().and_then(|e| e.to_str()) {
+        Some("txt") => true,
+        Some("jsonl") => false,
+        _ => {
+            return Err(usage_error(format!(
+                "--input {}: expected a .txt (ETH-UCY rows) or .jsonl (one frame per line) file",
+                input.display()
+            )))
+        }
+    };
+    let model = o.model()?;
+    let config = model.config();
+    let text = std::fs::read_to_string(input)
+        .map_err(|e| format!("cannot read {}: {e}", input.display()))?;
+    let data = if txt {
+        read_txt(input, &text, config.dt)?
+    } else {
+        read_jsonl(input, &text, config)?
+    };
+    if data.frames.is_empty() {
+        return Err(format!("{}: no frames", input.display()).into());
+    }
+
+    // eval's samples, keyed by (end-of-observation frame, primary).
+    let samples = if txt {
+        eth_ucy::load_keyed(input, config.t_obs, config.t_pred, config.person_rows, caps)?
+    } else {
+        Vec::new()
+    };
+    let mut sample_of: HashMap<(u64, u64), usize> = HashMap::with_capacity(samples.len());
+    for (i, (key, _)) in samples.iter().enumerate() {
+        sample_of.insert((key.frame.to_bits(), key.ped.to_bits()), i);
+    }
+
+    let capacity = TrackerCapacity {
+        tracks: data.names.len().clamp(1, MAX_TRACKS),
+        history: history_needed(&data.frames, config),
+    };
+    let mut tracker = Tracker::new(config, capacity)?;
+    let mut scene = tracker.scene();
+    let max_agents = capacity.tracks.min(config.person_rows).max(1);
+    let mut session = model.session_with_threads(max_agents, o.threads)?;
+    let table = caps.within_table(config.person_rows);
+    let neighbours = Neighbours {
+        nearest: table.nearest.map(|k| k.min(max_agents - 1)),
+        radius: caps.radius,
+    };
+
+    let t_pred = config.t_pred;
+    let n = data.frames.len();
+    let progress = std::io::stderr().is_terminal() && n >= 100;
+    let mut out = String::new();
+    let mut times = Vec::with_capacity(n);
+    let mut futures: Vec<[f32; 2]> = Vec::new();
+    let mut observations: Vec<Observation> = Vec::new();
+    let mut errors: Vec<Option<(f64, f64)>> = vec![None; samples.len()];
+    let mut pred = vec![[0f64; 2]; t_pred];
+    let mut max_tracks = 0;
+    for (i, frame) in data.frames.iter().enumerate() {
+        observations.clear();
+        observations.extend(frame.tracks.iter().map(observation));
+        let start = Instant::now();
+        tracker
+            .observe(frame.t, &observations)
+            .map_err(|e| format!("{}:{}: {e}", input.display(), frame.line))?;
+        let ids = tracker.frame_tracks();
+        futures.resize(ids.len() * t_pred, [0.0; 2]);
+        for (k, &id) in ids.iter().enumerate() {
+            tracker
+                .fill_scene_with(id, neighbours, &mut scene)
+                .map_err(|e| format!("{}:{}: {e}", input.display(), frame.line))?;
+            session
+                .predict(&scene, &mut futures[k * t_pred..(k + 1) * t_pred])
+                .map_err(|e| format!("{}:{}: {e}", input.display(), frame.line))?;
+        }
+        let us = start.elapsed().as_secs_f64() * 1e6;
+        times.push(us);
+        max_tracks = max_tracks.max(ids.len());
+
+        out.push_str("{\"frame\":");
+        out.push_str(&frame.label);
+        out.push_str(",\"predictions\":[");
+        for (k, &id) in ids.iter().enumerate() {
+            if k > 0 {
+                out.push(',');
+            }
+            let future = &futures[k * t_pred..(k + 1) * t_pred];
+            write_prediction(&mut out, &data.names[id as usize], future);
+            if txt {
+                let key = (frame.frame_id.to_bits(), data.peds[id as usize].to_bits());
+                if let Some(&s) = sample_of.get(&key) {
+                    for (p, f) in pred.iter_mut().zip(future) {
+                        *p = [f[0] as f64, f[1] as f64];
+                    }
+                    let (mut ade, mut fde) = (0.0, 0.0);
+                    eth_ucy::accumulate(&pred, &samples[s].1.future, &mut ade, &mut fde);
+                    errors[s] = Some((ade, fde));
+                }
+            }
+        }
+        out.push_str(&format!("],\"us\":{us:.1}}}\n"));
+        if progress && (i % (n / 100).max(1) == 0 || i + 1 == n) {
+            let mut err = std::io::stderr().lock();
+            let _ = write!(
+                err,
+                "\rstream: frame {}/{n} ({}%)",
+                i + 1,
+                (i + 1) * 100 / n
+            );
+            let _ = err.flush();
+        }
+    }
+    if progress {
+        eprint!("\r\x1b[K");
+    }
+
+    // Every one of eval's samples is a (frame, track) of the replay.
+    if let Some(missed) = errors.iter().position(Option::is_none) {
+        let key = samples[missed].0;
+        return Err(format!(
+            "{}: eval's sample ending at frame {} with pedestrian {} was not predicted",
+            input.display(),
+            key.frame,
+            key.ped
+        )
+        .into());
+    }
+    let (mut ade, mut fde) = (0f64, 0f64);
+    for (a, f) in errors.iter().flatten() {
+        ade += a;
+        fde += f;
+    }
+    let metric = |sum: f64| {
+        if samples.is_empty() {
+            "nan".to_string()
+        } else {
+            format!("{:.4}", sum / samples.len() as f64)
+        }
+    };
+    times.sort_by(f64::total_cmp);
+    let pick = |q: f64| times[((times.len() - 1) as f64 * q).round() as usize];
+    let summary = format!(
+        "frames={n} max_tracks={max_tracks} median_us={:.1} p99_us={:.1} max_us={:.1} ade={} fde={} samples={}",
+        pick(0.5),
+        pick(0.99),
+        times[n - 1],
+        metric(ade),
+        metric(fde),
+        samples.len()
+    );
+    out.push_str(&summary);
+    out.push('\n');
+    write_output(o.output.as_deref(), &out)?;
+    if o.output.is_some() {
+        println!("{summary}");
+    }
+    Ok(())
+}
+
+fn observation(t: &Track) -> Observation<'_> {
+    Observation {
+        id: t.id,
+        xy: t.xy,
+        box_3d: t.box_3d,
+        box_2d: t.box_2d,
+        pose_3d: t.pose_3d.as_deref(),
+        pose_2d: t.pose_2d.as_deref(),
+    }
+}
+
+/// The ring a track needs: one more than the most frames within any
+/// `T_obs·dt` (plus tolerance) of the input, and at least `T_obs + 1`.
+fn history_needed(frames: &[Frame], config: &Config) -> usize {
+    let span = config.t_obs as f64 * config.dt * (1.0 + 4.0 * transmotion::tracker::TIME_TOLERANCE);
+    let mut most = 0;
+    let mut first = 0;
+    for (j, f) in frames.iter().enumerate() {
+        while frames[first].t < f.t - span {
+            first += 1;
+        }
+        most = most.max(j - first + 1);
+    }
+    (most + 1).max(config.t_obs + 1)
+}
+
+/// ETH-UCY rows, grouped into frames; the i-th frame at `i·dt`.
+fn read_txt(path: &Path, text: &str, dt: f64) -> Result<Input, Failure> {
+    let mut rows: Vec<(usize, [f64; 4])> = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let parts: Vec<&str> = line.split_whitespace().collect();
+        if parts.is_empty() {
+            continue;
+        }
+        let bad = || {
+            format!(
+                "{}:{}: expected `frame ped x y`, found {line:?}",
+                path.display(),
+                i + 1
+            )
+        };
+        if parts.len() < 4 {
+            return Err(bad().into());
+        }
+        let mut row = [0f64; 4];
+        for (slot, p) in row.iter_mut().zip(&parts) {
+            *slot = p.parse().map_err(|_| bad())?;
+            if !slot.is_finite() {
+                return Err(
+                    format!("{}:{}: {p} is not a finite number", path.display(), i + 1).into(),
+                );
+            }
+        }
+        rows.push((i + 1, row));
+    }
+    let mut peds: Vec<f64> = rows.iter().map(|r| r.1[1]).collect();
+    peds.sort_by(f64::total_cmp);
+    peds.dedup();
+    let mut frames: Vec<Frame> = Vec::new();
+    for &(line, [f, p, x, y]) in &rows {
+        let id = peds.partition_point(|u| *u < p) as u64;
+        match frames.last_mut() {
+            Some(last) if last.frame_id == f => {
+                if last.tracks.iter().any(|t| t.id == id) {
+                    return Err(format!(
+                        "{}:{line}: pedestrian {p} appears twice in frame {f} (expected each id at most once per frame)",
+                        path.display()
+                    )
+                    .into());
+                }
+            }
+            Some(last) if last.frame_id > f => {
+                return Err(format!(
+                    "{}:{line}: frame {f} comes after frame {} (time going backwards; expected frames in increasing order)",
+                    path.display(),
+                    last.frame_id
+                )
+                .into())
+            }
+            _ => frames.push(Frame {
+                line,
+                label: format!("{f}"),
+                frame_id: f,
+                t: frames.len() as f64 * dt,
+                tracks: Vec::new(),
+            }),
+        }
+        let frame = frames.last_mut().expect("a frame was just pushed");
+        frame.tracks.push(Track {
+            id,
+            xy: [x, y],
+            box_3d: None,
+            box_2d: None,
+            pose_3d: None,
+            pose_2d: None,
+        });
+    }
+    Ok(Input {
+        frames,
+        names: peds.iter().map(|p| format!("{p}")).collect(),
+        peds,
+    })
+}
+
+/// One frame per line: `{"t": seconds, "tracks": [...]}`.
+fn read_jsonl(path: &Path, text: &str, config: &Config) -> Result<Input, Failure> {
+    use serde_json::Value;
+    struct Raw {
+        line: usize,
+        t: f64,
+        tracks: Vec<(String, Track)>,
+    }
+    let mut raw: Vec<Raw> = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let n = i + 1;
+        let bad = |what: String| -> Failure { format!("{}:{n}: {what}", path.display()).into() };
+        let value: Value = serde_json::from_str(line).map_err(|e| {
+            // serde's "at line 1 column C": the line is this one
+            let mut message = e.to_string();
+            if let Some(at) = message.rfind(" at line ") {
+                message.truncate(at);
+            }
+            bad(format!(
+                "malformed JSON at column {}: {message}",
+                e.column()
+            ))
+        })?;
+        let obj = value.as_object().ok_or_else(|| {
+            bad("expected a frame object `{\"t\": ..., \"tracks\": [...]}`".into())
+        })?;
+        for key in obj.keys() {
+            if key != "t" && key != "tracks" {
+                return Err(bad(format!(
+                    "unknown key `{key}` (expected `t` and `tracks`)"
+                )));
+            }
+        }
+        let t = obj
+            .get("t")
+            .ok_or_else(|| bad("missing `t` (the frame's time in seconds)".into()))
+            .and_then(|v| number(v).map_err(|e| bad(format!("`t`: {e}"))))?;
+        if let Some(last) = raw.last() {
+            if t <= last.t {
+                return Err(bad(format!(
+                    "time {t} s is not after the previous frame's {} s (expected `t` strictly increasing)",
+                    last.t
+                )));
+            }
+        }
+        let list = obj
+            .get("tracks")
+            .and_then(Value::as_array)
+            .ok_or_else(|| bad("missing `tracks` (a list of tracks)".into()))?;
+        let mut tracks: Vec<(String, Track)> = Vec::with_capacity(list.len());
+        for (k, v) in list.iter().enumerate() {
+            let (id, track) =
+                read_track(v, config).map_err(|e| bad(format!("tracks[{k}]: {e}")))?;
+            if tracks.iter().any(|(other, _)| *other == id) {
+                return Err(bad(format!(
+                    "track id {} appears more than once in the frame (expected each id at most once)",
+                    serde_json::Value::String(id)
+                )));
+            }
+            tracks.push((id, track));
+        }
+        raw.push(Raw { line: n, t, tracks });
+    }
+    // Ids: the numeric ones by value, then the others by text.
+    let mut names: Vec<String> = raw
+        .iter()
+        .flat_map(|r| r.tracks.iter().map(|(id, _)| id.clone()))
+        .collect();
+    let order = |s: &String| (s.parse::<f64>().ok().filter(|v| v.is_finite()), s.clone());
+    names.sort_by(|a, b| {
+        let (a, b) = (order(a), order(b));
+        match (a.0, b.0) {
+            (Some(x), Some(y)) => x.total_cmp(&y).then(a.1.cmp(&b.1)),
+            (Some(_), None) => std::cmp::Ordering::Less,
+            (None, Some(_)) => std::cmp::Ordering::Greater,
+            (None, None) => a.1.cmp(&b.1),
+        }
+    });
+    names.dedup();
+    let index: HashMap<&str, u64> = names
+        .iter()
+        .enumerate()
+        .map(|(i, s)| (s.as_str(), i as u64))
+        .collect();
+    let frames = raw
+        .into_iter()
+        .map(|r| Frame {
+            line: r.line,
+            label: format!("{}", r.t),
+            frame_id: f64::NAN,
+            t: r.t,
+            tracks: r
+                .tracks
+                .into_iter()
+                .map(|(id, mut t)| {
+                    t.id = index[id.as_str()];
+                    t
+                })
+                .collect(),
+        })
+        .collect();
+    Ok(Input {
+        frames,
+        names: names.clone(),
+        peds: Vec::new(),
+    })
+}
+
+/// A finite number that fits float32 (as the scene JSON takes).
+fn number(v: &serde_json::Value) -> Result<f64, String> {
+    let x = v
+        .as_f64()
+        .ok_or_else(|| format!("expected a number, found {v}"))?;
+    if !x.is_finite() || x.abs() > f32::MAX as f64 {
+        return Err(format!("{v} is not a finite float32 number"));
+    }
+    Ok(x)
+}
+
+fn numbers<const N: usize>(v: &serde_json::Value) -> Result<[f64; N], String> {
+    let list = v
+        .as_array()
+        .filter(|l| l.len() == N)
+        .ok_or_else(|| format!("expected a list of {N} numbers, found {v}"))?;
+    let mut out = [0.0; N];
+    for (o, x) in out.iter_mut().zip(list) {
+        *o = number(x)?;
+    }
+    Ok(out)
+}
+
+/// A joint list of the model's length, each joint `N` numbers or `null`.
+fn joints<const N: usize>(
+    v: &serde_json::Value,
+    expected: usize,
+) -> Result<Vec<Option<[f64; N]>>, String> {
+    let list = v
+        .as_array()
+        .ok_or_else(|| format!("expected a list of {expected} joints, found {v}"))?;
+    if list.len() != expected {
+        return Err(format!(
+            "has {} joints, the model has {expected}",
+            list.len()
+        ));
+    }
+    list.iter()
+        .enumerate()
+        .map(|(j, x)| {
+            if x.is_null() {
+                Ok(None)
+            } else {
+                numbers::<N>(x)
+                    .map(Some)
+                    .map_err(|e| format!("joint {j}: {e}"))
+            }
+        })
+        .collect()
+}
+
+/// One track object: its id and what it gives (id 0 until the table is made).
+fn read_track(v: &serde_json::Value, config: &Config) -> Result<(String, Track), String> {
+    let obj = v
+        .as_object()
+        .ok_or_else(|| format!("expected a track object, found {v}"))?;
+    let id = match obj.get("id") {
+        Some(serde_json::Value::String(s)) => s.clone(),
+        Some(other) => return Err(format!("`id` must be a string, found {other}")),
+        None => return Err("missing `id` (a string)".into()),
+    };
+    let here = |key: &str, e: String| {
+        format!(
+            "track {}: `{key}` {e}",
+            serde_json::Value::String(id.clone())
+        )
+    };
+    let mut track = Track {
+        id: 0,
+        xy: numbers::<2>(
+            obj.get("xy")
+                .ok_or_else(|| here("xy", "is missing".into()))?,
+        )
+        .map_err(|e| here("xy", e))?,
+        box_3d: None,
+        box_2d: None,
+        pose_3d: None,
+        pose_2d: None,
+    };
+    for (key, value) in obj {
+        if key == "id" || key == "xy" {
+            continue;
+        }
+        let cue = match key.as_str() {
+            "box_3d" => Cue::Box3d,
+            "box_2d" => Cue::Box2d,
+            "pose_3d" => Cue::Pose3d,
+            "pose_2d" => Cue::Pose2d,
+            _ => {
+                return Err(here(
+                    key,
+                    "is an unknown key (expected id, xy, box_3d, box_2d, pose_3d, pose_2d)".into(),
+                ))
+            }
+        };
+        if value.is_null() {
+            continue;
+        }
+        if !config.cues.contains(&cue) {
+            return Err(here(key, "is a cue the model does not have".into()));
+        }
+        match cue {
+            Cue::Box3d => track.box_3d = Some(numbers::<4>(value).map_err(|e| here(key, e))?),
+            Cue::Box2d => track.box_2d = Some(numbers::<4>(value).map_err(|e| here(key, e))?),
+            Cue::Pose3d => {
+                track.pose_3d = Some(joints::<3>(value, config.joints).map_err(|e| here(key, e))?)
+            }
+            Cue::Pose2d => {
+                track.pose_2d = Some(joints::<2>(value, config.joints).map_err(|e| here(key, e))?)
+            }
+            Cue::Trajectory => unreachable!("xy is read above"),
+        }
+    }
+    Ok((id, track))
+}
