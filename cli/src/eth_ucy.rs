@@ -233,10 +233,20 @@ fn txt_files(path: &Path) -> Result<Vec<PathBuf>, String> {
     Ok(files)
 }
 
-/// Rows `frame ped x y` (whitespace-separated; extra columns ignored).
+/// Rows `frame ped x y` (whitespace-separated; extra columns ignored) of a file.
 fn read_rows(path: &Path) -> Result<Vec<[f64; 4]>, String> {
     let text = std::fs::read_to_string(path)
         .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    Ok(parse_rows(path, &text)?
+        .into_iter()
+        .map(|(_, row)| row)
+        .collect())
+}
+
+/// The rows `frame ped x y` of `text` (the contents of `path`, named in the
+/// errors), each with its 1-based line number; blank lines skipped, extra
+/// columns ignored, every value finite.
+pub fn parse_rows(path: &Path, text: &str) -> Result<Vec<(usize, [f64; 4])>, String> {
     let mut rows = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let parts: Vec<&str> = line.split_whitespace().collect();
@@ -260,7 +270,7 @@ fn read_rows(path: &Path) -> Result<Vec<[f64; 4]>, String> {
                 return Err(bad());
             }
         }
-        rows.push(row);
+        rows.push((i + 1, row));
     }
     Ok(rows)
 }

@@ -268,33 +268,7 @@ fn history_needed(frames: &[Frame], config: &Config) -> usize {
 
 /// ETH-UCY rows, grouped into frames; the i-th frame at `i·dt`.
 fn read_txt(path: &Path, text: &str, dt: f64) -> Result<Input, Failure> {
-    let mut rows: Vec<(usize, [f64; 4])> = Vec::new();
-    for (i, line) in text.lines().enumerate() {
-        let parts: Vec<&str> = line.split_whitespace().collect();
-        if parts.is_empty() {
-            continue;
-        }
-        let bad = || {
-            format!(
-                "{}:{}: expected `frame ped x y`, found {line:?}",
-                path.display(),
-                i + 1
-            )
-        };
-        if parts.len() < 4 {
-            return Err(bad().into());
-        }
-        let mut row = [0f64; 4];
-        for (slot, p) in row.iter_mut().zip(&parts) {
-            *slot = p.parse().map_err(|_| bad())?;
-            if !slot.is_finite() {
-                return Err(
-                    format!("{}:{}: {p} is not a finite number", path.display(), i + 1).into(),
-                );
-            }
-        }
-        rows.push((i + 1, row));
-    }
+    let rows = eth_ucy::parse_rows(path, text)?;
     let mut peds: Vec<f64> = rows.iter().map(|r| r.1[1]).collect();
     peds.sort_by(f64::total_cmp);
     peds.dedup();
