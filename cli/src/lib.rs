@@ -8,11 +8,13 @@
 //! - [`json`]: the predictions and attention JSON that `transmotion predict` writes.
 //! - [`eth_ucy`]: ETH-UCY text files to evaluation samples (the Social-GAN
 //!   windowing of `transmotion eval`), the constant-velocity baseline, ADE / FDE.
+//! - [`frames`]: the JSONL frame stream that `transmotion stream` reads.
 //! - [`plot`]: the SVG scene plot of `transmotion plot`.
 //! - [`synthetic`]: the synthetic scene that `transmotion bench`, the criterion
 //!   benches and `benches/compare.py` time.
 
 pub mod eth_ucy;
+pub mod frames;
 pub mod json;
 pub mod plot;
 pub mod synthetic;
