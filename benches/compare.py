@@ -286,10 +286,11 @@ def sh(cmd: list[str], **kw) -> str:
 
 
 def build() -> dict[str, Path]:
-    print("building: cargo build --release -p transmotion-cli; cargo bench --no-run --bench engine_times --bench peak",
-          flush=True)
+    print("building: cargo build --release -p transmotion-cli; "
+          "cargo bench --no-run --bench engine_times --bench frame_times --bench peak", flush=True)
     subprocess.run(["cargo", "build", "--release", "-p", "transmotion-cli"], cwd=ROOT, check=True)
-    out = subprocess.run(["cargo", "bench", "--no-run", "--bench", "engine_times", "--bench", "peak",
+    out = subprocess.run(["cargo", "bench", "--no-run", "--bench", "engine_times", "--bench", "frame_times",
+                          "--bench", "peak",
                           "--message-format=json"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
     exes = {}
     for line in out.splitlines():
@@ -386,9 +387,258 @@ class Row:
     others_cores: float
 
 
+# ---------------------------------------------------------------- the all-agent job (real frames)
+
+#: The real frames (benches/common/frames.rs, the same rule): name -> (test file under the
+#: ETH-UCY folder, shipped weights). The job of a frame: every primary of the densest
+#: end-of-observation frame, each with its neighbours under eval's rule.
+FRAME_SPECS = {"univ": ("univ/test/students001.txt", "weights/eth-ucy-univ.safetensors"),
+               "zara2": ("zara2/test/crowds_zara02.txt", "weights/eth-ucy-zara2.safetensors")}
+#: (frame, cap) jobs that ONNX Runtime runs too. Every scene of each has the same agent count
+#: (checked), so the batch needs no padding.
+FRAME_JOBS = [("univ", None), ("univ", 16), ("zara2", None)]
+QUICK_FRAME_JOBS = [("univ", None)]
+
+
+def eth_ucy_root() -> Path:
+    return Path(os.environ.get("TRANSMOTION_ETH_UCY", ROOT / ".." / "shared" / "data" / "eth-ucy"))
+
+
+def job_flops(cfg, agents: list[int]) -> int:
+    """FLOPs of a job: one forward per primary, each `flops` of its scene's agent count.
+    Mirrors `frames::job_flops` in benches/common/frames.rs."""
+    return sum(flops(cfg, n) for n in agents)
+
+
+def job_label(name: str, cap: int | None) -> str:
+    return f"{name} {'uncapped' if cap is None else f'k{cap}'}"
+
+
+def frame_job(name: str, cap: int | None, cfg) -> dict:
+    """The densest end-of-observation frame of the file (most samples; ties: the earliest) and
+    its samples, in eval's order, by converter/data.py (eval's protocol)."""
+    from data import read_txt, windows_from_array
+
+    path = eth_ucy_root() / FRAME_SPECS[name][0]
+    rows = read_txt(str(path))
+    frames = np.unique(rows[:, 0])
+    samples = windows_from_array(rows, cfg.t_obs, cfg.t_pred, cfg.person_rows, path.name, neighbours=cap)
+    ends = [float(frames[int(s.source.rsplit(":", 1)[1]) + cfg.t_obs - 1]) for s in samples]
+    counts: dict[float, int] = {}
+    for f in ends:
+        counts[f] = counts.get(f, 0) + 1
+    best = max(counts.values())
+    frame = next(f for f, n in counts.items() if n == best)
+    chosen = [s for s, f in zip(samples, ends) if f == frame]
+    return {"label": job_label(name, cap), "file": FRAME_SPECS[name][0], "frame": frame,
+            "peds": [float(s.ids[0][4:]) for s in chosen], "agents": [s.num_agents for s in chosen],
+            "samples": chosen}
+
+
+class PlainBatch(torch.nn.Module):
+    """`OnePlainScene` for a batch of B unpadded scenes of the same N agents: cue tensors
+    [B, N, ...]; the CMT over all B·N agents, the ST over each scene's N·T tokens (one batch
+    element per scene), the head on each primary's predicted frames: [B, t_pred, 2]."""
+
+    def __init__(self, model: SocialTransmotion) -> None:
+        super().__init__()
+        self.m = model
+
+    def forward(self, *cues):
+        m, c = self.m, self.m.cfg
+        tokens = m._embed(dict(zip(c.cues, cues)))  # [B, N, S, D]
+        b, n, s, d = tokens.shape
+        t = c.t_total
+        x = tokens.reshape(b * n, s, d).transpose(0, 1)  # [S, B*N, D]
+        h = (m.local_former(x) * c.output_scale + x)[:t]  # [T, B*N, D]
+        s_in = h.transpose(0, 1).reshape(b, n * t, d).transpose(0, 1)  # [N*T, B, D]
+        g = m.global_former(s_in) * c.output_scale + s_in
+        return m.fc_out_traj(g[:t])[c.t_obs:].transpose(0, 1)  # [B, t_pred, 2]
+
+
+def export_onnx_batch(model: SocialTransmotion, cue_arrays: list[np.ndarray], path: Path) -> None:
+    wrapper = PlainBatch(model).eval()
+    args = tuple(torch.from_numpy(a) for a in cue_arrays)
+    names = [CUE_KEYS[c] for c in model.cfg.cues]
+    with warnings.catch_warnings(), torch.no_grad():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(wrapper, args, str(path), dynamo=False, opset_version=17,
+                          input_names=names, output_names=["prediction"], do_constant_folding=True)
+
+
+def run_frame_engine(exe: Path, name: str, cap: int | None, threads: int, iters: int, warmup: int,
+                     check: bool = False) -> dict:
+    cmd = [str(exe), "--frame", name, "--threads", str(threads), "--iters", str(iters), "--warmup", str(warmup)]
+    if cap is not None:
+        cmd += ["--cap", str(cap)]
+    if not check:
+        cmd.append("--no-check")
+    r0, w0 = os.times(), time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    r1, wall = os.times(), time.perf_counter() - w0
+    if proc.returncode != 0:
+        raise SystemExit(f"frame_times failed ({proc.returncode}): {shlex.join(cmd)}\n{proc.stderr}")
+    out = dict(line.split("=", 1) for line in proc.stdout.splitlines() if "=" in line)
+    pred = np.array([[[float(v) for v in p.split(",")] for p in s.split(";")] for s in out["predictions"].split("|")])
+    return {"pred": pred, "frame": float(out["frame"]), "peds": [float(p) for p in out["peds"].split(",")],
+            "agents": [int(a) for a in out["agents"].split(",")], "flops": int(out["flops"]),
+            "times": [float(v) for v in out["times_us"].split(",")] if out.get("times_us") else [],
+            "cpu_us": [float(v) for v in out["cpu_us"].split(",")] if out.get("cpu_us") else [],
+            "threads_effective": int(out["threads_effective"]),
+            "cpu_s": (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system),
+            "wall_s": wall}
+
+
+@dataclass
+class FrameRow:
+    job: str
+    file: str
+    frame: float
+    primaries: int
+    agents: int
+    threads: int
+    flops: int
+    iters: dict[str, int]
+    ort: Times
+    engine: Times
+    others_cores: float
+
+
+def measure_frames(args, exes: dict[str, Path], tmp: Path, jobs) -> tuple[list, list[FrameRow]] | None:
+    """Checks, then times, ONNX Runtime and the engine on each real frame's job (see FRAME_JOBS).
+    Returns (checks, rows), or None after a numerical mismatch (printed)."""
+    checks, prepared = [], []
+    print("all-agent job: loading frames, exporting, checking numerics ...", flush=True)
+    for name, cap in jobs:
+        model, cfg = load_weights_file(str(ROOT / FRAME_SPECS[name][1]))
+        job = frame_job(name, cap, cfg)
+        eng = run_frame_engine(exes["frame_times"], name, cap, 1, 0, 0, check=True)
+        same = (eng["frame"] == job["frame"], eng["peds"] == job["peds"], eng["agents"] == job["agents"],
+                eng["flops"] == job_flops(cfg, job["agents"]))
+        if not all(same):
+            raise SystemExit(f"{job['label']}: the engine's frame differs from converter/data.py's "
+                             f"(frame, peds, agents, flops equal: {same}): engine frame {eng['frame']} "
+                             f"agents {eng['agents']}, Python frame {job['frame']} agents {job['agents']}")
+        if len(set(job["agents"])) != 1:
+            raise SystemExit(f"{job['label']}: scenes of different agent counts {sorted(set(job['agents']))}: "
+                             "the ONNX batch would need padding, which this script does not do")
+        normed = [normalise_scene(s.scene([CUE_KEYS[c] for c in cfg.cues]), cfg) for s in job["samples"]]
+        arrays = [np.ascontiguousarray(np.stack([inp[CUE_KEYS[c]] for inp, _ in normed])) for c in cfg.cues]
+        origins = [o for _, o in normed]
+        b, n = arrays[0].shape[:2]
+        onnx_path = tmp / f"frame-{name}-{job['label'].split()[1]}.onnx"
+        export_onnx_batch(model, arrays, onnx_path)
+        feeds = {CUE_KEYS[c]: a for c, a in zip(cfg.cues, arrays)}
+        sessions = {t: ort_session(onnx_path, t) for t in THREADS}
+        raw = sessions[1].run(None, feeds)[0]
+        p_ort = np.stack([denormalise(raw[i], origins[i]) for i in range(b)])
+        torch.set_num_threads(1)
+        with torch.inference_mode():
+            t_inputs = {CUE_KEYS[c]: torch.from_numpy(a) for c, a in zip(cfg.cues, arrays)}
+            raw_t = model(t_inputs, torch.ones(b, n, dtype=torch.bool)).numpy()
+        p_torch = np.stack([denormalise(raw_t[i], origins[i]) for i in range(b)])
+        p_eng = eng["pred"]  # the engine's own precision
+        diffs = {"engine vs ONNX Runtime": float(np.abs(p_eng - p_ort).max()),
+                 "engine vs PyTorch": float(np.abs(p_eng - p_torch).max()),
+                 "ONNX Runtime vs PyTorch": float(np.abs(p_ort - p_torch).max())}
+        checks.append((job["label"], diffs))
+        print(f"  {job['label']}: {job['file']} frame {job['frame']:g}, {b} primaries x {n} agents, "
+              f"{job_flops(cfg, job['agents']) / 1e9:.2f} GFLOP: "
+              + ", ".join(f"{k} {v:.2e} m" for k, v in diffs.items()), flush=True)
+        bad = {k: v for k, v in diffs.items() if not v <= TOLERANCE_M}
+        if bad:
+            print(f"NUMERICAL MISMATCH on {job['label']}: {bad} (tolerance {TOLERANCE_M} m)", file=sys.stderr)
+            return None
+        prepared.append((name, cap, cfg, job, b, n, sessions, feeds))
+
+    rows: list[FrameRow] = []
+    for name, cap, cfg, job, b, n, sessions, feeds in prepared:
+        for threads in THREADS:
+            meter = LoadMeter()
+            sess = sessions[threads]
+
+            def ort_call():
+                sess.run(None, feeds)
+
+            ort_call()
+            t0 = time.perf_counter()
+            ort_call()
+            est = {"ort": time.perf_counter() - t0}
+            probe = run_frame_engine(exes["frame_times"], name, cap, threads, 2, 1)
+            est["engine"] = float(np.median(probe["times"])) / 1e6
+            iters = {k: int(min(args.max_iters, max(args.min_iters, args.seconds / v), max(3, args.max_seconds / v)))
+                     for k, v in est.items()}
+            times = {k: Times() for k in est}
+            times["engine"].threads_effective = probe["threads_effective"]
+            order = ["ort", "engine"]
+            for r in range(args.rounds):
+                for which in order[r % 2:] + order[:r % 2]:
+                    chunk = iters[which] // args.rounds + (1 if r < iters[which] % args.rounds else 0)
+                    if chunk == 0:
+                        continue
+                    time.sleep(0.1)
+                    if which == "ort":
+                        time_calls(ort_call, chunk, times["ort"])
+                    else:
+                        e = run_frame_engine(exes["frame_times"], name, cap, threads, chunk, 1)
+                        times["engine"].us += e["times"]
+                        times["engine"].cpu_us += e["cpu_us"]
+                        times["engine"].cpu_s += e["cpu_s"]
+                        times["engine"].wall_s += e["wall_s"]
+            row = FrameRow(job["label"], job["file"], job["frame"], b, n, threads, job_flops(cfg, job["agents"]),
+                           iters, times["ort"], times["engine"], meter.others_cores())
+            rows.append(row)
+            print(f"  {row.job:14} t={threads}: ort {row.ort.median() / 1e3:9.1f} ms  engine "
+                  f"{row.engine.median() / 1e3:9.1f} ms (ran {row.engine.threads_effective} thread(s))  "
+                  f"iters {iters}  others {row.others_cores:.2f} cores", flush=True)
+    return checks, rows
+
+
+def render_frames(frame_checks, frame_rows: list[FrameRow], peaks: dict) -> list[str]:
+    """The section of the all-agent job."""
+    if not frame_rows:
+        return []
+    L = ["## The all-agent job: every primary of a real frame\n"]
+    L.append("Every tracked agent predicted, every frame: the job of one frame is every primary of the densest "
+             "end-of-observation frame of a test file under eval's sample rule, each with its neighbours "
+             "(uncapped: every agent seen in an observed frame; `k16`: the 16 nearest, `eval --neighbours 16`), "
+             "one scene each, with that fold's shipped weights (D 64, F 256, 2 + 2 layers). The engine runs "
+             "`Session::predict_batch` over the job's scenes (`benches/frame_times.rs`, the scenes of "
+             "`benches/common/frames.rs`); ONNX Runtime runs an export of the reference (`PlainBatch`: the "
+             "reference's modules for unpadded scenes) with every primary's scene as one batch element, one "
+             "`run` per job (every scene has the same agent count: no padding). Times are per job, in ms. "
+             "FLOPs: the sum of the FLOPs of each primary's forward (the formula above, per scene; "
+             "ONNX Runtime computes more: no last-layer pruning). vs ORT = ORT median / engine median "
+             "(> 1: the engine is faster). % peak: engine GFLOPS against the measured GEMM peak of the row's "
+             "thread count, and against the 2-thread peak.\n")
+    L.append("Numerical agreement (every primary's world prediction, max abs diff in metres; tolerance "
+             f"{TOLERANCE_M} m, the script aborts above it):\n")
+    names = list(frame_checks[0][1])
+    L.append("| job | " + " | ".join(names) + " |")
+    L.append("|---|" + "---|" * len(names))
+    for label, diffs in frame_checks:
+        L.append(f"| {label} | " + " | ".join(f"{diffs[k]:.1e}" for k in names) + " |")
+    L.append("")
+    L.append("| job | file, frame | primaries × agents | t | GFLOP | ORT med / p99 | engine med / p99 | vs ORT | "
+             "GFLOPS | % peak (t) | % 2-thread peak | cores ort/engine | iters ort/engine | others' load |")
+    L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in frame_rows:
+        e, o = r.engine, r.ort
+        tag = "" if e.threads_effective == r.threads else " (1t)"
+        gf = r.flops / e.median() / 1e3
+        L.append(f"| {r.job} | {r.file} {r.frame:g} | {r.primaries} × {r.agents} | {r.threads} | "
+                 f"{r.flops / 1e9:.2f} | {o.median() / 1e3:.1f} / {o.p99() / 1e3:.1f} | "
+                 f"{e.median() / 1e3:.1f} / {e.p99() / 1e3:.1f}{tag} | {o.median() / e.median():.2f}x | "
+                 f"{gf:.1f} | {100 * gf / peaks[r.threads]:.0f}% | {100 * gf / peaks[2]:.0f}% | "
+                 f"{o.cores():.1f}/{e.cores():.1f} | {r.iters['ort']}/{r.iters['engine']} | "
+                 f"{r.others_cores:.2f} cores |")
+    L.append("")
+    return L
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", default=str(ROOT / "BENCHMARKS.md"))
+    ap.add_argument("--out", help="the report (default BENCHMARKS.md; with --frames-only BENCHMARKS-frames.md)")
     ap.add_argument("--seconds", type=float, default=3.0,
                     help="time budget per implementation per workload and thread count (default 3)")
     ap.add_argument("--min-iters", type=int, default=15)
@@ -400,6 +650,13 @@ def main() -> int:
                     help="interleaved chunks per implementation (default 6: the host has slow spells of seconds, "
                          "and more, shorter chunks spread each implementation over more of them)")
     ap.add_argument("--quick", action="store_true", help="a few workloads, 1 s budget: a smoke test")
+    ap.add_argument("--frames-only", action="store_true",
+                    help="only the all-agent job (the peak, then ORT and the engine on every primary of the densest "
+                         "real frames); writes BENCHMARKS-frames.md unless --out")
+    ap.add_argument("--no-frames", action="store_true", help="leave out the all-agent job")
+    ap.add_argument("--frame-jobs", metavar="JOBS",
+                    help="the all-agent jobs, comma-separated NAME or NAME:K (K nearest neighbours), e.g. "
+                         "'univ,univ:16,zara2' (the default; --quick: 'univ')")
     ap.add_argument("--no-build", action="store_true", help="use the binaries already built")
     ap.add_argument("--label", default="", help="a line put at the top of BENCHMARKS.md")
     ap.add_argument("--json", help="also save every measurement here (default: BENCHMARKS.json next to --out)")
@@ -408,24 +665,36 @@ def main() -> int:
     ap.add_argument("--notes", help="a Markdown file appended to BENCHMARKS.md as its 'Notes' section "
                                     "(hand-written reading of the run)")
     args = ap.parse_args()
+    if args.out is None:
+        args.out = str(ROOT / ("BENCHMARKS-frames.md" if args.frames_only else "BENCHMARKS.md"))
     if args.render:
         saved = json.loads(Path(args.render).read_text())
         rows = [Row(**{**r, **{k: Times(**r[k]) for k in ("torch", "ort", "engine")}}) for r in saved["rows"]]
+        frame_rows = [FrameRow(**{**r, **{k: Times(**r[k]) for k in ("ort", "engine")}})
+                      for r in saved.get("frame_rows", [])]
         args.label = args.label or saved["label"]
         report = render(args, saved["command"], datetime.datetime.fromisoformat(saved["started"]),
                         datetime.datetime.fromisoformat(saved["finished"]), saved["machine"], saved["versions"],
-                        saved["peak_start"], saved["peak_end"], saved["checks"], rows, saved["others_run"])
+                        saved["peak_start"], saved["peak_end"], saved["checks"], rows, saved["others_run"],
+                        saved.get("frame_checks", []), frame_rows)
         Path(args.out).write_text(report)
         print(f"wrote {args.out} from {args.render}")
         return 0
     if args.quick:
         args.seconds, args.min_iters = 1.0, 8
-    workloads = QUICK_WORKLOADS if args.quick else WORKLOADS
+    workloads = [] if args.frames_only else QUICK_WORKLOADS if args.quick else WORKLOADS
+    frame_jobs = [] if args.no_frames else QUICK_FRAME_JOBS if args.quick else FRAME_JOBS
+    if args.frame_jobs and not args.no_frames:
+        frame_jobs = [(j.split(":")[0], int(j.split(":")[1]) if ":" in j else None) for j in args.frame_jobs.split(",")]
+        unknown = {name for name, _ in frame_jobs} - set(FRAME_SPECS)
+        if unknown:
+            raise SystemExit(f"--frame-jobs: unknown frames {sorted(unknown)} (known: {sorted(FRAME_SPECS)})")
     command = "python benches/compare.py " + shlex.join(sys.argv[1:])
     torch.set_num_interop_threads(1)
 
     exes = build() if not args.no_build else {
-        "engine_times": newest_bench("engine_times"), "peak": newest_bench("peak"),
+        "engine_times": newest_bench("engine_times"), "frame_times": newest_bench("frame_times"),
+        "peak": newest_bench("peak"),
         "transmotion": ROOT / "target/release/transmotion"}
     started = datetime.datetime.now(datetime.timezone.utc)
     run_meter = LoadMeter()
@@ -437,7 +706,8 @@ def main() -> int:
     tmp = Path(tempfile.mkdtemp(prefix="transmotion-compare-"))
     prepared = []
     checks = []
-    print("exporting and checking numerics ...", flush=True)
+    if workloads:
+        print("exporting and checking numerics ...", flush=True)
     for preset, counts in workloads:
         model, cfg = load_weights_file(str(weights_path(preset)))
         for n in counts:
@@ -527,6 +797,13 @@ def main() -> int:
                   f" us  engine {row.engine.median():10.1f} us (ran {row.engine.threads_effective} thread(s))"
                   f"  iters {iters}  others {row.others_cores:.2f} cores", flush=True)
 
+    frame_checks, frame_rows = [], []
+    if frame_jobs:
+        measured = measure_frames(args, exes, tmp, frame_jobs)
+        if measured is None:
+            return 1
+        frame_checks, frame_rows = measured
+
     print("peak (end) ...", flush=True)
     peak_end = peak(exes)
     print("  ", peak_end, flush=True)
@@ -534,11 +811,15 @@ def main() -> int:
     others_run = run_meter.others_cores()
     saved = {"command": command, "label": args.label, "started": started.isoformat(), "finished": finished.isoformat(),
              "machine": mach, "versions": vers, "peak_start": peak_start, "peak_end": peak_end, "checks": checks,
-             "rows": [dataclasses.asdict(r) for r in rows], "others_run": others_run}
+             "rows": [dataclasses.asdict(r) for r in rows], "others_run": others_run,
+             "frame_checks": frame_checks, "frame_rows": [dataclasses.asdict(r) for r in frame_rows]}
     json_path = Path(args.json) if args.json else Path(args.out).with_suffix(".json")
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(saved))
     print(f"wrote {json_path}")
-    report = render(args, command, started, finished, mach, vers, peak_start, peak_end, checks, rows, others_run)
+    report = render(args, command, started, finished, mach, vers, peak_start, peak_end, checks, rows, others_run,
+                    frame_checks, frame_rows)
     Path(args.out).write_text(report)
     print(f"wrote {args.out}")
     return 0
@@ -557,13 +838,15 @@ def cpu_peak(ps: dict, pe: dict) -> float:
     return max(p.get(k, 0.0) for p in (ps, pe) for k in ("gemm_1t_cpu_gflops", "torch_1t_cpu_gflops"))
 
 
-def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, others_run) -> str:
+def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, others_run,
+           frame_checks=(), frame_rows=()) -> str:
     peak1, peak2 = measured_peak(ps, pe, 1), measured_peak(ps, pe, 2)
     peaks = {1: peak1, 2: peak2}
     peak_cpu = cpu_peak(ps, pe)
     wired = all(r.engine.threads_effective == r.threads for r in rows)
     L = []
-    L.append("# Benchmarks: transmotion vs PyTorch eager vs ONNX Runtime\n")
+    L.append("# Benchmarks: transmotion vs PyTorch eager vs ONNX Runtime\n" if rows else
+             "# Benchmarks: the all-agent job, transmotion vs ONNX Runtime\n")
     if args.label:
         L.append(f"> {args.label}\n")
     L.append(f"One run of `{command}` ({started:%Y-%m-%d %H:%M} to {finished:%H:%M} UTC), all numbers from that "
@@ -586,7 +869,9 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
     L.append("```sh\nbash converter/setup_venv.sh            # .venv with torch, onnx, onnxruntime (pinned)\n"
              ".venv/bin/python benches/compare.py       # builds, checks, measures, writes BENCHMARKS.md\n"
              "cargo bench --bench workloads             # criterion: every workload through the Rust API\n"
-             "cargo bench --bench kernels               # criterion: fused kernels vs unfused baselines\n```\n")
+             "cargo bench --bench kernels               # criterion: fused kernels vs unfused baselines\n"
+             ".venv/bin/python benches/compare.py --frames-only   # the all-agent job alone: BENCHMARKS-frames.md\n"
+             "cargo bench --bench frames                # criterion: the all-agent job (real frames, synthetic)\n```\n")
     L.append("## Machine\n")
     L.append("| | |\n|---|---|")
     for k, v in mach.items():
@@ -621,14 +906,15 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
              "on-CPU time (`CLOCK_THREAD_CPUTIME_ID`), which leaves out the time the thread waited for a core "
              "that another process held. It is the best estimate here of an undisturbed core, and the reference "
              "of the on-CPU table below.\n")
-    L.append("## Numerical agreement (same scene, world coordinates, max abs diff in metres)\n")
-    L.append(f"Tolerance {TOLERANCE_M} m; the script aborts above it.\n")
-    names = list(checks[0][2])
-    L.append("| workload | " + " | ".join(names) + " |")
-    L.append("|---|" + "---|" * len(names))
-    for preset, n, diffs in checks:
-        L.append(f"| {preset} N={n} | " + " | ".join(f"{diffs[k]:.1e}" for k in names) + " |")
-    L.append("")
+    if checks:
+        L.append("## Numerical agreement (same scene, world coordinates, max abs diff in metres)\n")
+        L.append(f"Tolerance {TOLERANCE_M} m; the script aborts above it.\n")
+        names = list(checks[0][2])
+        L.append("| workload | " + " | ".join(names) + " |")
+        L.append("|---|" + "---|" * len(names))
+        for preset, n, diffs in checks:
+            L.append(f"| {preset} N={n} | " + " | ".join(f"{diffs[k]:.1e}" for k in names) + " |")
+        L.append("")
     L.append("## FLOPs\n")
     L.append("2 × multiply-adds of every GEMM of the computation the engine does (docs/model.md §10, with the exact "
              "last-layer pruning). D = 128, F = 1024, S tokens per agent, T = T_obs + T_pred, N agents, "
@@ -644,70 +930,75 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
              "The last CMT layer computes only each agent's T trajectory rows (the ones the ST reads), the last "
              "ST layer only the primary's T_pred rows of the predicted frames (the ones the head reads); keys "
              "and values still come from every row.\n")
+    L.append("The all-agent job (one scene per primary of a frame, scene i with N_i agents) is one forward per "
+             "primary: FLOPs(job) = Σ_i FLOPs(N_i), with the sizes of its model (the shipped ETH-UCY models: "
+             "D = 64, F = 256, L_cmt = L_st = 2, traj only, S = T = 20, T_pred = 12).\n")
     L.append("Excluded: softmax (max, exp, sum, divide), layer norm, bias / residual / table adds, ReLU, "
              "the 1/sqrt(d_h) scaling and the scene normalisation. PyTorch and ONNX Runtime do more work than "
              "this (no last-layer pruning); GFLOPS are given for the engine only.\n")
-    L.append("## Results\n")
-    L.append("Median and p99 of single predictions (batch of one scene, every cue of the model), in µs. "
-             "Speed-up = other's median / engine's median (> 1: the engine is faster). GFLOPS = FLOPs / engine "
-             "median; % peak against the measured peak of that thread count; limit ratio = engine median / "
-             "(FLOPs / peak) (goal ≤ 1.25). Jitter = engine p99 / median. Cores = CPU time / wall time of each "
-             "implementation's chunks (the engine's includes its process start and warm-up). Iterations per "
-             "implementation in `iters` (torch/ort/engine); with few iterations p99 is close to the maximum.\n")
-    for preset in dict.fromkeys(r.preset for r in rows):
-        L.append(f"### {PRESET_LABEL[preset]}\n")
-        L.append("| N | t | MFLOP | PyTorch med / p99 | ORT med / p99 | engine med / p99 | vs PyTorch | vs ORT | "
-                 "GFLOPS | % peak | limit ratio | jitter | cores torch/ort/engine | iters | others' load |")
-        L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
-        for r in (r for r in rows if r.preset == preset):
+    if rows:
+        L.append("## Results\n")
+        L.append("Median and p99 of single predictions (batch of one scene, every cue of the model), in µs. "
+                 "Speed-up = other's median / engine's median (> 1: the engine is faster). GFLOPS = FLOPs / engine "
+                 "median; % peak against the measured peak of that thread count; limit ratio = engine median / "
+                 "(FLOPs / peak) (goal ≤ 1.25). Jitter = engine p99 / median. Cores = CPU time / wall time of each "
+                 "implementation's chunks (the engine's includes its process start and warm-up). Iterations per "
+                 "implementation in `iters` (torch/ort/engine); with few iterations p99 is close to the maximum.\n")
+        for preset in dict.fromkeys(r.preset for r in rows):
+            L.append(f"### {PRESET_LABEL[preset]}\n")
+            L.append("| N | t | MFLOP | PyTorch med / p99 | ORT med / p99 | engine med / p99 | vs PyTorch | vs ORT | "
+                     "GFLOPS | % peak | limit ratio | jitter | cores torch/ort/engine | iters | others' load |")
+            L.append("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+            for r in (r for r in rows if r.preset == preset):
+                e, tt, o = r.engine, r.torch, r.ort
+                tag = "" if e.threads_effective == r.threads else " (1t)"
+                gf = r.flops / e.median() / 1e3
+                pk = peaks[r.threads]
+                limit = e.median() / (r.flops / pk / 1e3)
+                L.append(f"| {r.n} | {r.threads} | {r.flops / 1e6:.1f} | {tt.median():.0f} / {tt.p99():.0f} | "
+                         f"{o.median():.0f} / {o.p99():.0f} | {e.median():.0f} / {e.p99():.0f}{tag} | "
+                         f"{tt.median() / e.median():.2f}x | {o.median() / e.median():.2f}x | {gf:.1f} | "
+                         f"{100 * gf / pk:.0f}% | {limit:.2f} | {e.p99() / e.median():.2f} | "
+                         f"{tt.cores():.1f}/{o.cores():.1f}/{e.cores():.1f} | "
+                         f"{r.iters['torch']}/{r.iters['ort']}/{r.iters['engine']} | {r.others_cores:.2f} cores |")
+            L.append("")
+        by = {(r.preset, r.n, r.threads): r for r in rows}
+        pairs = [(by[k], by[(k[0], k[1], 2)]) for k in by if k[2] == 1 and (k[0], k[1], 2) in by]
+        if pairs:
+            L.append("### Scaling from 1 to 2 threads\n")
+            L.append("Each implementation's 1-thread median / its own 2-thread median (> 1: the second thread helped; "
+                     "2.0 would be perfect scaling). With the second core busy (others' load), values below 1 "
+                     "show how a runtime copes with oversubscription.\n")
+            L.append("| workload | PyTorch | ORT | engine |")
+            L.append("|---|---|---|---|")
+            for a, b in pairs:
+                L.append(f"| {a.preset} N={a.n} | {a.torch.median() / b.torch.median():.2f} | "
+                         f"{a.ort.median() / b.ort.median():.2f} | {a.engine.median() / b.engine.median():.2f} |")
+            L.append("")
+        L.append("### 1 thread, on-CPU time\n")
+        L.append("The same 1-thread runs, each call timed by the calling thread's on-CPU time instead of the wall "
+                 "clock (PyTorch and ONNX Runtime on 1 intra-op thread run in the calling thread). This takes out "
+                 "the waiting for a core that the other users of this machine hold (time-slicing), not the cache "
+                 "and memory-bandwidth interference; it is the closest this shared machine gets to an undisturbed "
+                 "measurement. % peak and limit ratio against the on-CPU peak "
+                 f"({peak_cpu:.1f} GFLOPS).\n")
+        L.append("| workload | MFLOP | PyTorch med | ORT med | engine med / p99 | vs PyTorch | vs ORT | GFLOPS | "
+                 "% peak | limit ratio | jitter |")
+        L.append("|---|---|---|---|---|---|---|---|---|---|---|")
+        for r in (r for r in rows if r.threads == 1):
             e, tt, o = r.engine, r.torch, r.ort
-            tag = "" if e.threads_effective == r.threads else " (1t)"
-            gf = r.flops / e.median() / 1e3
-            pk = peaks[r.threads]
-            limit = e.median() / (r.flops / pk / 1e3)
-            L.append(f"| {r.n} | {r.threads} | {r.flops / 1e6:.1f} | {tt.median():.0f} / {tt.p99():.0f} | "
-                     f"{o.median():.0f} / {o.p99():.0f} | {e.median():.0f} / {e.p99():.0f}{tag} | "
-                     f"{tt.median() / e.median():.2f}x | {o.median() / e.median():.2f}x | {gf:.1f} | "
-                     f"{100 * gf / pk:.0f}% | {limit:.2f} | {e.p99() / e.median():.2f} | "
-                     f"{tt.cores():.1f}/{o.cores():.1f}/{e.cores():.1f} | "
-                     f"{r.iters['torch']}/{r.iters['ort']}/{r.iters['engine']} | {r.others_cores:.2f} cores |")
+            gf = r.flops / e.cpu_median() / 1e3
+            L.append(f"| {r.preset} N={r.n} | {r.flops / 1e6:.1f} | {tt.cpu_median():.0f} | {o.cpu_median():.0f} | "
+                     f"{e.cpu_median():.0f} / {e.cpu_p99():.0f} | {tt.cpu_median() / e.cpu_median():.2f}x | "
+                     f"{o.cpu_median() / e.cpu_median():.2f}x | {gf:.1f} | {100 * gf / peak_cpu:.0f}% | "
+                     f"{peak_cpu / gf:.2f} | {e.cpu_p99() / e.cpu_median():.2f} |")
         L.append("")
-    by = {(r.preset, r.n, r.threads): r for r in rows}
-    pairs = [(by[k], by[(k[0], k[1], 2)]) for k in by if k[2] == 1 and (k[0], k[1], 2) in by]
-    if pairs:
-        L.append("### Scaling from 1 to 2 threads\n")
-        L.append("Each implementation's 1-thread median / its own 2-thread median (> 1: the second thread helped; "
-                 "2.0 would be perfect scaling). With the second core busy (others' load), values below 1 "
-                 "show how a runtime copes with oversubscription.\n")
-        L.append("| workload | PyTorch | ORT | engine |")
-        L.append("|---|---|---|---|")
-        for a, b in pairs:
-            L.append(f"| {a.preset} N={a.n} | {a.torch.median() / b.torch.median():.2f} | "
-                     f"{a.ort.median() / b.ort.median():.2f} | {a.engine.median() / b.engine.median():.2f} |")
+        L.append("## Goals (issue 5), from this run\n")
+        L.append("Wall-clock medians, as the issue states the goals; each with the on-CPU figure (1 thread) where "
+                 "it applies.\n")
+        L.extend(goals(rows, peaks, wired, peak_cpu))
         L.append("")
-    L.append("### 1 thread, on-CPU time\n")
-    L.append("The same 1-thread runs, each call timed by the calling thread's on-CPU time instead of the wall "
-             "clock (PyTorch and ONNX Runtime on 1 intra-op thread run in the calling thread). This takes out "
-             "the waiting for a core that the other users of this machine hold (time-slicing), not the cache "
-             "and memory-bandwidth interference; it is the closest this shared machine gets to an undisturbed "
-             "measurement. % peak and limit ratio against the on-CPU peak "
-             f"({peak_cpu:.1f} GFLOPS).\n")
-    L.append("| workload | MFLOP | PyTorch med | ORT med | engine med / p99 | vs PyTorch | vs ORT | GFLOPS | "
-             "% peak | limit ratio | jitter |")
-    L.append("|---|---|---|---|---|---|---|---|---|---|---|")
-    for r in (r for r in rows if r.threads == 1):
-        e, tt, o = r.engine, r.torch, r.ort
-        gf = r.flops / e.cpu_median() / 1e3
-        L.append(f"| {r.preset} N={r.n} | {r.flops / 1e6:.1f} | {tt.cpu_median():.0f} | {o.cpu_median():.0f} | "
-                 f"{e.cpu_median():.0f} / {e.cpu_p99():.0f} | {tt.cpu_median() / e.cpu_median():.2f}x | "
-                 f"{o.cpu_median() / e.cpu_median():.2f}x | {gf:.1f} | {100 * gf / peak_cpu:.0f}% | "
-                 f"{peak_cpu / gf:.2f} | {e.cpu_p99() / e.cpu_median():.2f} |")
-    L.append("")
-    L.append("## Goals (issue 5), from this run\n")
-    L.append("Wall-clock medians, as the issue states the goals; each with the on-CPU figure (1 thread) where "
-             "it applies.\n")
-    L.extend(goals(rows, peaks, wired, peak_cpu))
-    L.append("")
+    L.extend(render_frames(frame_checks, frame_rows, peaks))
     if args.notes:
         L.append("## Notes\n")
         L.append(Path(args.notes).read_text().strip() + "\n")

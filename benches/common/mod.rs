@@ -5,6 +5,8 @@
 
 use transmotion::{Config, Model, Scene, Session};
 
+pub mod frames;
+
 /// A session for `n` agents computing on `threads` threads (the engine's
 /// persistent pool: `Model::session_with_threads`).
 pub fn session(model: &Model, n: usize, threads: usize) -> Session<'_> {
