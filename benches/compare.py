@@ -397,7 +397,7 @@ FRAME_SPECS = {"univ": ("univ/test/students001.txt", "weights/eth-ucy-univ.safet
 #: (frame, cap) jobs that ONNX Runtime runs too. Every scene of each has the same agent count
 #: (checked), so the batch needs no padding.
 FRAME_JOBS = [("univ", None), ("univ", 16), ("zara2", None)]
-QUICK_FRAME_JOBS = [("univ", None)]
+QUICK_FRAME_JOBS = [("univ", 16)]
 
 
 def eth_ucy_root() -> Path:
@@ -656,7 +656,7 @@ def main() -> int:
     ap.add_argument("--no-frames", action="store_true", help="leave out the all-agent job")
     ap.add_argument("--frame-jobs", metavar="JOBS",
                     help="the all-agent jobs, comma-separated NAME or NAME:K (K nearest neighbours), e.g. "
-                         "'univ,univ:16,zara2' (the default; --quick: 'univ')")
+                         "'univ,univ:16,zara2' (the default; --quick: 'univ:16')")
     ap.add_argument("--no-build", action="store_true", help="use the binaries already built")
     ap.add_argument("--label", default="", help="a line put at the top of BENCHMARKS.md")
     ap.add_argument("--json", help="also save every measurement here (default: BENCHMARKS.json next to --out)")
