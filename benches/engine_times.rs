@@ -70,7 +70,7 @@ fn main() {
         }
     };
     let effective = session.threads();
-    let mut future = vec![[0f32; 2]; c.t_pred];
+    let mut future = vec![[0f64; 2]; c.t_pred];
     // The printed prediction: always computed, also with --iters 0 --warmup 0.
     session.predict(&scene, &mut future).unwrap();
     for _ in 0..warmup.unwrap_or((iters / 10).clamp(2, 20)) {

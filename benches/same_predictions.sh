@@ -22,7 +22,9 @@ trap 'git -C "$root" worktree remove --force "$work/base" >/dev/null 2>&1 || tru
 # build DIR TARGET: the CLI binary and the dump example of the tree at DIR.
 build() {
     local dir=$1 target=$2
-    # The dump program uses only the public API: the same file at every commit.
+    # The dump program uses only the public API: the same file at every commit
+    # from the float64 world-coordinate output on (`[[f64; 2]]`; an older BASE
+    # needs its own copy of the dump).
     if [ "$dir" != "$root" ]; then
         mkdir -p "$dir/examples"
         cp "$root/examples/dump_predictions.rs" "$dir/examples/"

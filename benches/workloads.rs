@@ -47,7 +47,7 @@ fn bench_workloads(cr: &mut Criterion) {
             .measurement_time(Duration::from_secs(3));
         for &n in agents {
             let scene = synthetic_scene(c, n);
-            let mut future = vec![[0f32; 2]; c.t_pred];
+            let mut future = vec![[0f64; 2]; c.t_pred];
             // Few samples for the heavy ones: the machine has 2 shared cores.
             group.sample_size(if flops(c, n) > 500_000_000 { 10 } else { 30 });
             group.throughput(Throughput::Elements(flops(c, n)));

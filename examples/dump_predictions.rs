@@ -33,22 +33,22 @@ fn main() {
             let scene = f.scene(&case, &config);
             for threads in [1, 2] {
                 let mut session = model.session_with_threads(scene.agents(), threads).unwrap();
-                let mut out = vec![[0f32; 2]; scene.agents() * config.t_pred];
+                let mut out = vec![[0f64; 2]; scene.agents() * config.t_pred];
                 let line = match session.predict_all(&scene, &mut out) {
                     Ok(()) => out
                         .iter()
-                        .flat_map(|p| p.iter().map(|v| format!("{:08x}", v.to_bits())))
+                        .flat_map(|p| p.iter().map(|v| format!("{:016x}", v.to_bits())))
                         .collect::<Vec<_>>()
                         .join(" "),
                     // Cases whose other agents cannot be primaries (no last
                     // position): predict each agent that can.
                     Err(_) => (0..scene.agents())
                         .map(|a| {
-                            let mut one = vec![[0f32; 2]; config.t_pred];
+                            let mut one = vec![[0f64; 2]; config.t_pred];
                             match session.predict_agent(&scene, a, &mut one) {
                                 Ok(()) => one
                                     .iter()
-                                    .flat_map(|p| p.iter().map(|v| format!("{:08x}", v.to_bits())))
+                                    .flat_map(|p| p.iter().map(|v| format!("{:016x}", v.to_bits())))
                                     .collect::<Vec<_>>()
                                     .join(" "),
                                 Err(e) => format!("error: {e}"),

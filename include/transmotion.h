@@ -17,12 +17,24 @@
  *   a parameter is documented as "may be NULL").
  * - The library never lets a Rust panic cross into C: an internal error
  *   gives TM_ERR_PANIC (and is a bug worth reporting).
- * - Arrays are row-major float (float32) with the sizes in the comments,
- *   taken from the model (tm_model_info). Input arrays must hold at least
- *   that many elements; output arrays are given with their length in
- *   floats (`out_len`) and checked.
+ * - Arrays are row-major float (float32), or double (float64) in the
+ *   functions named *_f64, with the sizes in the comments, taken from the
+ *   model (tm_model_info). Input arrays must hold at least that many
+ *   elements; output arrays are given with their length in elements
+ *   (`out_len`: floats, or doubles for *_f64) and checked.
  * - Positions are world coordinates (metres for the shipped models), as the
  *   model was trained; predictions come back in the same frame.
+ * - WORLD COORDINATES IN FLOAT64. The engine keeps world coordinates in
+ *   float64 from input to output (the model runs in float32 on coordinates
+ *   relative to the primary's last position, subtracted and added back in
+ *   float64). Use the *_f64 functions for positions at map scale (UTM:
+ *   easting ~5e5 m, northing ~5e6 m): tm_scene_set_trajectory_f64,
+ *   tm_scene_set_pose_3d_f64 and tm_predict*_f64. The float variants are
+ *   LOSSY there: a float has a 24-bit mantissa, so a position near 5e6 m is
+ *   rounded to a multiple of 0.5 m (an error of up to 0.25 m on input and
+ *   again on output); near the origin (|x| < ~1e3 m) they lose under 1e-4 m.
+ *   Boxes (sizes and an angle) and 2D cues (image pixels) are not world
+ *   positions and have float setters only.
  *
  * THREAD SAFETY
  *
@@ -203,9 +215,13 @@ tm_status tm_scene_set_primary(tm_scene* scene, size_t agent);
  * a cue the model does not have fails with TM_ERR_SCENE. On failure the scene
  * is unchanged. The primary agent's last observed position must be present. */
 
-/* xy[t_obs * 2], present[t_obs] */
+/* xy[t_obs * 2], present[t_obs]. Lossy at map scale: see CONVENTIONS. */
 tm_status tm_scene_set_trajectory(tm_scene* scene, size_t agent, const float* xy,
                                   const uint8_t* present);
+/* tm_scene_set_trajectory with xy in double: world coordinates as given. A
+ * present value must also fit a float (|v| <= FLT_MAX), as everywhere. */
+tm_status tm_scene_set_trajectory_f64(tm_scene* scene, size_t agent, const double* xy,
+                                      const uint8_t* present);
 /* values[t_obs * 4] (h, w, l, rot_z), present[t_obs] */
 tm_status tm_scene_set_box_3d(tm_scene* scene, size_t agent, const float* values,
                               const uint8_t* present);
@@ -215,23 +231,39 @@ tm_status tm_scene_set_box_2d(tm_scene* scene, size_t agent, const float* values
 /* values[t_obs * joints * 3] (frame-major, then joint: x, y, z), present[t_obs * joints] */
 tm_status tm_scene_set_pose_3d(tm_scene* scene, size_t agent, const float* values,
                                const uint8_t* present);
+/* tm_scene_set_pose_3d with values in double (joints given in world coordinates). */
+tm_status tm_scene_set_pose_3d_f64(tm_scene* scene, size_t agent, const double* values,
+                                   const uint8_t* present);
 /* values[t_obs * joints * 2] (frame-major, then joint: u, v), present[t_obs * joints] */
 tm_status tm_scene_set_pose_2d(tm_scene* scene, size_t agent, const float* values,
                                const uint8_t* present);
 
-/* ---------------------------------------------------------------- predict */
+/* ---------------------------------------------------------------- predict
+ *
+ * Each prediction comes in two forms: *_f64 writes double, the engine's own
+ * float64 world coordinates; the float form writes the same positions
+ * rounded to float (lossy at map scale: see CONVENTIONS). */
 
 /* Predicts the scene's primary agent: out[t_pred * 2] world positions (x, y per
  * frame); out_len is the length of `out` in floats (>= t_pred * 2). */
 tm_status tm_predict(tm_session* session, const tm_scene* scene, float* out, size_t out_len);
+/* tm_predict into double: out_len in doubles (>= t_pred * 2). */
+tm_status tm_predict_f64(tm_session* session, const tm_scene* scene, double* out,
+                         size_t out_len);
 
 /* Predicts agent `agent` as the primary (the others keep their order). */
 tm_status tm_predict_agent(tm_session* session, const tm_scene* scene, size_t agent, float* out,
                            size_t out_len);
+/* tm_predict_agent into double. */
+tm_status tm_predict_agent_f64(tm_session* session, const tm_scene* scene, size_t agent,
+                               double* out, size_t out_len);
 
 /* Predicts every agent in turn as the primary: out[agents * t_pred * 2],
  * agent-major (out_len >= agents * t_pred * 2). */
 tm_status tm_predict_all(tm_session* session, const tm_scene* scene, float* out, size_t out_len);
+/* tm_predict_all into double. */
+tm_status tm_predict_all_f64(tm_session* session, const tm_scene* scene, double* out,
+                             size_t out_len);
 
 /* -------------------------------------------------------------- attention
  *
@@ -257,6 +289,10 @@ void tm_attention_free(tm_attention* attention);
 /* tm_predict_agent (the same prediction, bit for bit) that also fills `attention`. */
 tm_status tm_predict_with_attention(tm_session* session, const tm_scene* scene, size_t agent,
                                     float* out, size_t out_len, tm_attention* attention);
+/* tm_predict_with_attention with the positions in double. */
+tm_status tm_predict_with_attention_f64(tm_session* session, const tm_scene* scene,
+                                        size_t agent, double* out, size_t out_len,
+                                        tm_attention* attention);
 
 /* The maps' shape (agents is 0 before the first successful prediction). */
 tm_status tm_attention_shape_get(const tm_attention* attention, tm_attention_shape* out);

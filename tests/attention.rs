@@ -67,11 +67,11 @@ fn attention_matches_the_reference() {
         let scene = file.scene(case, cfg);
         let mut session = model.session(case.agents).unwrap();
         let mut maps = AttentionMaps::new(&model, case.agents).unwrap();
-        let mut out = vec![[0f32; 2]; cfg.t_pred];
+        let mut out = vec![[0f64; 2]; cfg.t_pred];
         session
             .predict_with_attention(&scene, case.primary, &mut out, &mut maps)
             .unwrap();
-        let mut plain = vec![[0f32; 2]; cfg.t_pred];
+        let mut plain = vec![[0f64; 2]; cfg.t_pred];
         session
             .predict_agent(&scene, case.primary, &mut plain)
             .unwrap();
@@ -150,7 +150,7 @@ fn rows_sum_to_one_and_summaries_add_up() {
         let scene = file.scene(&case, cfg);
         let mut session = model.session(case.agents + 2).unwrap();
         let mut maps = AttentionMaps::new(&model, case.agents + 2).unwrap();
-        let mut out = vec![[0f32; 2]; cfg.t_pred];
+        let mut out = vec![[0f64; 2]; cfg.t_pred];
         for agent in 0..case.agents {
             if !scene.has_last_position(agent) {
                 continue;
@@ -239,7 +239,7 @@ fn attention_maps_check_their_inputs_and_do_not_allocate() {
     let cfg = model.config();
     let scene = file.scene(&case, cfg);
     let mut session = model.session(case.agents).unwrap();
-    let mut out = vec![[0f32; 2]; cfg.t_pred];
+    let mut out = vec![[0f64; 2]; cfg.t_pred];
 
     assert!(AttentionMaps::new(&model, 0).is_err());
     let mut small = AttentionMaps::new(&model, case.agents - 1).unwrap();
@@ -281,7 +281,7 @@ fn attention_json_has_every_map() {
     let scene = file.scene(case, cfg);
     let mut session = model.session(case.agents).unwrap();
     let mut maps = AttentionMaps::new(&model, case.agents).unwrap();
-    let mut out = vec![[0f32; 2]; cfg.t_pred];
+    let mut out = vec![[0f64; 2]; cfg.t_pred];
     session
         .predict_with_attention(&scene, case.primary, &mut out, &mut maps)
         .unwrap();

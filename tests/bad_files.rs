@@ -237,7 +237,7 @@ fn misaligned_data_loads_through_the_copy_and_predicts_the_same() {
         }
     }
     let run = |m: &Model| {
-        let mut out = vec![[0f32; 2]; c.t_pred];
+        let mut out = vec![[0f64; 2]; c.t_pred];
         m.session(3).unwrap().predict(&scene, &mut out).unwrap();
         out
     };

@@ -86,7 +86,7 @@ fn the_valid_scenes_parse_and_predict() {
     for name in ["jrdb-tiny", "jta-tiny", "traj-tiny"] {
         let m = model(name);
         let scene = parse(&m, &scene_json(&m, 3).to_string()).unwrap();
-        let mut out = vec![[0f32; 2]; m.config().t_pred];
+        let mut out = vec![[0f64; 2]; m.config().t_pred];
         m.session(3).unwrap().predict(&scene, &mut out).unwrap();
         assert!(out.iter().flatten().all(|v| v.is_finite()));
     }
@@ -362,7 +362,7 @@ fn a_missing_primary_last_position_is_refused() {
     let text = edited(&m, 3, |v| v["agents"][2]["trajectory"][8] = Value::Null);
     let scene = parse(&m, &text).unwrap();
     let mut session = m.session(3).unwrap();
-    let mut out = vec![[0f32; 2]; 12];
+    let mut out = vec![[0f64; 2]; 12];
     session.predict(&scene, &mut out).unwrap();
     // ... until it is asked to be the primary.
     match session.predict_agent(&scene, 2, &mut out).unwrap_err() {
@@ -372,7 +372,7 @@ fn a_missing_primary_last_position_is_refused() {
         }
         other => panic!("expected Scene, got {other}"),
     }
-    let mut all = vec![[0f32; 2]; 3 * 12];
+    let mut all = vec![[0f64; 2]; 3 * 12];
     assert!(matches!(
         session.predict_all(&scene, &mut all).unwrap_err(),
         Error::Scene { path, .. } if path == "agents[2].trajectory[8]"
@@ -438,7 +438,7 @@ fn more_agents_than_the_person_table_or_the_session_is_refused() {
     }
     // 64 is allowed.
     let scene = parse(&m, &scene_json(&m, 64).to_string()).unwrap();
-    let mut out = vec![[0f32; 2]; 12];
+    let mut out = vec![[0f64; 2]; 12];
     m.session(64).unwrap().predict(&scene, &mut out).unwrap();
     // A session sized for 4 refuses 5; a session larger than the table cannot be made.
     let scene = parse(&m, &scene_json(&m, 5).to_string()).unwrap();
@@ -622,7 +622,7 @@ fn api_scenes_that_do_not_fit_the_model_or_session_are_refused() {
     let jrdb = model("jrdb-tiny");
     let traj = model("traj-tiny");
     let mut session = jrdb.session(4).unwrap();
-    let mut out = vec![[0f32; 2]; 12];
+    let mut out = vec![[0f64; 2]; 12];
     let scene_err = |e: Error| match e {
         Error::Scene { path, problem } => (path, problem),
         other => panic!("expected Scene, got {other}"),
@@ -675,7 +675,7 @@ fn api_scenes_that_do_not_fit_the_model_or_session_are_refused() {
     assert!(problem.contains("1 is out of range for a scene of 1 agents"));
 
     // Output slices too short.
-    let mut short = vec![[0f32; 2]; 11];
+    let mut short = vec![[0f64; 2]; 11];
     for e in [
         session.predict(&scene, &mut short).unwrap_err(),
         session.predict_all(&scene, &mut short).unwrap_err(),
@@ -689,7 +689,7 @@ fn api_scenes_that_do_not_fit_the_model_or_session_are_refused() {
         }
     }
     // A batch with one bad scene fails naming that scene's problem.
-    let mut two = vec![[0f32; 2]; 24];
+    let mut two = vec![[0f64; 2]; 24];
     assert!(matches!(
         session.predict_batch(&[scene.clone(), empty], &mut two).unwrap_err(),
         Error::Scene { path, .. } if path == "agents"
@@ -704,7 +704,7 @@ fn api_scenes_that_do_not_fit_the_model_or_session_are_refused() {
 fn finite_or_typed(model: &Model, scene: &Scene) -> (usize, usize) {
     let c = model.config();
     let mut session = model.session(scene.agents()).unwrap();
-    let mut out = vec![[0f32; 2]; c.t_pred];
+    let mut out = vec![[0f64; 2]; c.t_pred];
     let (mut finite, mut refused) = (0, 0);
     for agent in 0..scene.agents() {
         match session.predict_agent(scene, agent, &mut out) {
@@ -787,7 +787,7 @@ fn huge_finite_inputs_never_give_nan() {
 fn huge_inputs_through_json_never_give_nan() {
     let m = model("jrdb-tiny");
     let mut session = m.session(2).unwrap();
-    let mut out = vec![[0f32; 2]; 12];
+    let mut out = vec![[0f64; 2]; 12];
     for token in ["1e30", "-3.4e38", "3.4e38"] {
         let text = edited(&m, 2, |v| {
             v["agents"][1]["trajectory"][0] =

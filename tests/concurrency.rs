@@ -37,7 +37,7 @@ fn scene(model: &Model, n: usize, seed: usize) -> Scene {
     s
 }
 
-fn bits(out: &[[f32; 2]]) -> Vec<u32> {
+fn bits(out: &[[f64; 2]]) -> Vec<u64> {
     out.iter().flatten().map(|v| v.to_bits()).collect()
 }
 
@@ -59,23 +59,23 @@ fn one_model_many_threads_bit_identical() {
         let max_n = scenes.iter().map(Scene::agents).max().unwrap();
         // Single-threaded references: primary, every agent, and the batch.
         let mut session = model.session(max_n).unwrap();
-        let primary: Vec<Vec<u32>> = scenes
+        let primary: Vec<Vec<u64>> = scenes
             .iter()
             .map(|s| {
-                let mut out = vec![[0f32; 2]; t_pred];
+                let mut out = vec![[0f64; 2]; t_pred];
                 session.predict(s, &mut out).unwrap();
                 bits(&out)
             })
             .collect();
-        let all: Vec<Vec<u32>> = scenes
+        let all: Vec<Vec<u64>> = scenes
             .iter()
             .map(|s| {
-                let mut out = vec![[0f32; 2]; s.agents() * t_pred];
+                let mut out = vec![[0f64; 2]; s.agents() * t_pred];
                 session.predict_all(s, &mut out).unwrap();
                 bits(&out)
             })
             .collect();
-        let batch: Vec<u32> = primary.concat();
+        let batch: Vec<u64> = primary.concat();
         drop(session);
 
         let start = Instant::now();
@@ -86,8 +86,8 @@ fn one_model_many_threads_bit_identical() {
                         (&model, &scenes, &primary, &all, &batch);
                     scope.spawn(move || {
                         let mut session = model.session(max_n).unwrap();
-                        let mut out = vec![[0f32; 2]; max_n * t_pred];
-                        let mut batch_out = vec![[0f32; 2]; scenes.len() * t_pred];
+                        let mut out = vec![[0f64; 2]; max_n * t_pred];
+                        let mut batch_out = vec![[0f64; 2]; scenes.len() * t_pred];
                         let mut rounds = 0;
                         while rounds < MAX_ROUNDS && (rounds == 0 || start.elapsed() < BUDGET) {
                             // Each thread walks the scenes in its own order.
@@ -144,7 +144,7 @@ fn concurrent_loads_and_drops() {
     let path = fixtures_dir().join("jrdb-tiny.weights.safetensors");
     let reference = {
         let m = Model::load(&path).unwrap();
-        let mut out = vec![[0f32; 2]; m.config().t_pred];
+        let mut out = vec![[0f64; 2]; m.config().t_pred];
         m.session(3)
             .unwrap()
             .predict(&scene(&m, 3, 0), &mut out)
@@ -162,7 +162,7 @@ fn concurrent_loads_and_drops() {
                         transmotion::LoadMode::Memory
                     };
                     let m = Model::load_with(path, mode).unwrap();
-                    let mut out = vec![[0f32; 2]; m.config().t_pred];
+                    let mut out = vec![[0f64; 2]; m.config().t_pred];
                     m.session(3)
                         .unwrap()
                         .predict(&scene(&m, 3, 0), &mut out)

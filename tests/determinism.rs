@@ -53,12 +53,12 @@ fn scene(model: &Model, n: usize, seed: u32) -> Scene {
     s
 }
 
-fn bits(out: &[[f32; 2]]) -> Vec<u32> {
+fn bits(out: &[[f64; 2]]) -> Vec<u64> {
     out.iter().flatten().map(|v| v.to_bits()).collect()
 }
 
-fn predict(model: &Model, max_agents: usize, s: &Scene) -> Vec<u32> {
-    let mut out = vec![[0f32; 2]; model.config().t_pred];
+fn predict(model: &Model, max_agents: usize, s: &Scene) -> Vec<u64> {
+    let mut out = vec![[0f64; 2]; model.config().t_pred];
     model
         .session(max_agents)
         .unwrap()
@@ -77,7 +77,7 @@ fn repeated_runs_sessions_and_workspace_sizes_agree() {
         let s = scene(&m, 5, 1);
         let reference = predict(&m, 5, &s);
         let mut session = m.session(5).unwrap();
-        let mut out = vec![[f32::NAN; 2]; t_pred];
+        let mut out = vec![[f64::NAN; 2]; t_pred];
         for _ in 0..3 {
             session.predict(&s, &mut out).unwrap();
             assert_eq!(bits(&out), reference, "{name}: same session again");
@@ -92,7 +92,7 @@ fn repeated_runs_sessions_and_workspace_sizes_agree() {
         session.predict(&s, &mut out).unwrap();
         assert_eq!(bits(&out), reference, "{name}: after a larger scene");
         session.predict(&small, &mut out).unwrap();
-        out.fill([f32::INFINITY; 2]);
+        out.fill([f64::INFINITY; 2]);
         session.predict(&s, &mut out).unwrap();
         assert_eq!(bits(&out), reference, "{name}: after a smaller scene");
     }
@@ -119,7 +119,7 @@ fn batch_company_does_not_change_a_result() {
         ];
         let mut session = m.session(8).unwrap();
         for batch in &batches {
-            let mut out = vec![[0f32; 2]; batch.len() * t_pred];
+            let mut out = vec![[0f64; 2]; batch.len() * t_pred];
             session.predict_batch(batch, &mut out).unwrap();
             for (k, member) in batch.iter().enumerate() {
                 let got = bits(&out[k * t_pred..(k + 1) * t_pred]);
@@ -142,13 +142,13 @@ fn predict_all_rows_equal_each_agent_as_primary() {
         let t_pred = m.config().t_pred;
         let s = scene(&m, 4, 11);
         let mut session = m.session(4).unwrap();
-        let mut all = vec![[0f32; 2]; 4 * t_pred];
+        let mut all = vec![[0f64; 2]; 4 * t_pred];
         session.predict_all(&s, &mut all).unwrap();
         for agent in 0..4 {
             if !s.has_last_position(agent) {
                 continue;
             }
-            let mut one = vec![[0f32; 2]; t_pred];
+            let mut one = vec![[0f64; 2]; t_pred];
             session.predict_agent(&s, agent, &mut one).unwrap();
             assert_eq!(bits(&all[agent * t_pred..(agent + 1) * t_pred]), bits(&one));
             let mut primary = s.clone();

@@ -58,7 +58,7 @@ fn original_checkpoints_convert_and_match_the_reference() {
         let mut session = model
             .session(cases.iter().map(|c| c.agents).max().unwrap())
             .unwrap();
-        let mut future = vec![[0f32; 2]; config.t_pred];
+        let mut future = vec![[0f64; 2]; config.t_pred];
         for case in &cases {
             let scene = f.scene(case, &config);
             session.predict(&scene, &mut future).unwrap();

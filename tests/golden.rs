@@ -102,7 +102,7 @@ fn every_fixture_case_matches_the_reference() {
         let cases = f.cases();
         let max_n = cases.iter().map(|c| c.agents).max().unwrap_or(1);
         let mut session = model.session(max_n).unwrap();
-        let mut future = vec![[0f32; 2]; config.t_pred];
+        let mut future = vec![[0f64; 2]; config.t_pred];
         for case in &cases {
             let scene = f.scene(case, &config);
             let mut traced = Collect::default();
@@ -124,7 +124,7 @@ fn every_fixture_case_matches_the_reference() {
                 failures.push(e);
             }
             if case.all {
-                let mut all = vec![[0f32; 2]; case.agents * config.t_pred];
+                let mut all = vec![[0f64; 2]; case.agents * config.t_pred];
                 session.predict_all(&scene, &mut all).unwrap();
                 let name = format!("{}.prediction_all", case.name);
                 if let Err(e) = compare(&name, &flatten(&all), &f.expect(&name).1, PREDICTION_M) {
@@ -165,14 +165,14 @@ fn batches_equal_scenes_run_alone() {
             let scenes: Vec<_> = infos.iter().map(|c| f.scene(c, &config)).collect();
             let max_n = infos.iter().map(|c| c.agents).max().unwrap();
             let mut session = model.session(max_n).unwrap();
-            let mut out = vec![[0f32; 2]; scenes.len() * config.t_pred];
+            let mut out = vec![[0f64; 2]; scenes.len() * config.t_pred];
             session.predict_batch(&scenes, &mut out).unwrap();
             // Against the reference's padded batched forward.
             let name = format!("batch.{batch}.prediction");
             compare(&name, &flatten(&out), &f.expect(&name).1, PREDICTION_M).unwrap();
             // And bit for bit against each scene alone, in a fresh session.
             for (k, scene) in scenes.iter().enumerate() {
-                let mut alone = vec![[0f32; 2]; config.t_pred];
+                let mut alone = vec![[0f64; 2]; config.t_pred];
                 model
                     .session(scene.agents())
                     .unwrap()

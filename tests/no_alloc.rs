@@ -45,9 +45,9 @@ fn prediction_entry_points_do_not_allocate() {
         let n = 5;
         let scenes = [scene_for(&model, n), scene_for(&model, 2)];
         let mut session = model.session(n).unwrap();
-        let mut one = vec![[0f32; 2]; t_pred];
-        let mut all = vec![[0f32; 2]; n * t_pred];
-        let mut batch = vec![[0f32; 2]; 2 * t_pred];
+        let mut one = vec![[0f64; 2]; t_pred];
+        let mut all = vec![[0f64; 2]; n * t_pred];
+        let mut batch = vec![[0f64; 2]; 2 * t_pred];
         // Warm-up outside the count (nothing should need it, but a lazily
         // initialised library would be caught by the second round anyway).
         session.predict(&scenes[0], &mut one).unwrap();

@@ -44,7 +44,7 @@ fn two_thread_predictions_do_not_allocate_on_any_thread() {
                 }
             }
             let mut session = model.session_with_threads(n, 2).unwrap();
-            let mut out = vec![[0f32; 2]; n * c.t_pred];
+            let mut out = vec![[0f64; 2]; n * c.t_pred];
             session.predict_all(&scene, &mut out).unwrap(); // workers warm up
             let before = COUNT.load(Ordering::SeqCst);
             for _ in 0..3 {

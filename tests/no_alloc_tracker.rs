@@ -70,7 +70,7 @@ fn tracking_filling_and_predicting_with_every_cue_do_not_allocate() {
     let mut tracker = Tracker::new(c, capacity).unwrap();
     let mut scene = tracker.scene();
     let mut session = model.session(capacity.tracks).unwrap();
-    let mut future = vec![[0f32; 2]; c.t_pred];
+    let mut future = vec![[0f64; 2]; c.t_pred];
     let (mut predicted, mut refused, mut most, mut cues) = (0, 0, 0, 0);
     let counted = allocations(|| {
         for (f, (t, obs)) in feed.iter().enumerate() {
@@ -146,7 +146,7 @@ fn replaying_eth_ucy_hotel_does_not_allocate() {
     let mut tracker = Tracker::new(c, capacity).unwrap();
     let mut scene = tracker.scene();
     let mut session = model.session(capacity.tracks).unwrap();
-    let mut future = vec![[0f32; 2]; c.t_pred];
+    let mut future = vec![[0f64; 2]; c.t_pred];
     let mut predicted = 0;
     let counted = allocations(|| {
         for (f, (t, obs)) in frames.iter().enumerate() {

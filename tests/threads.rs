@@ -59,15 +59,15 @@ fn one_two_and_three_threads_give_the_same_bits() {
             let scene = scene(&model, n);
             // Every agent as primary for the tiny models; the primary only for the full ones.
             let agents = if name.ends_with("tiny") { n } else { 1 };
-            let mut reference = vec![[0f32; 2]; n * t_pred];
-            let run = |s: &mut transmotion::Session, out: &mut [[f32; 2]]| {
+            let mut reference = vec![[0f64; 2]; n * t_pred];
+            let run = |s: &mut transmotion::Session, out: &mut [[f64; 2]]| {
                 for (a, chunk) in out.chunks_exact_mut(t_pred).take(agents).enumerate() {
                     s.predict_agent(&scene, a, chunk).unwrap();
                 }
             };
             run(&mut sessions[0], &mut reference);
             for s in &mut sessions[1..] {
-                let mut out = vec![[0f32; 2]; n * t_pred];
+                let mut out = vec![[0f64; 2]; n * t_pred];
                 run(s, &mut out);
                 assert_eq!(
                     out,
@@ -76,7 +76,7 @@ fn one_two_and_three_threads_give_the_same_bits() {
                     s.threads()
                 );
                 // The traced path (agents one at a time, rows over threads) too.
-                let mut traced = vec![[0f32; 2]; t_pred];
+                let mut traced = vec![[0f64; 2]; t_pred];
                 s.predict_traced(&scene, 0, &mut traced, &mut Collect::default())
                     .unwrap();
                 assert_eq!(
@@ -103,7 +103,7 @@ fn multi_threaded_sessions_still_match_the_reference() {
         let mut session = model
             .session_with_threads(cases.iter().map(|c| c.agents).max().unwrap(), 2)
             .unwrap();
-        let mut future = vec![[0f32; 2]; config.t_pred];
+        let mut future = vec![[0f64; 2]; config.t_pred];
         for case in &cases {
             session
                 .predict(&f.scene(case, &config), &mut future)
@@ -126,7 +126,7 @@ fn pinned_sessions_give_the_same_bits_and_bad_cpus_are_clear_errors() {
     assert_eq!(pinned.threads(), 2);
     for n in [1, 4] {
         let scene = scene(&model, n);
-        let (mut a, mut b) = (vec![[0f32; 2]; t_pred], vec![[0f32; 2]; t_pred]);
+        let (mut a, mut b) = (vec![[0f64; 2]; t_pred], vec![[0f64; 2]; t_pred]);
         plain.predict(&scene, &mut a).unwrap();
         pinned.predict(&scene, &mut b).unwrap();
         assert_eq!(a, b, "N={n}: a pinned session differs");
@@ -152,7 +152,7 @@ fn predictions_after_idle_spells_give_the_same_bits() {
     let mut two = model.session_with_threads(4, 2).unwrap();
     for (round, n) in [1usize, 4, 1, 4].into_iter().enumerate() {
         let scene = scene(&model, n);
-        let (mut a, mut b) = (vec![[0f32; 2]; t_pred], vec![[0f32; 2]; t_pred]);
+        let (mut a, mut b) = (vec![[0f64; 2]; t_pred], vec![[0f64; 2]; t_pred]);
         one.predict(&scene, &mut a).unwrap();
         std::thread::sleep(std::time::Duration::from_millis(30));
         two.predict(&scene, &mut b).unwrap();

@@ -222,7 +222,7 @@ fn replay(
             radius: caps.radius,
         }
     };
-    let (mut mine, mut theirs) = (vec![[0f32; 2]; t_pred], vec![[0f32; 2]; t_pred]);
+    let (mut mine, mut theirs) = (vec![[0f64; 2]; t_pred], vec![[0f64; 2]; t_pred]);
     for f in 0..table.frames {
         let t = t0 + f as f64 * config.dt;
         tracker.observe(t, &table.observations(f)).unwrap();
@@ -714,7 +714,7 @@ fn cues_are_kept_at_the_frames_and_interpolated_between() {
     };
     assert!(missing(Cue::Pose3d, 3) > 0 && missing(Cue::Pose3d, 2) == 0);
     assert!(missing(Cue::Pose2d, 0) > 0 && missing(Cue::Box2d, 0) > 0);
-    let mut future = vec![[0f32; 2]; c.t_pred];
+    let mut future = vec![[0f64; 2]; c.t_pred];
     model
         .session(4)
         .unwrap()

@@ -112,6 +112,40 @@ pub struct tm_model {
 /// (`Session::owning`), so it stays valid after `tm_model_free`.
 pub struct tm_session {
     session: Session<'static>,
+    /// `[max_agents × t_pred]` float64 predictions for the float32 entry
+    /// points, which convert them (allocated with the session: `tm_predict*`
+    /// never allocate).
+    world: Vec<[f64; 2]>,
+}
+
+impl tm_session {
+    fn new(session: Session<'static>) -> tm_session {
+        let need = session.max_agents() * session.model().config().t_pred;
+        tm_session {
+            session,
+            world: vec![[0.0; 2]; need],
+        }
+    }
+
+    /// Runs `predict` into the float64 scratch (as long as `out`, at most
+    /// the most any call needs) and, on success only, copies its first
+    /// `need` positions to `out` through `convert`: the float32 entry points
+    /// are the float64 ones plus one rounding, and a failed call leaves
+    /// `out` untouched.
+    fn predict_into<T>(
+        &mut self,
+        out: &mut [[T; 2]],
+        need: usize,
+        convert: fn(f64) -> T,
+        predict: impl FnOnce(&mut Session<'static>, &mut [[f64; 2]]) -> transmotion::Result<()>,
+    ) -> Result<(), Fail> {
+        let len = out.len().min(self.world.len());
+        predict(&mut self.session, &mut self.world[..len])?;
+        for (o, w) in out.iter_mut().zip(&self.world[..need.min(len)]) {
+            *o = [convert(w[0]), convert(w[1])];
+        }
+        Ok(())
+    }
 }
 
 /// A scene under construction: the engine's scene plus which cues of each
@@ -220,10 +254,12 @@ fn non_null<T>(p: *const T, name: &str) -> Result<(), Fail> {
     }
 }
 
-/// `len` positions of output at `out` (`2·len` floats), checked against `out_len` floats.
-unsafe fn out_positions<'a>(out: *mut f32, out_len: usize) -> Result<&'a mut [[f32; 2]], Fail> {
+/// The `out_len / 2` whole positions of the output at `out` (`out_len`
+/// floats or doubles); an odd trailing element is left alone.
+unsafe fn out_positions<'a, T>(out: *mut T, out_len: usize) -> Result<&'a mut [[T; 2]], Fail> {
     non_null(out, "out")?;
-    // An odd trailing float is left alone (`out_len / 2` whole positions).
+    // SAFETY: the caller passes `out_len` writable elements at `out`
+    // (checked non-null), not aliased during the call.
     Ok(std::slice::from_raw_parts_mut(out, out_len)
         .as_chunks_mut::<2>()
         .0)
@@ -344,7 +380,7 @@ pub unsafe extern "C" fn tm_session_new_threads(
         let model = ptr_ref(model, "model")?;
         let out = ptr_mut(out, "out")?;
         let session = Session::owning(Arc::clone(&model.model), max_agents, threads)?;
-        *out = Box::into_raw(Box::new(tm_session { session }));
+        *out = Box::into_raw(Box::new(tm_session::new(session)));
         Ok(())
     })
 }
@@ -371,7 +407,7 @@ pub unsafe extern "C" fn tm_session_new_pinned(
         // (checked non-null; the count is bounded above).
         let cpus = std::slice::from_raw_parts(cpus, n_cpus);
         let session = Session::owning_pinned(Arc::clone(&model.model), max_agents, cpus)?;
-        *out = Box::into_raw(Box::new(tm_session { session }));
+        *out = Box::into_raw(Box::new(tm_session::new(session)));
         Ok(())
     })
 }
@@ -474,13 +510,13 @@ pub unsafe extern "C" fn tm_scene_set_primary(scene: *mut tm_scene, agent: usize
     })
 }
 
-/// Sets all of `agent`'s points of `cue` from `values[points × channels]` and
-/// `present[points]` (NULL: all present); all or nothing.
-unsafe fn set_cue(
+/// Sets all of `agent`'s points of `cue` from `values[points × channels]`
+/// (float or double) and `present[points]` (NULL: all present); all or nothing.
+unsafe fn set_cue<T: Copy + Into<f64>>(
     scene: *mut tm_scene,
     agent: usize,
     cue: Cue,
-    values: *const f32,
+    values: *const T,
     present: *const u8,
 ) -> tm_status {
     boundary(|| {
@@ -508,16 +544,28 @@ unsafe fn set_cue(
         let joints = if cue.is_pose() { s.joints } else { 1 };
         let points = s.t_obs * joints;
         let ch = cue.channels();
+        // SAFETY: the caller passes `points × channels` readable values at
+        // `values` (checked non-null) and, unless NULL, `points` flags at
+        // `present`, as the header documents for each setter.
         let values = std::slice::from_raw_parts(values, points * ch);
         let present = (!present.is_null()).then(|| std::slice::from_raw_parts(present, points));
         let is_present = |p: usize| present.is_none_or(|m| m[p] != 0);
         // Check everything first so that a bad value leaves the scene unchanged.
         for p in (0..points).filter(|&p| is_present(p)) {
-            if let Some(v) = values[p * ch..(p + 1) * ch].iter().find(|v| !v.is_finite()) {
+            let bad = values[p * ch..(p + 1) * ch]
+                .iter()
+                .map(|&v| v.into())
+                .find(|v: &f64| !v.is_finite() || v.abs() > f32::MAX as f64);
+            if let Some(v) = bad {
+                let problem = if v.is_finite() {
+                    "overflows float32"
+                } else {
+                    "is not finite"
+                };
                 return Err(fail(
                     TM_ERR_SCENE,
                     format!(
-                        "agent {agent} {} frame {} joint {}: value {v} is not finite",
+                        "agent {agent} {} frame {} joint {}: value {v} {problem}",
                         cue.json_key(),
                         p / joints,
                         p % joints
@@ -531,7 +579,7 @@ unsafe fn set_cue(
         let mut buf = [0f64; 4];
         for p in (0..points).filter(|&p| is_present(p)) {
             for (b, &v) in buf.iter_mut().zip(&values[p * ch..(p + 1) * ch]) {
-                *b = v as f64;
+                *b = v.into();
             }
             s.scene
                 .set(cue, agent, p / joints, p % joints, &buf[..ch])?;
@@ -546,6 +594,16 @@ pub unsafe extern "C" fn tm_scene_set_trajectory(
     scene: *mut tm_scene,
     agent: usize,
     xy: *const f32,
+    present: *const u8,
+) -> tm_status {
+    set_cue(scene, agent, Cue::Trajectory, xy, present)
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn tm_scene_set_trajectory_f64(
+    scene: *mut tm_scene,
+    agent: usize,
+    xy: *const f64,
     present: *const u8,
 ) -> tm_status {
     set_cue(scene, agent, Cue::Trajectory, xy, present)
@@ -582,6 +640,16 @@ pub unsafe extern "C" fn tm_scene_set_pose_3d(
 }
 
 #[no_mangle]
+pub unsafe extern "C" fn tm_scene_set_pose_3d_f64(
+    scene: *mut tm_scene,
+    agent: usize,
+    values: *const f64,
+    present: *const u8,
+) -> tm_status {
+    set_cue(scene, agent, Cue::Pose3d, values, present)
+}
+
+#[no_mangle]
 pub unsafe extern "C" fn tm_scene_set_pose_2d(
     scene: *mut tm_scene,
     agent: usize,
@@ -592,6 +660,104 @@ pub unsafe extern "C" fn tm_scene_set_pose_2d(
 }
 
 // ---------------------------------------------------------------- predict
+//
+// Each prediction has a float64 entry point (`_f64`: the engine's own
+// output) and a float32 one (the same positions rounded to float32: lossy at
+// map-scale coordinates). Both go through the session's float64 scratch, so
+// that `out` is written only on success.
+
+fn keep(v: f64) -> f64 {
+    v
+}
+
+fn round_f32(v: f64) -> f32 {
+    v as f32
+}
+
+/// `predict` of the primary: `out[t_pred]`.
+unsafe fn predict_primary<T>(
+    session: *mut tm_session,
+    scene: *const tm_scene,
+    out: *mut T,
+    out_len: usize,
+    convert: fn(f64) -> T,
+) -> tm_status {
+    boundary(|| {
+        let s = ptr_ref(scene, "scene")?;
+        let session = ptr_mut(session, "session")?;
+        let out = out_positions(out, out_len)?;
+        let need = session.session.model().config().t_pred;
+        session.predict_into(out, need, convert, |session, world| {
+            session.predict(&s.scene, world)
+        })
+    })
+}
+
+/// `predict_agent`: `out[t_pred]`.
+unsafe fn predict_agent<T>(
+    session: *mut tm_session,
+    scene: *const tm_scene,
+    agent: usize,
+    out: *mut T,
+    out_len: usize,
+    convert: fn(f64) -> T,
+) -> tm_status {
+    boundary(|| {
+        let s = ptr_ref(scene, "scene")?;
+        let session = ptr_mut(session, "session")?;
+        let out = out_positions(out, out_len)?;
+        let need = session.session.model().config().t_pred;
+        session.predict_into(out, need, convert, |session, world| {
+            session.predict_agent(&s.scene, agent, world)
+        })
+    })
+}
+
+/// `predict_all`: `out[agents × t_pred]`.
+unsafe fn predict_all<T>(
+    session: *mut tm_session,
+    scene: *const tm_scene,
+    out: *mut T,
+    out_len: usize,
+    convert: fn(f64) -> T,
+) -> tm_status {
+    boundary(|| {
+        let s = ptr_ref(scene, "scene")?;
+        let session = ptr_mut(session, "session")?;
+        let out = out_positions(out, out_len)?;
+        let need = s.scene.agents() * session.session.model().config().t_pred;
+        if need > session.world.len() && out.len() >= need {
+            // More agents than the session holds: the engine's own error
+            // (what predicting agent 0 reports), not the scratch's length.
+            session.session.check_scene(&s.scene, 0)?;
+        }
+        session.predict_into(out, need, convert, |session, world| {
+            session.predict_all(&s.scene, world)
+        })
+    })
+}
+
+/// `predict_with_attention`: `out[t_pred]` and the maps.
+unsafe fn predict_with_attention<T>(
+    session: *mut tm_session,
+    scene: *const tm_scene,
+    agent: usize,
+    out: *mut T,
+    out_len: usize,
+    attention: *mut tm_attention,
+    convert: fn(f64) -> T,
+) -> tm_status {
+    boundary(|| {
+        let s = ptr_ref(scene, "scene")?;
+        let session = ptr_mut(session, "session")?;
+        let attention = ptr_mut(attention, "attention")?;
+        let out = out_positions(out, out_len)?;
+        let need = session.session.model().config().t_pred;
+        session.predict_into(out, need, convert, |session, world| {
+            session.predict_with_attention(&s.scene, agent, world, &mut attention.maps)
+        })
+    })
+}
 
 #[no_mangle]
 pub unsafe extern "C" fn tm_predict(
@@ -600,13 +766,17 @@ pub unsafe extern "C" fn tm_predict(
     out: *mut f32,
     out_len: usize,
 ) -> tm_status {
-    boundary(|| {
-        let s = ptr_ref(scene, "scene")?;
-        let session = ptr_mut(session, "session")?;
-        let out = out_positions(out, out_len)?;
-        session.session.predict(&s.scene, out)?;
-        Ok(())
-    })
+    predict_primary(session, scene, out, out_len, round_f32)
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn tm_predict_f64(
+    session: *mut tm_session,
+    scene: *const tm_scene,
+    out: *mut f64,
+    out_len: usize,
+) -> tm_status {
+    predict_primary(session, scene, out, out_len, keep)
 }
 
 #[no_mangle]
@@ -617,13 +787,18 @@ pub unsafe extern "C" fn tm_predict_agent(
     out: *mut f32,
     out_len: usize,
 ) -> tm_status {
-    boundary(|| {
-        let s = ptr_ref(scene, "scene")?;
-        let session = ptr_mut(session, "session")?;
-        let out = out_positions(out, out_len)?;
-        session.session.predict_agent(&s.scene, agent, out)?;
-        Ok(())
-    })
+    predict_agent(session, scene, agent, out, out_len, round_f32)
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn tm_predict_agent_f64(
+    session: *mut tm_session,
+    scene: *const tm_scene,
+    agent: usize,
+    out: *mut f64,
+    out_len: usize,
+) -> tm_status {
+    predict_agent(session, scene, agent, out, out_len, keep)
 }
 
 #[no_mangle]
@@ -633,13 +808,17 @@ pub unsafe extern "C" fn tm_predict_all(
     out: *mut f32,
     out_len: usize,
 ) -> tm_status {
-    boundary(|| {
-        let s = ptr_ref(scene, "scene")?;
-        let session = ptr_mut(session, "session")?;
-        let out = out_positions(out, out_len)?;
-        session.session.predict_all(&s.scene, out)?;
-        Ok(())
-    })
+    predict_all(session, scene, out, out_len, round_f32)
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn tm_predict_all_f64(
+    session: *mut tm_session,
+    scene: *const tm_scene,
+    out: *mut f64,
+    out_len: usize,
+) -> tm_status {
+    predict_all(session, scene, out, out_len, keep)
 }
 
 // ---------------------------------------------------------------- attention
@@ -675,16 +854,19 @@ pub unsafe extern "C" fn tm_predict_with_attention(
     out_len: usize,
     attention: *mut tm_attention,
 ) -> tm_status {
-    boundary(|| {
-        let s = ptr_ref(scene, "scene")?;
-        let session = ptr_mut(session, "session")?;
-        let attention = ptr_mut(attention, "attention")?;
-        let out = out_positions(out, out_len)?;
-        session
-            .session
-            .predict_with_attention(&s.scene, agent, out, &mut attention.maps)?;
-        Ok(())
-    })
+    predict_with_attention(session, scene, agent, out, out_len, attention, round_f32)
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn tm_predict_with_attention_f64(
+    session: *mut tm_session,
+    scene: *const tm_scene,
+    agent: usize,
+    out: *mut f64,
+    out_len: usize,
+    attention: *mut tm_attention,
+) -> tm_status {
+    predict_with_attention(session, scene, agent, out, out_len, attention, keep)
 }
 
 #[no_mangle]

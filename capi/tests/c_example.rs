@@ -168,8 +168,9 @@ fn bits(v: &[f32]) -> Vec<u32> {
     v.iter().map(|x| x.to_bits()).collect()
 }
 
-fn flatten(p: &[[f32; 2]]) -> Vec<f32> {
-    p.iter().flat_map(|p| *p).collect()
+/// The positions rounded to float32, as the C API's float entry points give them.
+fn flatten(p: &[[f64; 2]]) -> Vec<f32> {
+    p.iter().flat_map(|p| [p[0] as f32, p[1] as f32]).collect()
 }
 
 fn check_against_rust(exe: &Path, weights: &Path) {
@@ -181,7 +182,7 @@ fn check_against_rust(exe: &Path, weights: &Path) {
     let mut session = model.session(3).unwrap();
     let t_pred = c.t_pred;
 
-    let mut future = vec![[0f32; 2]; t_pred];
+    let mut future = vec![[0f64; 2]; t_pred];
     session.predict(&scene, &mut future).unwrap();
     let want = flatten(&future);
     assert_eq!(
@@ -191,7 +192,7 @@ fn check_against_rust(exe: &Path, weights: &Path) {
         weights.display()
     );
 
-    let mut all = vec![[0f32; 2]; 3 * t_pred];
+    let mut all = vec![[0f64; 2]; 3 * t_pred];
     session.predict_all(&scene, &mut all).unwrap();
     for a in 0..3 {
         let want = flatten(&all[a * t_pred..(a + 1) * t_pred]);
@@ -210,6 +211,22 @@ fn check_against_rust(exe: &Path, weights: &Path) {
         bits(&got["attention 1"]),
         bits(&flatten(&all[t_pred..2 * t_pred])),
         "attention 1"
+    );
+    // The double prediction: the Rust API's float64 positions, bit for bit.
+    let double: Vec<u64> = text
+        .lines()
+        .find_map(|l| l.strip_prefix("double primary 0: "))
+        .unwrap_or_else(|| panic!("no double line\n{text}"))
+        .split_whitespace()
+        .map(|x| x.parse::<f64>().unwrap().to_bits())
+        .collect();
+    session.predict(&scene, &mut future).unwrap();
+    let want: Vec<u64> = future.iter().flatten().map(|v| v.to_bits()).collect();
+    assert_eq!(
+        double,
+        want,
+        "{}: double primary\n{text}",
+        weights.display()
     );
     assert!(text.contains("empty trajectory: TM_ERR_SCENE"), "{text}");
 }

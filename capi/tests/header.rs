@@ -113,6 +113,8 @@ fn c_type_of_rust(t: &str) -> String {
         "u8" => "uint8_t",
         "u32" => "uint32_t",
         "f32" => "float",
+        "f64" => "double",
+        "u64" => "uint64_t",
         "c_char" => "char",
         "c_int" => "int",
         "()" => "void",

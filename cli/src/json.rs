@@ -7,7 +7,7 @@ use std::fmt::Write;
 use transmotion::{AttentionMaps, Scene};
 
 /// Appends `{"id": ..., "trajectory": [[x, y], ...]}` to a predictions list being written.
-pub fn write_prediction(out: &mut String, id: &str, trajectory: &[[f32; 2]]) {
+pub fn write_prediction(out: &mut String, id: &str, trajectory: &[[f64; 2]]) {
     out.push_str("{\"id\":");
     out.push_str(&json_string(id));
     out.push_str(",\"trajectory\":[");
@@ -16,9 +16,9 @@ pub fn write_prediction(out: &mut String, id: &str, trajectory: &[[f32; 2]]) {
             out.push(',');
         }
         out.push('[');
-        push_f32(out, p[0]);
+        push_f64(out, p[0]);
         out.push(',');
-        push_f32(out, p[1]);
+        push_f64(out, p[1]);
         out.push(']');
     }
     out.push_str("]}");
@@ -108,8 +108,10 @@ fn write_row(out: &mut String, row: &[f32]) {
     out.push(']');
 }
 
-/// Shortest representation that reads back as the same float32.
-fn push_f32(out: &mut String, v: f32) {
+/// Shortest representation that reads back as the same float64 (a JSON
+/// number: digits, `.`, and an exponent such as `1e-7` or `1e17` only at
+/// extreme magnitudes; predictions are finite).
+fn push_f64(out: &mut String, v: f64) {
     let _ = write!(out, "{v:?}");
 }
 

@@ -25,7 +25,7 @@ pub struct PlotAgent {
     /// Observed positions, oldest first; `None` where missing.
     pub observed: Vec<Option<[f64; 2]>>,
     /// Predicted world positions, if this agent was predicted.
-    pub prediction: Option<Vec<[f32; 2]>>,
+    pub prediction: Option<Vec<[f64; 2]>>,
     /// Ground-plane (x, y) of the 3D pose's joints at the last observed frame (present joints only).
     pub pose: Vec<[f64; 2]>,
 }
@@ -130,9 +130,7 @@ impl<'a> Svg<'a> {
         for a in &plot.agents {
             a.observed.iter().flatten().for_each(|&p| add(p));
             a.pose.iter().for_each(|&p| add(p));
-            for p in a.prediction.iter().flatten() {
-                add([p[0] as f64, p[1] as f64]);
-            }
+            a.prediction.iter().flatten().for_each(|&p| add(p));
         }
         plot.truth.iter().flatten().for_each(|&p| add(p));
         if !lo[0].is_finite() {
@@ -277,7 +275,7 @@ impl<'a> Svg<'a> {
         if let Some(pred) = &agent.prediction {
             let mut d = String::new();
             let start = last.into_iter();
-            let pts = start.chain(pred.iter().map(|p| [p[0] as f64, p[1] as f64]));
+            let pts = start.chain(pred.iter().copied());
             for (i, p) in pts.enumerate() {
                 let (x, y) = self.px(p);
                 let _ = write!(d, "{}{x:.2} {y:.2} ", if i == 0 { "M" } else { "L" });
@@ -289,7 +287,7 @@ impl<'a> Svg<'a> {
                 d.trim_end()
             );
             for p in pred {
-                let (x, y) = self.px([p[0] as f64, p[1] as f64]);
+                let (x, y) = self.px(*p);
                 let _ = writeln!(
                     s,
                     r#"<circle cx="{x:.2}" cy="{y:.2}" r="2.2" fill="white" stroke="{colour}" stroke-width="1.2"/>"#

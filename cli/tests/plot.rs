@@ -278,7 +278,7 @@ fn library_plot_counts_and_escapes() {
     let mut plot = Plot::from_scene(&scene);
     plot.title = "a \"quoted\" <title>".into();
     let mut session = model.session(4).unwrap();
-    let mut future = vec![[0f32; 2]; c.t_pred];
+    let mut future = vec![[0f64; 2]; c.t_pred];
     for a in [0, 3] {
         session.predict_agent(&scene, a, &mut future).unwrap();
         plot.agents[a].prediction = Some(future.clone());

@@ -121,7 +121,7 @@ pub(crate) fn forward<T: Tracer>(
     pool: Option<&Pool>,
     scene: &Scene,
     primary: usize,
-    out: &mut [[f32; 2]],
+    out: &mut [[f64; 2]],
     mut maps: Option<&mut AttentionMaps>,
     tracer: &mut T,
 ) -> Result<()> {

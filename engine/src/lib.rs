@@ -18,7 +18,7 @@
 //! for t in 0..model.config().t_obs {
 //!     scene.set_position(a, t, [1.0 + 0.4 * t as f64, 2.0])?;
 //! }
-//! let mut future = vec![[0.0f32; 2]; model.config().t_pred];
+//! let mut future = vec![[0.0f64; 2]; model.config().t_pred];
 //! session.predict(&scene, &mut future)?;
 //! # Ok::<(), transmotion::Error>(())
 //! ```

@@ -1,5 +1,6 @@
 //! Normalisation (docs/model.md §4), bit for bit as `converter/normalise.py`:
-//! float64 arithmetic, then a cast to float32.
+//! float64 arithmetic, then a cast to float32 (the model's inputs; its
+//! output goes back to world coordinates in float64, [`to_world`]).
 //!
 //! - trajectory: `f32(v - origin)` where present, 0 where missing; origin is
 //!   the primary's last observed position. The T_pred future tokens repeat the
@@ -106,15 +107,13 @@ pub(crate) fn scene_agent(m: usize, primary: usize) -> usize {
     }
 }
 
-/// De-normalisation: `out[i] = f32(pred[i] + origin)` in float64, for the
-/// `[T_pred × 2]` prediction `pred` in the normalised frame. False (and
-/// `out` written only up to it) at the first non-finite position.
-pub(crate) fn to_world(out: &mut [[f32; 2]], pred: &[f32], origin: [f64; 2]) -> bool {
+/// De-normalisation: `out[i] = f64(pred[i]) + origin`, in float64 and kept
+/// in float64 (world coordinates at map scale, ~5e6 m, need its 53 bits),
+/// for the `[T_pred × 2]` prediction `pred` in the normalised frame. False
+/// (and `out` written only up to it) at the first non-finite position.
+pub(crate) fn to_world(out: &mut [[f64; 2]], pred: &[f32], origin: [f64; 2]) -> bool {
     for (o, p) in out.iter_mut().zip(pred.chunks_exact(2)) {
-        let world = [
-            (p[0] as f64 + origin[0]) as f32,
-            (p[1] as f64 + origin[1]) as f32,
-        ];
+        let world = [p[0] as f64 + origin[0], p[1] as f64 + origin[1]];
         if !(world[0].is_finite() && world[1].is_finite()) {
             return false;
         }

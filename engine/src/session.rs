@@ -129,7 +129,7 @@ impl<'m> Session<'m> {
     }
 
     /// Predicts the scene's primary agent: `out[T_pred]` world positions.
-    pub fn predict(&mut self, scene: &Scene, out: &mut [[f32; 2]]) -> Result<()> {
+    pub fn predict(&mut self, scene: &Scene, out: &mut [[f64; 2]]) -> Result<()> {
         self.predict_agent(scene, scene.primary(), out)
     }
 
@@ -138,13 +138,13 @@ impl<'m> Session<'m> {
         &mut self,
         scene: &Scene,
         agent: usize,
-        out: &mut [[f32; 2]],
+        out: &mut [[f64; 2]],
     ) -> Result<()> {
         self.run(scene, agent, out, None, &mut NoTrace)
     }
 
     /// Predicts every agent in turn as the primary: `out[N × T_pred]`, agent-major.
-    pub fn predict_all(&mut self, scene: &Scene, out: &mut [[f32; 2]]) -> Result<()> {
+    pub fn predict_all(&mut self, scene: &Scene, out: &mut [[f64; 2]]) -> Result<()> {
         let t_pred = self.model.config.t_pred;
         let need = scene.agents() * t_pred;
         if out.len() < need {
@@ -161,7 +161,7 @@ impl<'m> Session<'m> {
 
     /// Predicts the primary of each scene: `out[B × T_pred]`. Each result is
     /// exactly the one the scene gets alone (scenes never see each other).
-    pub fn predict_batch(&mut self, scenes: &[Scene], out: &mut [[f32; 2]]) -> Result<()> {
+    pub fn predict_batch(&mut self, scenes: &[Scene], out: &mut [[f64; 2]]) -> Result<()> {
         let t_pred = self.model.config.t_pred;
         let need = scenes.len() * t_pred;
         if out.len() < need {
@@ -185,7 +185,7 @@ impl<'m> Session<'m> {
         &mut self,
         scene: &Scene,
         agent: usize,
-        out: &mut [[f32; 2]],
+        out: &mut [[f64; 2]],
         maps: &mut AttentionMaps,
     ) -> Result<()> {
         maps.clear();
@@ -204,7 +204,7 @@ impl<'m> Session<'m> {
         &mut self,
         scene: &Scene,
         agent: usize,
-        out: &mut [[f32; 2]],
+        out: &mut [[f64; 2]],
         tracer: &mut T,
     ) -> Result<()> {
         self.run(scene, agent, out, None, tracer)
@@ -214,7 +214,7 @@ impl<'m> Session<'m> {
         &mut self,
         scene: &Scene,
         agent: usize,
-        out: &mut [[f32; 2]],
+        out: &mut [[f64; 2]],
         maps: Option<&mut AttentionMaps>,
         tracer: &mut T,
     ) -> Result<()> {

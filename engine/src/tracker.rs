@@ -8,7 +8,7 @@
 //! let mut tracker = Tracker::new(c, TrackerCapacity::at_rate(c, 256, 1))?;
 //! let mut scene = tracker.scene();            // grown once: refilling it never allocates
 //! let mut session = model.session(256)?;
-//! let mut future = vec![[0.0f32; 2]; c.t_pred];
+//! let mut future = vec![[0.0f64; 2]; c.t_pred];
 //! tracker.observe(0.0, &[Observation::new(17, [1.0, 2.0])])?;
 //! for &id in tracker.frame_tracks() {
 //!     tracker.fill_scene_with(id, Neighbours::ALL, &mut scene)?;

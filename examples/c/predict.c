@@ -11,7 +11,8 @@
  * Every input value is a short binary fraction (multiples of 1/64), so float
  * and double hold it exactly: capi/tests/c_example.rs rebuilds the same
  * scene through the Rust API and checks that the numbers printed here are
- * bit for bit the Rust API's (printed with %.9g, which round-trips a float).
+ * bit for bit the Rust API's (printed with %.9g, which round-trips a float,
+ * and %.17g for the double prediction, which round-trips a double).
  *
  * Build (see README.md, "C API"):
  *     cc -std=c99 -I include examples/c/predict.c -L target/release \
@@ -132,6 +133,16 @@ int main(int argc, char** argv) {
 
     CHECK(tm_predict(session, scene, future, n));
     print_positions("primary 0", future, info.t_pred);
+
+    /* The same prediction in double: the engine's own float64 world
+     * coordinates (use the *_f64 functions for map-scale coordinates). */
+    double future64[2 * 64];
+    if (info.t_pred <= 64) {
+        CHECK(tm_predict_f64(session, scene, future64, 2 * 64));
+        printf("double primary 0:");
+        for (size_t i = 0; i < n; i++) printf(" %.17g", future64[i]);
+        printf("\n");
+    }
 
     CHECK(tm_predict_all(session, scene, future, AGENTS * n));
     for (size_t a = 0; a < AGENTS; a++) {

@@ -25,7 +25,7 @@ pub fn check_error(e: &Error) {
 }
 
 /// A prediction result must be finite, or the typed non-finite error.
-fn check_prediction(result: transmotion::Result<()>, out: &[[f32; 2]]) {
+fn check_prediction(result: transmotion::Result<()>, out: &[[f64; 2]]) {
     match result {
         Ok(()) => assert!(
             out.iter().flatten().all(|v| v.is_finite()),
@@ -49,12 +49,12 @@ pub fn weights_bytes(scratch: &Path, bytes: &[u8]) {
             // The in-memory model once, against the mapped one's primary rows.
             let c = b.config();
             let n = c.person_rows.min(3);
-            let mut out = vec![[0f32; 2]; c.t_pred];
+            let mut out = vec![[0f64; 2]; c.t_pred];
             let r = b
                 .session(n)
                 .map(|mut s| s.predict(&synthetic_scene(c, n), &mut out));
             if let (Ok(Ok(())), false) = (&r, full.is_empty()) {
-                let bits: Vec<u32> = out.iter().flatten().map(|v| v.to_bits()).collect();
+                let bits: Vec<u64> = out.iter().flatten().map(|v| v.to_bits()).collect();
                 assert_eq!(
                     bits[..],
                     full[..bits.len()],
@@ -76,7 +76,7 @@ pub fn weights_bytes(scratch: &Path, bytes: &[u8]) {
 
 /// Predicts a small synthetic scene that gives every cue of `model`; returns
 /// the predictions (bits) so two models can be compared.
-pub fn exercise(model: &Model) -> Vec<u32> {
+pub fn exercise(model: &Model) -> Vec<u64> {
     let c = model.config();
     let n = c.person_rows.min(3);
     let scene = synthetic_scene(c, n);
@@ -87,7 +87,7 @@ pub fn exercise(model: &Model) -> Vec<u32> {
             return Vec::new();
         }
     };
-    let mut out = vec![[0f32; 2]; n * c.t_pred];
+    let mut out = vec![[0f64; 2]; n * c.t_pred];
     let r = session.predict(&scene, &mut out[..c.t_pred]);
     check_prediction(r, &out[..c.t_pred]);
     let r = session.predict_all(&scene, &mut out);
@@ -146,7 +146,7 @@ pub fn scene_bytes(models: &[Model], bytes: &[u8]) {
         assert!(n >= 1 && n <= c.person_rows && scene.primary() < n);
         assert!(scene.has_last_position(scene.primary()));
         let mut session = model.session(n).expect("a parsed scene fits a session");
-        let mut out = vec![[0f32; 2]; n * c.t_pred];
+        let mut out = vec![[0f64; 2]; n * c.t_pred];
         let r = session.predict(&scene, &mut out[..c.t_pred]);
         check_prediction(r, &out[..c.t_pred]);
         if n <= 4 {

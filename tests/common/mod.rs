@@ -310,6 +310,10 @@ pub fn compare(what: &str, got: &[f32], want: &[f32], tol: Tolerance) -> Result<
     Ok(worst.1)
 }
 
-pub fn flatten(points: &[[f32; 2]]) -> Vec<f32> {
-    points.iter().flat_map(|p| [p[0], p[1]]).collect()
+/// World positions rounded to float32, as the reference writes them (`f32(pred + o)`).
+pub fn flatten(points: &[[f64; 2]]) -> Vec<f32> {
+    points
+        .iter()
+        .flat_map(|p| [p[0] as f32, p[1] as f32])
+        .collect()
 }

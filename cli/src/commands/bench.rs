@@ -33,7 +33,7 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
     };
     let scene = transmotion_cli::synthetic::scene(c, n, &cues)?;
     let mut session = model.session_with_threads(n, o.threads)?;
-    let mut future = vec![[0f32; 2]; c.t_pred];
+    let mut future = vec![[0f64; 2]; c.t_pred];
     let warmup = (o.iters / 10).clamp(3, 50);
     for _ in 0..warmup {
         session.predict(&scene, &mut future)?;

@@ -87,13 +87,9 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
             let most = samples.iter().map(|s| s.agents).max().unwrap_or(1);
             let mut session = model.session_with_threads(most, o.threads)?;
             let mut scene = Scene::for_config(model.config());
-            let mut out = vec![[0f32; 2]; t_pred];
             for s in &samples {
                 s.fill_scene(&mut scene)?;
-                session.predict(&scene, &mut out)?;
-                for (p, o) in pred.iter_mut().zip(&out) {
-                    *p = [o[0] as f64, o[1] as f64];
-                }
+                session.predict(&scene, &mut pred)?;
                 eth_ucy::accumulate(&pred, &s.future, &mut ade, &mut fde);
             }
         }

@@ -42,7 +42,7 @@ pub(crate) fn run(o: &Options, attention: bool) -> Result<(), Failure> {
     let mut session = model.session(n)?;
     let mut plot = Plot::from_scene(&scene);
     let primary = scene.primary();
-    let mut future = vec![[0f32; 2]; c.t_pred];
+    let mut future = vec![[0f64; 2]; c.t_pred];
     let mut maps = AttentionMaps::new(&model, n)?;
     session
         .predict_with_attention(&scene, primary, &mut future, &mut maps)

@@ -73,7 +73,7 @@ struct Predictor<'m> {
     scene: Scene,
     session: Option<transmotion::Session<'m>>,
     maps: Option<AttentionMaps>,
-    future: Vec<[f32; 2]>,
+    future: Vec<[f64; 2]>,
 }
 
 impl<'m> Predictor<'m> {

@@ -107,10 +107,9 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
     let progress = std::io::stderr().is_terminal() && n >= 100;
     let mut out = String::new();
     let mut times = Vec::with_capacity(n);
-    let mut futures: Vec<[f32; 2]> = Vec::new();
+    let mut futures: Vec<[f64; 2]> = Vec::new();
     let mut observations: Vec<Observation> = Vec::new();
     let mut errors: Vec<Option<(f64, f64)>> = vec![None; samples.len()];
-    let mut pred = vec![[0f64; 2]; t_pred];
     let mut max_tracks = 0;
     for (i, frame) in data.frames.iter().enumerate() {
         observations.clear();
@@ -145,11 +144,8 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
             if txt {
                 let key = (frame.frame_id.to_bits(), data.peds[id as usize].to_bits());
                 if let Some(&s) = sample_of.get(&key) {
-                    for (p, f) in pred.iter_mut().zip(future) {
-                        *p = [f[0] as f64, f[1] as f64];
-                    }
                     let (mut ade, mut fde) = (0.0, 0.0);
-                    eth_ucy::accumulate(&pred, &samples[s].1.future, &mut ade, &mut fde);
+                    eth_ucy::accumulate(future, &samples[s].1.future, &mut ade, &mut fde);
                     errors[s] = Some((ade, fde));
                 }
             }
