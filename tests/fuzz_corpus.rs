@@ -102,6 +102,29 @@ fn scene_bytes_corpus() {
     });
 }
 
+fn tiny_models() -> Vec<Model> {
+    ["jrdb-tiny", "jta-tiny", "traj-tiny"]
+        .iter()
+        .map(|n| Model::load(tiny(n)).unwrap())
+        .collect()
+}
+
+#[test]
+fn tracker_calls_corpus() {
+    let models = tiny_models();
+    replay("tracker_calls", 10, |bytes| {
+        fuzz_paths::tracker_calls(&models, bytes)
+    });
+}
+
+#[test]
+fn stream_frames_corpus() {
+    let models = tiny_models();
+    replay("stream_frames", 10, |bytes| {
+        fuzz_paths::stream_frames(&models, bytes)
+    });
+}
+
 #[test]
 fn the_fuzz_project_stays_outside_the_workspace() {
     // `cargo test` must not need cargo-fuzz or nightly: fuzz/ is its own workspace.

@@ -961,6 +961,13 @@ fn every_bad_frame_is_refused_with_its_error_and_changes_nothing() {
     let mut cases: Vec<(f64, Vec<Observation>, String, Option<TrackerError>)> = vec![
         (f64::NAN, vec![ok(1)], "frame time NaN is not finite".into(), None),
         (f64::NEG_INFINITY, vec![ok(1)], "frame time -inf is not finite".into(), None),
+        (f64::INFINITY, vec![], "frame time inf is not finite".into(), None),
+        (
+            -1e12,
+            vec![ok(1)],
+            format!("frame time -1e12 s is beyond ±{:e} s, where float64 no longer resolves the model step", 1e11 * dt),
+            Some(TrackerError::BadTime { t: -1e12, limit: 1e11 * dt }),
+        ),
         (
             1e12,
             vec![ok(1)],
@@ -993,6 +1000,12 @@ fn every_bad_frame_is_refused_with_its_error_and_changes_nothing() {
             Some(TrackerError::BadValue { id: 1, cue: Cue::Box3d, joint: None, value: 1e39 }),
         ),
         (t, vec![ok(1).with_pose_3d(&bad_pose)], "track 1 pose_3d joint 4: value NaN is not finite".into(), None),
+        (
+            t,
+            vec![Observation::new(3, [0.0, -f64::MAX])],
+            "track 3 xy: value -1.7976931348623157e308 overflows float32".into(),
+            Some(TrackerError::BadValue { id: 3, cue: Cue::Trajectory, joint: None, value: -f64::MAX }),
+        ),
         (
             t,
             vec![ok(2).with_pose_2d(&huge_pose)],
@@ -1132,5 +1145,150 @@ fn every_bad_frame_is_refused_with_its_error_and_changes_nothing() {
     ] {
         let e = Tracker::new(&c, capacity).unwrap_err();
         assert!(matches!(e, Error::InvalidArgument(_)), "{e}");
+    }
+}
+
+/// `fill_scene_with` refused: the wrong scene, a bad radius, an unknown
+/// track (never seen, expired, cleared), each with its exact error, checked
+/// in that order; the scene passed in and the tracker are left as they were.
+/// `Tracker::new` refuses an empty or absurd capacity.
+#[test]
+fn every_bad_request_is_refused_with_its_error_and_changes_nothing() {
+    let c = config("jta-tiny");
+    let (dt, t_obs, joints) = (c.dt, c.t_obs, c.joints);
+    let mut tracker = Tracker::new(&c, TrackerCapacity::at_rate(&c, 4, 1)).unwrap();
+    // 1 and 2 seen now, 3 last seen T_obs steps ago (expired), 4 never.
+    tracker
+        .observe(0.0, &[Observation::new(3, [9.0, 9.0])])
+        .unwrap();
+    let frame = [
+        Observation::new(1, [0.0, 0.0]).with_box_2d([1.0, 2.0, 3.0, 4.0]),
+        Observation::new(2, [1.0, 1.0]),
+    ];
+    tracker.observe(t_obs as f64 * dt, &frame).unwrap();
+    assert_eq!(tracker.tracks().collect::<Vec<_>>(), [1, 2]);
+    let before = state(&mut tracker);
+
+    let radius = |r| Neighbours {
+        nearest: Some(1),
+        radius: Some(r),
+    };
+    // the scenes: the right shape, a frame more, a joint more, none at all
+    let (right, long, other_joints, empty) = (0, 1, 2, 3);
+    let mut scenes = [
+        tracker.scene(),
+        Scene::new(t_obs + 1, joints),
+        Scene::new(t_obs, joints + 1),
+        Scene::new(0, 0),
+    ];
+    let shape = |t, j| {
+        (
+            format!("scene is shaped for {t} observed frames and {j} joints, the tracker's model has {t_obs} and {joints}"),
+            TrackerError::SceneShape { t_obs: t, joints: j, expected_t_obs: t_obs, expected_joints: joints },
+        )
+    };
+    let bad_radius = |r: f64| {
+        (
+            format!("neighbour radius {r} is not a finite, non-negative number of metres"),
+            TrackerError::BadRadius { radius: r },
+        )
+    };
+    let unknown = |id: u64| {
+        (
+            format!("no live track has id {id}"),
+            TrackerError::UnknownTrack { id },
+        )
+    };
+    let cases = [
+        (1, Neighbours::ALL, long, shape(t_obs + 1, joints)),
+        (1, Neighbours::ALL, other_joints, shape(t_obs, joints + 1)),
+        // the shape before the radius before the id
+        (4, radius(f64::NAN), empty, shape(0, 0)),
+        (4, radius(-1.0), right, bad_radius(-1.0)),
+        (
+            1,
+            radius(f64::NEG_INFINITY),
+            right,
+            bad_radius(f64::NEG_INFINITY),
+        ),
+        (1, radius(f64::INFINITY), right, bad_radius(f64::INFINITY)),
+        (1, radius(-1e-300), right, bad_radius(-1e-300)),
+        (4, Neighbours::ALL, right, unknown(4)),
+        (3, radius(1.0), right, unknown(3)),
+        (u64::MAX, Neighbours::ALL, right, unknown(u64::MAX)),
+    ];
+    // Each scene holds something first: an error must leave it as it was.
+    for scene in &mut scenes {
+        scene.add_agent("kept");
+    }
+    for (id, neighbours, which, (message, error)) in cases {
+        let scene = &mut scenes[which];
+        let scene_before = format!("{scene:?}");
+        let e = tracker.fill_scene_with(id, neighbours, scene).unwrap_err();
+        assert_eq!(format!("{e:?}"), format!("{error:?}"), "{message}"); // NaN-safe
+        assert_eq!(e.to_string(), message);
+        assert_eq!(
+            format!("{scene:?}"),
+            scene_before,
+            "{message}: the scene changed"
+        );
+        let lib: Error = e.into();
+        assert_eq!(lib.to_string(), format!("tracker: {message}"));
+    }
+    // fill_scene is fill_scene_with(.., ALL, ..)
+    assert_eq!(
+        tracker.fill_scene(4, &mut scenes[right]),
+        Err(TrackerError::UnknownTrack { id: 4 })
+    );
+    assert_eq!(
+        tracker
+            .fill_scene(1, &mut scenes[long])
+            .unwrap_err()
+            .to_string(),
+        shape(t_obs + 1, joints).0
+    );
+    assert_eq!(
+        state(&mut tracker),
+        before,
+        "a refused request changed the tracker"
+    );
+    // zero and negative zero are radii
+    for r in [0.0, -0.0] {
+        tracker
+            .fill_scene_with(1, radius(r), &mut scenes[right])
+            .unwrap();
+        assert_eq!(ids(&scenes[right]), ["1"]);
+    }
+    // after clear, every id is unknown
+    tracker.clear();
+    for id in [1, 2, 3] {
+        assert_eq!(
+            tracker.fill_scene(id, &mut scenes[right]),
+            Err(TrackerError::UnknownTrack { id })
+        );
+    }
+
+    // Tracker::new
+    for (capacity, message) in [
+        (
+            TrackerCapacity { tracks: 0, history: 9 },
+            "invalid argument: tracker capacity must be at least 1 track and 1 observation, got 0 tracks and 9 observations",
+        ),
+        (
+            TrackerCapacity { tracks: 9, history: 0 },
+            "invalid argument: tracker capacity must be at least 1 track and 1 observation, got 9 tracks and 0 observations",
+        ),
+        (
+            TrackerCapacity { tracks: usize::MAX, history: 2 },
+            "invalid argument: tracker capacity of 18446744073709551615 tracks × 2 observations is too large",
+        ),
+        (
+            TrackerCapacity { tracks: 1 << 40, history: 1 << 20 },
+            "invalid argument: tracker capacity of 1099511627776 tracks × 1048576 observations is too large",
+        ),
+    ] {
+        let e = Tracker::new(&c, capacity).unwrap_err();
+        assert!(matches!(e, Error::InvalidArgument(_)), "{e}");
+        assert_eq!(e.to_string(), message);
     }
 }

@@ -37,6 +37,22 @@ pub struct Input {
     pub peds: Vec<f64>,
 }
 
+/// The ring a track needs: one more than the most frames within any
+/// `T_obs·dt` (plus tolerance) of the input, and at least `T_obs + 1`
+/// (stream's tracker capacity).
+pub fn history_needed(frames: &[Frame], config: &Config) -> usize {
+    let span = config.t_obs as f64 * config.dt * (1.0 + 4.0 * transmotion::tracker::TIME_TOLERANCE);
+    let mut most = 0;
+    let mut first = 0;
+    for (j, f) in frames.iter().enumerate() {
+        while frames[first].t < f.t - span {
+            first += 1;
+        }
+        most = most.max(j - first + 1);
+    }
+    (most + 1).max(config.t_obs + 1)
+}
+
 /// One frame per line: `{"t": seconds, "tracks": [...]}`.
 pub fn read_jsonl(path: &Path, text: &str, config: &Config) -> Result<Input, String> {
     use serde_json::Value;

@@ -11,11 +11,16 @@
 //! - the memory-mapped and the in-memory load of the same bytes agree;
 //! - a prediction is finite or `Error::NonFiniteOutput`, never NaN or Inf.
 //!
-//! Only `transmotion` and `serde_json` are used, so the test crate can include it.
+//! Only `transmotion`, `transmotion_cli` (stream's frame parser) and
+//! `serde_json` are used, so the test crate can include it.
 
 use serde_json::{Map, Value};
 use std::path::Path;
-use transmotion::{json, Config, Cue, Error, LoadMode, Model, Scene};
+use transmotion::tracker::{MAX_TIME_STEPS, TIME_TOLERANCE};
+use transmotion::{
+    json, Config, Cue, Error, LoadMode, Model, Neighbours, Observation, Scene, Tracker,
+    TrackerCapacity, TrackerError,
+};
 
 /// Every error must be one clear line.
 pub fn check_error(e: &Error) {
@@ -592,4 +597,583 @@ pub fn weights_structured(scratch: &Path, base: &RawFile, ops: &[u8]) {
     let mut file = base.clone();
     mutate(&mut file, ops);
     weights_bytes(scratch, &file.bytes());
+}
+
+// ------------------------------------------------------------- the tracker
+
+/// A predicted point, whichever float type `Session::predict` writes.
+pub trait Point: Copy + Default + std::fmt::Debug {
+    fn finite(&self) -> bool;
+}
+impl Point for [f32; 2] {
+    fn finite(&self) -> bool {
+        self.iter().all(|v| v.is_finite())
+    }
+}
+impl Point for [f64; 2] {
+    fn finite(&self) -> bool {
+        self.iter().all(|v| v.is_finite())
+    }
+}
+
+/// Appends everything `scene` holds to `out` (agent count, ids, the primary,
+/// each cue's given flag, and per point whether present and its value
+/// bits), asserting every present value is finite and fits float32.
+pub fn scene_bits(scene: &Scene, out: &mut Vec<u64>) {
+    out.push(scene.agents() as u64);
+    out.push(scene.primary() as u64);
+    for cue in Cue::VISUAL {
+        out.push(scene.given_cues().any(|c| c == cue) as u64);
+    }
+    for a in 0..scene.agents() {
+        out.extend(scene.id(a).bytes().map(u64::from));
+        out.push(u64::MAX);
+        for cue in Cue::ALL {
+            let joints = if cue.is_pose() { scene.joints() } else { 1 };
+            for k in 0..scene.t_obs() {
+                for j in 0..joints {
+                    match scene.get(cue, a, k, j) {
+                        None => out.push(0),
+                        Some(v) => {
+                            out.push(1);
+                            for &x in v {
+                                assert!(
+                                    x.is_finite() && x.abs() <= f32::MAX as f64,
+                                    "scene value {x} of agent {a} {cue:?} frame {k} joint {j}"
+                                );
+                                out.push(x.to_bits());
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Everything a tracker shows: its time, tracks, frame tracks and, for each
+/// track, the scene it fills with every neighbour and with the nearest two.
+pub fn tracker_state(tracker: &Tracker, scene: &mut Scene) -> Vec<u64> {
+    let mut out = vec![tracker.time().map_or(u64::MAX, f64::to_bits)];
+    out.extend(tracker.tracks());
+    out.push(u64::MAX);
+    out.extend_from_slice(tracker.frame_tracks());
+    out.push(u64::MAX);
+    let near = Neighbours {
+        nearest: Some(2),
+        radius: Some(10.0),
+    };
+    for id in tracker.tracks().collect::<Vec<_>>() {
+        for n in [Neighbours::ALL, near] {
+            tracker
+                .fill_scene_with(id, n, scene)
+                .expect("a live track fills");
+            scene_bits(scene, &mut out);
+        }
+    }
+    out
+}
+
+/// The invariants of an accepted frame: the time, the frame's tracks, each
+/// one a primary whose last observed position is the one just given.
+fn check_accepted(tracker: &Tracker, t: f64, frame: &[Observation], scene: &mut Scene) {
+    assert_eq!(tracker.time(), Some(t));
+    let mut ids: Vec<u64> = frame.iter().map(|o| o.id).collect();
+    ids.sort_unstable();
+    assert_eq!(tracker.frame_tracks(), &ids[..]);
+    let live: Vec<u64> = tracker.tracks().collect();
+    assert!(
+        live.windows(2).all(|w| w[0] < w[1]),
+        "tracks not increasing"
+    );
+    assert!(live.len() <= tracker.capacity().tracks);
+    assert!(ids.iter().all(|id| live.binary_search(id).is_ok()));
+    for o in frame {
+        tracker
+            .fill_scene(o.id, scene)
+            .expect("a frame track fills");
+        assert_eq!(scene.id(0), o.id.to_string());
+        assert!(scene.agents() <= live.len());
+        let last = scene.get(Cue::Trajectory, 0, scene.t_obs() - 1, 0);
+        assert_eq!(
+            last.map(|v| [v[0].to_bits(), v[1].to_bits()]),
+            Some([o.xy[0].to_bits(), o.xy[1].to_bits()]),
+            "track {}: the last observed position is not the observation",
+            o.id
+        );
+    }
+}
+
+/// Checks that the session takes `scene` with agent 0 as the primary and,
+/// while `budget` lasts and the model is small (at most two cues: the jta
+/// model's 435 tokens make a forward pass cost a whole fuzz run), predicts
+/// it: finite values, or `NonFiniteOutput` (absurd but finite inputs).
+fn predict_checked(session: &mut transmotion::Session, scene: &Scene, budget: &mut usize) {
+    if let Err(e) = session.check_scene(scene, 0) {
+        panic!("the session refuses a tracker's scene: {e}");
+    }
+    let c = session.model().config();
+    if *budget == 0 || c.cues.len() > 2 {
+        return;
+    }
+    *budget -= 1;
+    let mut out = vec![Default::default(); c.t_pred];
+    match session.predict(scene, &mut out) {
+        Ok(()) => assert!(
+            out.iter().all(Point::finite),
+            "non-finite prediction: {out:?}"
+        ),
+        Err(e) => {
+            check_error(&e);
+            assert!(
+                matches!(e, Error::NonFiniteOutput { .. }),
+                "a tracker's scene refused: {e}"
+            );
+        }
+    }
+}
+
+/// The same error (by `Debug`, which is exact for floats and NaN).
+fn same(e: &TrackerError, expected: &TrackerError) {
+    assert_eq!(format!("{e:?}"), format!("{expected:?}"));
+}
+
+/// A value: mostly ordinary, sometimes NaN, ±Inf, beyond float32, huge,
+/// tiny or any bit pattern.
+fn value(r: &mut Reader) -> Option<f64> {
+    let b = r.byte()?;
+    if b < 200 {
+        let lo = r.byte()?;
+        return Some((b as f64 - 100.0) / 8.0 + lo as f64 / 4096.0);
+    }
+    Some(match b % 12 {
+        0 => f64::NAN,
+        1 => f64::INFINITY,
+        2 => f64::NEG_INFINITY,
+        3 => 1e39,
+        4 => f32::MAX as f64,
+        5 => -(f32::MAX as f64),
+        6 => 1e30,
+        7 => -0.0,
+        8 => f64::MIN_POSITIVE / 2.0,
+        9 => 3.5e38,
+        10 => -1e20,
+        _ => {
+            let mut bits = 0u64;
+            for _ in 0..8 {
+                bits = bits << 8 | r.byte()? as u64;
+            }
+            f64::from_bits(bits)
+        }
+    })
+}
+
+/// A frame time relative to the tracker's latest: mostly a step forward of
+/// dt/8 .. 4·dt, sometimes the same, backwards, non-finite or out of range.
+fn frame_time(r: &mut Reader, last: Option<f64>, dt: f64) -> Option<f64> {
+    let b = r.byte()?;
+    let last = last.unwrap_or(0.0);
+    Some(match b {
+        0..=159 => last + (1 + b % 32) as f64 * dt / 8.0,
+        160..=175 => last,
+        176..=191 => last - (b - 175) as f64 * dt / 4.0,
+        _ => match b % 10 {
+            0 => f64::NAN,
+            1 => f64::INFINITY,
+            2 => f64::NEG_INFINITY,
+            3 => 1e11 * dt,
+            4 => -1e11 * dt,
+            5 => 1e11 * dt * (1.0 + 1e-12),
+            6 => last + TIME_TOLERANCE * dt / 2.0,
+            7 => last + 1e-300,
+            8 => last + 100.0 * dt,
+            _ => value(r)?,
+        },
+    })
+}
+
+/// One observation, owning its poses.
+struct Given {
+    id: u64,
+    xy: [f64; 2],
+    box_3d: Option<[f64; 4]>,
+    box_2d: Option<[f64; 4]>,
+    pose_3d: Option<Vec<Option<[f64; 3]>>>,
+    pose_2d: Option<Vec<Option<[f64; 2]>>>,
+}
+
+impl Given {
+    fn observation(&self) -> Observation<'_> {
+        Observation {
+            id: self.id,
+            xy: self.xy,
+            box_3d: self.box_3d,
+            box_2d: self.box_2d,
+            pose_3d: self.pose_3d.as_deref(),
+            pose_2d: self.pose_2d.as_deref(),
+        }
+    }
+}
+
+fn values<const N: usize>(r: &mut Reader) -> Option<[f64; N]> {
+    let mut v = [0.0; N];
+    for x in &mut v {
+        *x = value(r)?;
+    }
+    Some(v)
+}
+
+/// A pose of `joints` joints (sometimes one more or fewer): whole, empty,
+/// joint by joint, or whole with one joint decoded.
+fn pose<const N: usize>(r: &mut Reader, joints: usize) -> Option<Vec<Option<[f64; N]>>> {
+    let b = r.byte()?;
+    let n = match b >> 6 {
+        0 if joints > 0 => joints - 1,
+        1 => joints + 1,
+        _ => joints,
+    };
+    let base = value(r)?;
+    let plain = |j: usize| Some([base + j as f64 * 0.1; N]);
+    Some(match b % 4 {
+        0 => (0..n).map(plain).collect(),
+        1 => vec![None; n],
+        2 => {
+            let mut p = Vec::with_capacity(n);
+            for _ in 0..n {
+                p.push(if r.byte()? < 64 {
+                    None
+                } else {
+                    Some(values(r)?)
+                });
+            }
+            p
+        }
+        _ => {
+            let mut p: Vec<_> = (0..n).map(plain).collect();
+            if n > 0 {
+                let j = r.byte()? as usize % n;
+                p[j] = Some(values(r)?);
+            }
+            p
+        }
+    })
+}
+
+fn given(r: &mut Reader, joints: usize) -> Option<Given> {
+    let b = r.byte()?;
+    let id = match b {
+        0..=239 => (b % 10) as u64,
+        240..=247 => u64::MAX - (b - 240) as u64,
+        _ => {
+            let mut id = 0u64;
+            for _ in 0..8 {
+                id = id << 8 | r.byte()? as u64;
+            }
+            id
+        }
+    };
+    let xy = values(r)?;
+    let cues = r.byte()?;
+    Some(Given {
+        id,
+        xy,
+        box_3d: if cues & 1 != 0 {
+            Some(values(r)?)
+        } else {
+            None
+        },
+        box_2d: if cues & 2 != 0 {
+            Some(values(r)?)
+        } else {
+            None
+        },
+        pose_3d: if cues & 4 != 0 {
+            Some(pose(r, joints)?)
+        } else {
+            None
+        },
+        pose_2d: if cues & 8 != 0 {
+            Some(pose(r, joints)?)
+        } else {
+            None
+        },
+    })
+}
+
+/// Target `tracker_calls`: the bytes as a tracker (one of `models`' configs,
+/// 1..=6 tracks, a history of 1..=24) and a sequence of calls: `observe` with
+/// times that may go backwards or be NaN/Inf/huge, duplicate ids, bad values,
+/// more tracks than capacity, wrong poses; `fill_scene_with` with any id, any
+/// `Neighbours` (NaN / negative / infinite radius), a scene of the wrong
+/// shape; `clear`; predictions of the frame's scenes. Invariants: no panic;
+/// an error is one line, the one the time rules predict, and leaves the
+/// tracker (time, tracks, frame tracks, every scene it fills) as a twin
+/// tracker fed only the accepted frames, and the scene, unchanged; an accepted frame is the latest with its tracks as primaries;
+/// every filled value is finite; a frame track's scene predicts finite
+/// values or `NonFiniteOutput`.
+pub fn tracker_calls(models: &[Model], bytes: &[u8]) {
+    let mut r = Reader(bytes);
+    let Some(b) = r.byte() else { return };
+    let model = &models[b as usize % models.len()];
+    let c = model.config();
+    let Some(b) = r.byte() else { return };
+    let capacity = TrackerCapacity {
+        tracks: 1 + (b % 6) as usize,
+        history: 1 + (b / 6 % 24) as usize,
+    };
+    let mut tracker = Tracker::new(c, capacity).expect("a small tracker");
+    // Takes only the frames `tracker` accepts: what `tracker` must equal.
+    let mut twin = Tracker::new(c, capacity).expect("a small tracker");
+    let mut scene = tracker.scene();
+    let mut probe = tracker.scene();
+    let mut wrong = Scene::new(c.t_obs + 1, c.joints);
+    let mut session = model
+        .session(capacity.tracks.min(c.person_rows))
+        .expect("a small session");
+    let limit = MAX_TIME_STEPS * c.dt;
+    let mut budget = 4;
+    while let Some(op) = r.byte() {
+        match op % 8 {
+            0..=3 => {
+                let Some(t) = frame_time(&mut r, tracker.time(), c.dt) else {
+                    return;
+                };
+                let Some(n) = r.byte() else { return };
+                let mut frame = Vec::new();
+                for _ in 0..n % 10 {
+                    let Some(g) = given(&mut r, c.joints) else {
+                        return;
+                    };
+                    frame.push(g);
+                }
+                let obs: Vec<Observation> = frame.iter().map(Given::observation).collect();
+                let last = tracker.time();
+                match tracker.observe(t, &obs) {
+                    Ok(()) => {
+                        twin.observe(t, &obs)
+                            .expect("the twin takes the same frame");
+                        assert!(t.is_finite() && t.abs() <= limit && last.is_none_or(|l| t > l));
+                        check_accepted(&tracker, t, &obs, &mut probe);
+                    }
+                    Err(e) => {
+                        let message = e.to_string();
+                        assert!(
+                            !message.is_empty() && !message.contains('\n'),
+                            "{message:?}"
+                        );
+                        if !t.is_finite() || t.abs() > limit {
+                            same(&e, &TrackerError::BadTime { t, limit });
+                        } else if let Some(last) = last.filter(|&l| t <= l) {
+                            same(&e, &TrackerError::TimeNotIncreasing { t, last });
+                        } else {
+                            assert!(
+                                matches!(
+                                    e,
+                                    TrackerError::BadValue { .. }
+                                        | TrackerError::CueNotInModel { .. }
+                                        | TrackerError::PoseJoints { .. }
+                                        | TrackerError::DuplicateId { .. }
+                                        | TrackerError::TooManyTracks { .. }
+                                        | TrackerError::HistoryFull { .. }
+                                ),
+                                "observe: {e:?}"
+                            );
+                        }
+                        // the twin never saw the bad frame
+                        let unchanged = tracker_state(&twin, &mut probe);
+                        let after = tracker_state(&tracker, &mut probe);
+                        assert!(
+                            unchanged == after,
+                            "observe: {message}: the tracker changed"
+                        );
+                    }
+                }
+            }
+            4 => {
+                // one request, any id, any neighbours, maybe the wrong scene
+                let (Some(b), Some(k), Some(which)) = (r.byte(), r.byte(), r.byte()) else {
+                    return;
+                };
+                let live: Vec<u64> = tracker.tracks().collect();
+                let id = match live.get(b as usize % 8) {
+                    Some(&id) if b < 200 => id,
+                    _ => b as u64 % 12,
+                };
+                let radius = match k % 8 {
+                    0..=2 => None,
+                    3 => Some(-1.0),
+                    4 => Some(f64::NAN),
+                    5 => Some(f64::INFINITY),
+                    6 => Some(0.0),
+                    _ => Some((k / 8) as f64 / 4.0),
+                };
+                let neighbours = Neighbours {
+                    nearest: (which & 1 == 0).then_some((which >> 2) as usize % 5),
+                    radius,
+                };
+                let target = if which & 2 == 0 {
+                    &mut scene
+                } else {
+                    &mut wrong
+                };
+                let mut before = Vec::new();
+                scene_bits(target, &mut before);
+                let expected = if target.t_obs() != c.t_obs {
+                    Some(TrackerError::SceneShape {
+                        t_obs: c.t_obs + 1,
+                        joints: c.joints,
+                        expected_t_obs: c.t_obs,
+                        expected_joints: c.joints,
+                    })
+                } else if let Some(radius) = radius.filter(|r| !(r.is_finite() && *r >= 0.0)) {
+                    Some(TrackerError::BadRadius { radius })
+                } else if !live.contains(&id) {
+                    Some(TrackerError::UnknownTrack { id })
+                } else {
+                    None
+                };
+                match tracker.fill_scene_with(id, neighbours, target) {
+                    Ok(()) => {
+                        assert!(expected.is_none(), "filled, expected {expected:?}");
+                        let mut bits = Vec::new();
+                        scene_bits(target, &mut bits);
+                        assert_eq!(target.id(0), id.to_string());
+                        let cap = neighbours.nearest.map_or(live.len(), |k| k + 1);
+                        assert!(target.agents() <= cap.min(live.len()));
+                        let ids: Vec<u64> = (1..target.agents())
+                            .map(|a| target.id(a).parse().unwrap())
+                            .collect();
+                        assert!(ids.windows(2).all(|w| w[0] < w[1]) && !ids.contains(&id));
+                    }
+                    Err(e) => {
+                        same(&e, &expected.expect("an error where none was expected"));
+                        let mut after = Vec::new();
+                        scene_bits(target, &mut after);
+                        assert!(before == after, "fill_scene_with: {e}: the scene changed");
+                    }
+                }
+            }
+            5 => {
+                let Some(b) = r.byte() else { return };
+                if b % 4 == 0 {
+                    tracker.clear();
+                    twin.clear();
+                    assert_eq!(tracker.time(), None);
+                    assert_eq!(tracker.tracks().count(), 0);
+                    assert!(tracker.frame_tracks().is_empty());
+                }
+            }
+            _ => {
+                // every frame track's scene, predicted (as stream does)
+                let ids = tracker.frame_tracks().to_vec();
+                for id in ids {
+                    tracker
+                        .fill_scene(id, &mut scene)
+                        .expect("a frame track fills");
+                    assert!(scene.has_last_position(0));
+                    predict_checked(&mut session, &scene, &mut budget);
+                }
+            }
+        }
+    }
+}
+
+// ---------------------------------------------------------- stream frames
+
+/// Target `stream_frames`: the bytes as a JSONL frame stream for each of
+/// `models`, through `transmotion stream`'s own parser
+/// (`transmotion_cli::frames::read_jsonl`) and, when it parses, through a
+/// tracker sized as stream sizes it, every frame's tracks filled (capped at
+/// the session as stream caps them) and predicted. Invariants: no panic; a
+/// parse error names `FILE:LINE:` of an existing line; a parsed
+/// stream has increasing times and ids indexing its name table; observe
+/// refuses only what the parser cannot see (a time beyond the tracker's
+/// range, more live tracks than 1024), never a full history; the scenes are
+/// finite and predict finite values or `NonFiniteOutput`.
+pub fn stream_frames(models: &[Model], bytes: &[u8]) {
+    use transmotion_cli::frames::{history_needed, read_jsonl};
+    let Ok(text) = std::str::from_utf8(bytes) else {
+        return;
+    };
+    let path = Path::new("fuzz.jsonl");
+    let lines = text.lines().count();
+    for model in models {
+        let c = model.config();
+        let input = match read_jsonl(path, text, c) {
+            Ok(input) => input,
+            Err(message) => {
+                // (No one-line check: a key is copied as it is, `\n` and
+                // all; the CLI escapes `\n` and `\r` when it prints.)
+                let rest = message
+                    .strip_prefix("fuzz.jsonl:")
+                    .unwrap_or_else(|| panic!("error without FILE: {message:?}"));
+                let (line, what) = rest.split_once(": ").expect("FILE:LINE: message");
+                let line: usize = line.parse().expect("a line number");
+                assert!(
+                    line >= 1 && line <= lines && !what.is_empty(),
+                    "{message:?}"
+                );
+                continue;
+            }
+        };
+        assert!(input.frames.windows(2).all(|w| w[0].t < w[1].t));
+        let mut seen = vec![false; input.names.len()];
+        for f in &input.frames {
+            assert!(f.t.is_finite());
+            for tr in &f.tracks {
+                seen[tr.id as usize] = true;
+            }
+        }
+        assert!(seen.iter().all(|&s| s), "a name no track uses");
+        if input.frames.is_empty() {
+            continue;
+        }
+        // stream's tracker, session and neighbour cap (commands/stream.rs)
+        let capacity = TrackerCapacity {
+            tracks: input.names.len().clamp(1, 1024),
+            history: history_needed(&input.frames, c),
+        };
+        let mut tracker = Tracker::new(c, capacity).expect("stream's tracker");
+        let mut scene = tracker.scene();
+        let max_agents = capacity.tracks.min(c.person_rows).max(1);
+        let mut session = model.session(max_agents).expect("stream's session");
+        let neighbours = Neighbours {
+            nearest: Some(max_agents - 1),
+            radius: None,
+        };
+        let limit = MAX_TIME_STEPS * c.dt;
+        let mut budget = 4;
+        for f in &input.frames {
+            let obs: Vec<Observation> = f
+                .tracks
+                .iter()
+                .map(|t| Observation {
+                    id: t.id,
+                    xy: t.xy,
+                    box_3d: t.box_3d,
+                    box_2d: t.box_2d,
+                    pose_3d: t.pose_3d.as_deref(),
+                    pose_2d: t.pose_2d.as_deref(),
+                })
+                .collect();
+            if let Err(e) = tracker.observe(f.t, &obs) {
+                assert!(
+                    matches!(e, TrackerError::BadTime { t, .. } if t.abs() > limit)
+                        || matches!(e, TrackerError::TooManyTracks { .. }),
+                    "stream's tracker refused line {}: {e:?}",
+                    f.line
+                );
+                break;
+            }
+            for &id in tracker.frame_tracks() {
+                tracker
+                    .fill_scene_with(id, neighbours, &mut scene)
+                    .expect("a frame track fills");
+                let mut bits = Vec::new();
+                scene_bits(&scene, &mut bits);
+                assert!(scene.agents() <= max_agents && scene.has_last_position(0));
+                predict_checked(&mut session, &scene, &mut budget);
+            }
+        }
+    }
 }

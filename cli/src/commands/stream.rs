@@ -36,9 +36,9 @@ use std::collections::HashMap;
 use std::io::{IsTerminal, Write};
 use std::path::Path;
 use std::time::Instant;
-use transmotion::{Config, Neighbours, Observation, Tracker, TrackerCapacity};
+use transmotion::{Neighbours, Observation, Tracker, TrackerCapacity};
 use transmotion_cli::eth_ucy::{self, NeighbourCaps};
-use transmotion_cli::frames::{read_jsonl, Frame, Input, Track};
+use transmotion_cli::frames::{history_needed, read_jsonl, Frame, Input, Track};
 use transmotion_cli::json::write_prediction;
 
 /// The most tracks the stream's tracker holds at once.
@@ -218,21 +218,6 @@ fn observation(t: &Track) -> Observation<'_> {
         pose_3d: t.pose_3d.as_deref(),
         pose_2d: t.pose_2d.as_deref(),
     }
-}
-
-/// The ring a track needs: one more than the most frames within any
-/// `T_obs·dt` (plus tolerance) of the input, and at least `T_obs + 1`.
-fn history_needed(frames: &[Frame], config: &Config) -> usize {
-    let span = config.t_obs as f64 * config.dt * (1.0 + 4.0 * transmotion::tracker::TIME_TOLERANCE);
-    let mut most = 0;
-    let mut first = 0;
-    for (j, f) in frames.iter().enumerate() {
-        while frames[first].t < f.t - span {
-            first += 1;
-        }
-        most = most.max(j - first + 1);
-    }
-    (most + 1).max(config.t_obs + 1)
 }
 
 /// ETH-UCY rows, grouped into frames; the i-th frame at `i·dt`.

@@ -1,0 +1,25 @@
+//! Bytes as a JSONL frame stream through `transmotion stream`'s parser and,
+//! when it parses, a tracker sized as stream sizes it, every frame's tracks
+//! filled and predicted, for the three tiny models. See fuzz/src/lib.rs.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+use std::sync::OnceLock;
+use transmotion::Model;
+
+static MODELS: OnceLock<Vec<Model>> = OnceLock::new();
+
+fuzz_target!(|data: &[u8]| {
+    let models = MODELS.get_or_init(|| {
+        ["jrdb-tiny", "jta-tiny", "traj-tiny"]
+            .iter()
+            .map(|name| {
+                let path = format!(
+                    "{}/../tests/fixtures/{name}.weights.safetensors",
+                    env!("CARGO_MANIFEST_DIR")
+                );
+                Model::load(&path).expect("tiny fixture")
+            })
+            .collect()
+    });
+    transmotion_fuzz::stream_frames(models, data);
+});
