@@ -40,8 +40,9 @@
  *
  * - tm_model is immutable after tm_model_load: share one model between any
  *   number of threads.
- * - tm_session, tm_scene and tm_attention are per-thread objects: each may
- *   be used by one thread at a time (moving one between threads is fine).
+ * - tm_session, tm_scene, tm_attention and tm_tracker are per-thread
+ *   objects: each may be used by one thread at a time (moving one between
+ *   threads is fine).
  *   Give every thread its own session (a session is the workspace of one
  *   prediction; tm_predict* never allocate memory).
  * - tm_last_error() is per thread.
@@ -126,6 +127,7 @@ typedef struct tm_model tm_model;         /* loaded weights: immutable, shareabl
 typedef struct tm_session tm_session;     /* per-thread workspace */
 typedef struct tm_scene tm_scene;         /* one scene's inputs */
 typedef struct tm_attention tm_attention; /* attention maps of one prediction */
+typedef struct tm_tracker tm_tracker;     /* tracks fed one frame at a time, predicted per frame */
 
 /* ---------------------------------------------------------------- library */
 
@@ -318,6 +320,93 @@ tm_status tm_attention_cue_tokens(const tm_attention* attention, int cue, size_t
  * t_pred latent-query rows. out_len must be t_obs. */
 tm_status tm_attention_temporal(const tm_attention* attention, size_t layer, float* out,
                                 size_t out_len);
+
+/* ---------------------------------------------------------------- tracker
+ *
+ * A live feed of tracked agents, one frame at a time, to every agent of the
+ * latest frame predicted (the Rust Tracker, engine/src/tracker.rs; README,
+ * "Tracker"). Each frame gives a time stamp in seconds (strictly increasing;
+ * any rate: each track's history is resampled to the model's step,
+ * tm_tracker_dt) and one observation per tracked agent, keyed by a uint64_t
+ * id: a world position in double and, for a model with those cues,
+ * optionally a 3D and a 2D box. A track unseen for t_obs steps is dropped.
+ *
+ * tm_tracker_predict predicts every track of the latest frame as the
+ * primary, its neighbours chosen by `transmotion eval`'s rule: every other
+ * track seen in the window, in id order, or only the `nearest` K nearest
+ * and / or those within `radius` metres, and never more than the scene's
+ * agents allow (the tracker's max_agents, the session's, the model's person
+ * table). All of a frame's scenes run as one batch (Session::predict_batch).
+ *
+ * Memory: everything is allocated by tm_tracker_new*: the tracks' histories
+ * and one scene per track, each for min(max_agents, tracks) agents (about
+ * 8 KB per agent for t_obs 8 and 22 joints, so tracks x min(max_agents,
+ * tracks) x 8 KB in all); tm_tracker_observe and tm_tracker_predict never
+ * allocate (except for the message of an error).
+ *
+ * Errors: a refused frame (time not increasing or not finite, a non-finite
+ * value or one beyond float range, a box the model has no cue for, a
+ * duplicate id, more live tracks than the capacity, a full history) is
+ * TM_ERR_INVALID_ARGUMENT with the tracker's message, and leaves the tracker
+ * exactly as it was. The tracker does not keep its model alive; use it with
+ * sessions of that model. */
+
+/* Passed as `nearest` to tm_tracker_predict: no cap on the neighbour count. */
+#define TM_NEIGHBOURS_ALL ((size_t)-1)
+
+/* A tracker for `model`'s frames, cues and step: up to `tracks` live tracks,
+ * each keeping its `history` newest observations (a window needs every
+ * observation of the last t_obs steps: r * t_obs + 1 for r frames per step,
+ * see tm_tracker_new_at_rate; a frame that would push one of those out is
+ * refused). Scenes hold up to `max_agents` agents (1 ..= info.max_agents):
+ * the primary and max_agents - 1 neighbours at most. */
+tm_status tm_tracker_new(const tm_model* model, size_t tracks, size_t history,
+                         size_t max_agents, tm_tracker** out);
+
+/* tm_tracker_new for tracks observed at most `per_step` times per model step
+ * (1: at the model rate): history = per_step * t_obs + 1. */
+tm_status tm_tracker_new_at_rate(const tm_model* model, size_t tracks, size_t per_step,
+                                 size_t max_agents, tm_tracker** out);
+
+/* Frees a tracker (NULL is ignored). */
+void tm_tracker_free(tm_tracker* tracker);
+
+/* Drops every track and the time, as if new. */
+tm_status tm_tracker_clear(tm_tracker* tracker);
+
+/* *out = the model step in seconds (0.4 for the ETH-UCY models). */
+tm_status tm_tracker_dt(const tm_tracker* tracker, double* out);
+
+/* Takes one frame at time `t` (seconds): `n` observations, ids[n] (distinct)
+ * and xy[n * 2] world positions in double. ids and xy may be NULL when n is 0
+ * (a frame with nobody in it). All or nothing: on failure the tracker is
+ * unchanged. */
+tm_status tm_tracker_observe(tm_tracker* tracker, double t, size_t n, const uint64_t* ids,
+                             const double* xy);
+
+/* tm_tracker_observe with boxes: box_3d[n * 4] (h, w, l, rot_z) and
+ * box_2d[n * 4] (left, top, width, height), each NULL when the frame gives
+ * none; box_*_present[n] marks which observations give one (NULL: all). */
+tm_status tm_tracker_observe_boxes(tm_tracker* tracker, double t, size_t n, const uint64_t* ids,
+                                   const double* xy, const double* box_3d,
+                                   const uint8_t* box_3d_present, const double* box_2d,
+                                   const uint8_t* box_2d_present);
+
+/* *out = the number of tracks of the latest frame: how many
+ * tm_tracker_predict predicts (0 before the first frame). */
+tm_status tm_tracker_frame_tracks(const tm_tracker* tracker, size_t* out);
+
+/* Predicts every track of the latest frame with `session` (of the tracker's
+ * model): out_ids[n] their ids (increasing) and out[n * t_pred * 2] their
+ * predicted world positions in double, track-major, *out_n = n. `nearest`:
+ * keep only that many nearest neighbours (TM_NEIGHBOURS_ALL: no cap);
+ * `radius`: only those within that many metres (INFINITY from math.h: no
+ * radius; negative or NaN is an error). ids_len and out_len are the lengths
+ * of out_ids (ids) and out (doubles), checked against n (tm_tracker_frame_tracks).
+ * Outputs are written only on success; the tracker is never changed. */
+tm_status tm_tracker_predict(tm_tracker* tracker, tm_session* session, size_t nearest,
+                             double radius, uint64_t* out_ids, size_t ids_len, double* out,
+                             size_t out_len, size_t* out_n);
 
 #ifdef __cplusplus
 } /* extern "C" */

@@ -26,6 +26,9 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::sync::Arc;
 use transmotion::{AttentionMaps, Config, Cue, Error, Model, Scene, Session};
 
+mod tracker;
+pub use tracker::*;
+
 /// Result of every call (`tm_status` in the header).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

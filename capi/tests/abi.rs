@@ -388,3 +388,509 @@ fn attention_through_the_abi() {
         tm_model_free(m);
     }
 }
+
+// ---------------------------------------------------------------- tracker
+
+/// The tracker tests' feed: six pedestrians (ids 100, 107, ...) walking, each
+/// away for 8 frames in every 32 (dropped, then back as a new track), frame
+/// `k` at `k·dt`: (id, xy, box_2d) per present pedestrian.
+fn feed_frame(k: usize) -> Vec<(u64, [f64; 2], [f64; 4])> {
+    (0..6usize)
+        .filter(|&p| !(k / 8 + p).is_multiple_of(4))
+        .map(|p| {
+            let (pf, kf) = (p as f64, k as f64);
+            let xy = [
+                0.75 * pf + 0.125 * kf * (1 + p % 3) as f64,
+                2.0 - 0.5 * pf + 0.0625 * kf,
+            ];
+            let b = [
+                300.0 + 4.0 * kf + 50.0 * pf,
+                200.0 + pf,
+                60.0,
+                160.0 - 0.25 * kf,
+            ];
+            (100 + 7 * p as u64, xy, b)
+        })
+        .collect()
+}
+
+/// Every track of the tracker's latest frame predicted through the Rust
+/// API (one `predict` per primary), with the C API's neighbour caps.
+fn rust_frame(
+    tracker: &transmotion::Tracker,
+    session: &mut transmotion::Session,
+    caps: transmotion::Neighbours,
+    scene: &mut transmotion::Scene,
+    t_pred: usize,
+) -> (Vec<u64>, Vec<u64>) {
+    let ids = tracker.frame_tracks().to_vec();
+    let mut bits = Vec::new();
+    let mut future = vec![[0f64; 2]; t_pred];
+    for &id in &ids {
+        tracker.fill_scene_with(id, caps, scene).unwrap();
+        session.predict(scene, &mut future).unwrap();
+        bits.extend(future.iter().flatten().map(|v| v.to_bits()));
+    }
+    (ids, bits)
+}
+
+/// The tracker's frames through the C API equal the Rust tracker's scenes
+/// predicted one by one, bit for bit, uncapped and with either cap, for a
+/// model of positions only (fed by `tm_tracker_observe`) and one with 2D
+/// boxes (`tm_tracker_observe_boxes`, some boxes missing).
+#[test]
+fn tracker_predicts_every_track_as_the_rust_tracker_and_session_do() {
+    use transmotion::{Model, Neighbours, Observation, Tracker, TrackerCapacity};
+    for (name, boxes) in [("traj-tiny", false), ("jrdb-tiny", true)] {
+        unsafe {
+            let m = load(name);
+            let i = info(m);
+            let t_pred = i.t_pred;
+            let mut tr = null_mut();
+            let max_agents = 5;
+            assert_eq!(tm_tracker_new_at_rate(m, 8, 1, max_agents, &mut tr), TM_OK);
+            let mut sess = null_mut();
+            assert_eq!(tm_session_new(m, max_agents, &mut sess), TM_OK);
+            let mut dt = 0.0;
+            assert_eq!(tm_tracker_dt(tr, &mut dt), TM_OK);
+            let mut n = 99;
+            assert_eq!(tm_tracker_frame_tracks(tr, &mut n), TM_OK);
+            assert_eq!(n, 0);
+
+            let model = Model::load(weights(name).to_str().unwrap()).unwrap();
+            let c = model.config();
+            assert_eq!(dt, c.dt);
+            let mut rust = Tracker::new(c, TrackerCapacity::at_rate(c, 8, 1)).unwrap();
+            let mut session = model.session(max_agents).unwrap();
+            let mut scene = rust.scene();
+
+            let (mut ids, mut out) = (vec![0u64; 8], vec![0f64; 8 * t_pred * 2]);
+            let mut predicted = 0;
+            for k in 0..48 {
+                let frame = feed_frame(k);
+                let t = k as f64 * dt;
+                let id: Vec<u64> = frame.iter().map(|f| f.0).collect();
+                let xy: Vec<f64> = frame.iter().flat_map(|f| f.1).collect();
+                let b: Vec<f64> = frame.iter().flat_map(|f| f.2).collect();
+                let present: Vec<u8> = id
+                    .iter()
+                    .map(|&i| !(i + k as u64).is_multiple_of(5))
+                    .map(u8::from)
+                    .collect();
+                let status = if boxes {
+                    tm_tracker_observe_boxes(
+                        tr,
+                        t,
+                        frame.len(),
+                        id.as_ptr(),
+                        xy.as_ptr(),
+                        null(),
+                        null(),
+                        b.as_ptr(),
+                        present.as_ptr(),
+                    )
+                } else {
+                    tm_tracker_observe(tr, t, frame.len(), id.as_ptr(), xy.as_ptr())
+                };
+                assert_eq!(status, TM_OK, "frame {k}: {}", last_error());
+                let obs: Vec<Observation> = frame
+                    .iter()
+                    .zip(&present)
+                    .map(|(f, &p)| {
+                        let o = Observation::new(f.0, f.1);
+                        if boxes && p != 0 {
+                            o.with_box_2d(f.2)
+                        } else {
+                            o
+                        }
+                    })
+                    .collect();
+                rust.observe(t, &obs).unwrap();
+
+                let (nearest, radius, caps) = match k % 3 {
+                    0 => (
+                        TM_NEIGHBOURS_ALL,
+                        f64::INFINITY,
+                        Neighbours {
+                            nearest: Some(max_agents - 1),
+                            radius: None,
+                        },
+                    ),
+                    1 => (
+                        2,
+                        f64::INFINITY,
+                        Neighbours {
+                            nearest: Some(2),
+                            radius: None,
+                        },
+                    ),
+                    _ => (
+                        TM_NEIGHBOURS_ALL,
+                        1.5,
+                        Neighbours {
+                            nearest: Some(max_agents - 1),
+                            radius: Some(1.5),
+                        },
+                    ),
+                };
+                let mut got_n = 99;
+                assert_eq!(
+                    tm_tracker_predict(
+                        tr,
+                        sess,
+                        nearest,
+                        radius,
+                        ids.as_mut_ptr(),
+                        ids.len(),
+                        out.as_mut_ptr(),
+                        out.len(),
+                        &mut got_n,
+                    ),
+                    TM_OK,
+                    "frame {k}: {}",
+                    last_error()
+                );
+                let (want_ids, want) = rust_frame(&rust, &mut session, caps, &mut scene, t_pred);
+                assert_eq!(got_n, want_ids.len());
+                assert_eq!(&ids[..got_n], &want_ids[..], "{name} frame {k}");
+                let got: Vec<u64> = out[..got_n * t_pred * 2]
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect();
+                assert_eq!(got, want, "{name} frame {k}");
+                let mut frame_n = 0;
+                assert_eq!(tm_tracker_frame_tracks(tr, &mut frame_n), TM_OK);
+                assert_eq!(frame_n, got_n);
+                predicted += got_n;
+            }
+            assert!(predicted > 100, "{predicted}");
+
+            // tm_tracker_clear forgets everything.
+            assert_eq!(tm_tracker_clear(tr), TM_OK);
+            assert_eq!(tm_tracker_frame_tracks(tr, &mut n), TM_OK);
+            assert_eq!(n, 0);
+            let mut got_n = 99;
+            assert_eq!(
+                tm_tracker_predict(
+                    tr,
+                    sess,
+                    TM_NEIGHBOURS_ALL,
+                    f64::INFINITY,
+                    ids.as_mut_ptr(),
+                    0,
+                    out.as_mut_ptr(),
+                    0,
+                    &mut got_n
+                ),
+                TM_OK
+            );
+            assert_eq!(got_n, 0);
+            // Time may start over after a clear.
+            assert_eq!(tm_tracker_observe(tr, 0.0, 0, null(), null()), TM_OK);
+
+            tm_session_free(sess);
+            tm_tracker_free(tr);
+            tm_model_free(m);
+        }
+    }
+}
+
+/// Null pointers, bad lengths and every refused frame: a status and a
+/// message, outputs untouched, the tracker unchanged.
+#[test]
+fn tracker_errors_are_statuses_and_change_nothing() {
+    unsafe {
+        let m = load("traj-tiny");
+        let i = info(m);
+        let t_pred = i.t_pred;
+        let mut tr = null_mut();
+        assert_eq!(tm_tracker_new(null(), 4, 9, 4, &mut tr), TM_ERR_NULL);
+        assert_eq!(tm_tracker_new(m, 4, 9, 4, null_mut()), TM_ERR_NULL);
+        assert_eq!(tm_tracker_new(m, 0, 9, 4, &mut tr), TM_ERR_INVALID_ARGUMENT);
+        assert!(last_error().contains("capacity"), "{}", last_error());
+        assert_eq!(tm_tracker_new(m, 4, 0, 4, &mut tr), TM_ERR_INVALID_ARGUMENT);
+        assert_eq!(tm_tracker_new(m, 4, 9, 0, &mut tr), TM_ERR_INVALID_ARGUMENT);
+        assert_eq!(
+            tm_tracker_new(m, 4, 9, i.max_agents + 1, &mut tr),
+            TM_ERR_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("max_agents"), "{}", last_error());
+        assert_eq!(
+            tm_tracker_new(m, usize::MAX, usize::MAX, 4, &mut tr),
+            TM_ERR_INVALID_ARGUMENT
+        );
+        assert!(tr.is_null());
+        // History t_obs + 1 and capacity 3 tracks.
+        assert_eq!(tm_tracker_new_at_rate(m, 3, 1, 4, &mut tr), TM_OK);
+        let mut sess = null_mut();
+        assert_eq!(tm_session_new(m, 4, &mut sess), TM_OK);
+        let mut dt = 0.0;
+        assert_eq!(tm_tracker_dt(tr, &mut dt), TM_OK);
+        assert_eq!(tm_tracker_dt(null(), &mut dt), TM_ERR_NULL);
+        assert_eq!(tm_tracker_dt(tr, null_mut()), TM_ERR_NULL);
+        assert_eq!(tm_tracker_clear(null_mut()), TM_ERR_NULL);
+        let mut n = 0;
+        assert_eq!(tm_tracker_frame_tracks(null(), &mut n), TM_ERR_NULL);
+        assert_eq!(tm_tracker_frame_tracks(tr, null_mut()), TM_ERR_NULL);
+        tm_tracker_free(null_mut());
+
+        let ids = [1u64, 2];
+        let xy = [0.0, 0.0, 1.0, 1.0];
+        for k in 0..9 {
+            let t = k as f64 * dt;
+            let moved = [0.25 * k as f64, 0.0, 1.0, 1.0 + 0.25 * k as f64];
+            assert_eq!(
+                tm_tracker_observe(tr, t, 2, ids.as_ptr(), moved.as_ptr()),
+                TM_OK
+            );
+        }
+        let t_last = 8.0 * dt;
+        let len = 2 * t_pred * 2;
+        let predict = |ids_len: usize, out_len: usize| {
+            let mut out_ids = [7u64; 4];
+            let mut out = vec![7f64; 4 * t_pred * 2];
+            let mut n = 99;
+            let s = tm_tracker_predict(
+                tr,
+                sess,
+                TM_NEIGHBOURS_ALL,
+                f64::INFINITY,
+                out_ids.as_mut_ptr(),
+                ids_len,
+                out.as_mut_ptr(),
+                out_len,
+                &mut n,
+            );
+            (s, out_ids, out, n)
+        };
+        let (status, want_ids, want, want_n) = predict(2, len);
+        assert_eq!(status, TM_OK);
+        assert_eq!((want_n, &want_ids[..2]), (2, &ids[..]));
+
+        // Bad lengths and NULLs: nothing written.
+        for (ids_len, out_len) in [(1, len), (2, len - 1), (0, 0)] {
+            let (status, out_ids, out, n) = predict(ids_len, out_len);
+            assert_eq!(status, TM_ERR_INVALID_ARGUMENT, "{ids_len} {out_len}");
+            assert!(last_error().contains("2 tracks"), "{}", last_error());
+            assert!(out_ids.iter().all(|&v| v == 7) && out.iter().all(|&v| v == 7.0) && n == 99);
+        }
+        let (mut oi, mut o, mut on) = ([0u64; 2], vec![0f64; len], 0usize);
+        let p = |tr: *mut tm_tracker,
+                 sess: *mut tm_session,
+                 oi: *mut u64,
+                 o: *mut f64,
+                 on: *mut usize,
+                 radius: f64| {
+            tm_tracker_predict(tr, sess, TM_NEIGHBOURS_ALL, radius, oi, 2, o, len, on)
+        };
+        assert_eq!(
+            p(
+                null_mut(),
+                sess,
+                oi.as_mut_ptr(),
+                o.as_mut_ptr(),
+                &mut on,
+                f64::INFINITY
+            ),
+            TM_ERR_NULL
+        );
+        assert_eq!(
+            p(
+                tr,
+                null_mut(),
+                oi.as_mut_ptr(),
+                o.as_mut_ptr(),
+                &mut on,
+                f64::INFINITY
+            ),
+            TM_ERR_NULL
+        );
+        assert_eq!(
+            p(tr, sess, null_mut(), o.as_mut_ptr(), &mut on, f64::INFINITY),
+            TM_ERR_NULL
+        );
+        assert_eq!(
+            p(
+                tr,
+                sess,
+                oi.as_mut_ptr(),
+                null_mut(),
+                &mut on,
+                f64::INFINITY
+            ),
+            TM_ERR_NULL
+        );
+        assert_eq!(
+            p(
+                tr,
+                sess,
+                oi.as_mut_ptr(),
+                o.as_mut_ptr(),
+                null_mut(),
+                f64::INFINITY
+            ),
+            TM_ERR_NULL
+        );
+        for radius in [-1.0, f64::NAN, f64::NEG_INFINITY] {
+            assert_eq!(
+                p(tr, sess, oi.as_mut_ptr(), o.as_mut_ptr(), &mut on, radius),
+                TM_ERR_INVALID_ARGUMENT
+            );
+            assert!(last_error().contains("radius"), "{}", last_error());
+        }
+        // A session too small for the scenes: the engine's error.
+        let mut small = null_mut();
+        assert_eq!(tm_session_new(m, 1, &mut small), TM_OK);
+        assert_eq!(
+            p(
+                tr,
+                small,
+                oi.as_mut_ptr(),
+                o.as_mut_ptr(),
+                &mut on,
+                f64::INFINITY
+            ),
+            TM_OK
+        );
+        tm_session_free(small);
+
+        // Refused frames: each a status and a message; the tracker unchanged.
+        let later = t_last + dt;
+        let four = [1u64, 2, 3, 4];
+        let xy3 = [0.0; 6];
+        let xy4 = [0.0; 8];
+        let mut nan = xy;
+        nan[3] = f64::NAN;
+        let mut huge = xy;
+        huge[0] = 1e39;
+        let boxes = [0.0; 8];
+        let cases: Vec<(&str, tm_status)> = vec![
+            (
+                "not after",
+                tm_tracker_observe(tr, t_last, 2, ids.as_ptr(), xy.as_ptr()),
+            ),
+            (
+                "not finite",
+                tm_tracker_observe(tr, f64::NAN, 2, ids.as_ptr(), xy.as_ptr()),
+            ),
+            (
+                "not finite",
+                tm_tracker_observe(tr, later, 2, ids.as_ptr(), nan.as_ptr()),
+            ),
+            (
+                "overflows float32",
+                tm_tracker_observe(tr, later, 2, ids.as_ptr(), huge.as_ptr()),
+            ),
+            (
+                "more than once",
+                tm_tracker_observe(tr, later, 2, [5u64, 5].as_ptr(), xy.as_ptr()),
+            ),
+            (
+                "capacity",
+                tm_tracker_observe(tr, later, 3, [5u64, 6, 7].as_ptr(), xy3.as_ptr()),
+            ),
+            (
+                "at most 3",
+                tm_tracker_observe(tr, later, 4, four.as_ptr(), xy4.as_ptr()),
+            ),
+            (
+                "box_2d",
+                tm_tracker_observe_boxes(
+                    tr,
+                    later,
+                    2,
+                    ids.as_ptr(),
+                    xy.as_ptr(),
+                    null(),
+                    null(),
+                    boxes.as_ptr(),
+                    null(),
+                ),
+            ),
+            (
+                "box_3d",
+                tm_tracker_observe_boxes(
+                    tr,
+                    later,
+                    2,
+                    ids.as_ptr(),
+                    xy.as_ptr(),
+                    boxes.as_ptr(),
+                    [0u8, 1].as_ptr(),
+                    null(),
+                    null(),
+                ),
+            ),
+            (
+                "`ids`",
+                tm_tracker_observe(tr, later, 2, null(), xy.as_ptr()),
+            ),
+            (
+                "`xy`",
+                tm_tracker_observe(tr, later, 2, ids.as_ptr(), null()),
+            ),
+            (
+                "`tracker`",
+                tm_tracker_observe(null_mut(), later, 2, ids.as_ptr(), xy.as_ptr()),
+            ),
+        ];
+        for (what, status) in cases {
+            let want_status = if what.starts_with('`') {
+                TM_ERR_NULL
+            } else {
+                TM_ERR_INVALID_ARGUMENT
+            };
+            assert_eq!(status, want_status, "{what}: {}", last_error());
+            let (status, out_ids, out, n) = predict(2, len);
+            assert_eq!(status, TM_OK);
+            assert_eq!(
+                (n, out_ids, out.clone()),
+                (want_n, want_ids, want.clone()),
+                "{what}: the tracker changed"
+            );
+        }
+        // The box cases' messages name the cue the model lacks.
+        assert_eq!(
+            tm_tracker_observe_boxes(
+                tr,
+                later,
+                2,
+                ids.as_ptr(),
+                xy.as_ptr(),
+                null(),
+                null(),
+                boxes.as_ptr(),
+                null()
+            ),
+            TM_ERR_INVALID_ARGUMENT
+        );
+        assert!(
+            last_error().contains("box_2d") && last_error().contains("does not have"),
+            "{}",
+            last_error()
+        );
+
+        // A full history: observed three times per step, a history of t_obs + 1 overflows.
+        let mut ok = 0;
+        let mut status = TM_OK;
+        for k in 1..=3 * i.t_obs {
+            status = tm_tracker_observe(
+                tr,
+                t_last + k as f64 * dt / 3.0,
+                2,
+                ids.as_ptr(),
+                xy.as_ptr(),
+            );
+            if status != TM_OK {
+                break;
+            }
+            ok += 1;
+        }
+        assert_eq!(status, TM_ERR_INVALID_ARGUMENT, "{ok} frames");
+        assert!(last_error().contains("history"), "{}", last_error());
+
+        tm_session_free(sess);
+        tm_tracker_free(tr);
+        tm_model_free(m);
+    }
+}

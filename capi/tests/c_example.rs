@@ -1,7 +1,9 @@
-//! Compiles `examples/c/predict.c` with the system C compiler against the
-//! built library (shared and static), runs it on fixture models, and checks
-//! that every number it prints is bit for bit what the Rust API gives for the
-//! same scene. Also checks that the header compiles as C++.
+//! Compiles `examples/c/predict.c` and `examples/c/track.c` with the system
+//! C compiler against the built library (shared and static), runs them on
+//! fixture models, and checks that every number they print is bit for bit
+//! what the Rust API gives for the same scene (predict.c) or the same feed
+//! through the Rust `Tracker` (track.c). Also checks that the header
+//! compiles as C++.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -44,10 +46,15 @@ fn run(cmd: &mut Command) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
-/// Builds the example; `static_link` picks libtransmotion_capi.a over the .so.
+/// Builds the predict example; `static_link` picks libtransmotion_capi.a over the .so.
 fn build_example(static_link: bool) -> PathBuf {
+    build("predict", static_link)
+}
+
+/// Builds `examples/c/NAME.c`.
+fn build(name: &str, static_link: bool) -> PathBuf {
     let lib = library_dir();
-    let exe = out_dir(if static_link { "static" } else { "shared" }).join("predict");
+    let exe = out_dir(if static_link { "static" } else { "shared" }).join(name);
     let mut cmd = Command::new(cc());
     cmd.args([
         "-std=c99",
@@ -59,7 +66,7 @@ fn build_example(static_link: bool) -> PathBuf {
     ])
     .arg("-I")
     .arg(root().join("include"))
-    .arg(root().join("examples/c/predict.c"))
+    .arg(root().join(format!("examples/c/{name}.c")))
     .arg("-o")
     .arg(&exe);
     if static_link {
@@ -288,4 +295,96 @@ fn header_compiles_as_cpp() {
         .arg("-ltransmotion_capi")
         .arg(format!("-Wl,-rpath,{}", lib.display())));
     run(&mut Command::new(&exe));
+}
+
+/// track.c's feed (same formulas, every value exact): frame `k`'s
+/// pedestrians, (id, xy).
+fn track_feed(k: usize) -> Vec<(u64, [f64; 2])> {
+    let seen = |p: usize| match p {
+        3 => !(5..10).contains(&k),
+        4 => k >= 6,
+        _ => true,
+    };
+    (0..5)
+        .filter(|&p| seen(p))
+        .map(|p| {
+            let (pf, kf) = (p as f64, k as f64);
+            (
+                100 + 10 * p as u64,
+                [
+                    0.5 * pf + 0.375 * kf,
+                    1.0 - 0.75 * pf + 0.125 * kf * (p % 2) as f64,
+                ],
+            )
+        })
+        .collect()
+}
+
+/// Runs track.c on `weights` and checks every printed prediction against
+/// the Rust tracker fed the same frames, each track predicted alone.
+fn check_track_against_rust(exe: &Path, weights: &Path) {
+    use transmotion::{Neighbours, Observation, Tracker, TrackerCapacity};
+    let text = run(Command::new(exe).arg(weights));
+    let model = Model::load(weights).unwrap();
+    let c = model.config();
+    let (tracks, max_agents) = (8, 8);
+    let mut tracker = Tracker::new(c, TrackerCapacity::at_rate(c, tracks, 1)).unwrap();
+    let mut session = model.session(max_agents).unwrap();
+    let mut scene = tracker.scene();
+    let caps = Neighbours {
+        nearest: Some(max_agents - 1),
+        radius: None,
+    };
+    let mut want = Vec::new();
+    let mut future = vec![[0f64; 2]; c.t_pred];
+    for k in 0..16 {
+        let obs: Vec<Observation> = track_feed(k)
+            .iter()
+            .map(|&(id, xy)| Observation::new(id, xy))
+            .collect();
+        tracker.observe(k as f64 * c.dt, &obs).unwrap();
+        for &id in tracker.frame_tracks() {
+            tracker.fill_scene_with(id, caps, &mut scene).unwrap();
+            session.predict(&scene, &mut future).unwrap();
+            let values: Vec<String> = future
+                .iter()
+                .flatten()
+                .map(|v| format!("{:016x}", v.to_bits()))
+                .collect();
+            want.push(format!("frame {k} id {id}: {}", values.join(" ")));
+        }
+    }
+    let got: Vec<String> = text
+        .lines()
+        .filter(|l| l.starts_with("frame "))
+        .map(|l| {
+            let (label, values) = l.split_once(": ").unwrap();
+            let values: Vec<String> = values
+                .split_whitespace()
+                .map(|x| format!("{:016x}", x.parse::<f64>().unwrap().to_bits()))
+                .collect();
+            format!("{label}: {}", values.join(" "))
+        })
+        .collect();
+    assert!(want.len() >= 60, "{} predictions", want.len());
+    assert_eq!(got, want, "{}\n{text}", weights.display());
+    assert!(
+        text.contains("repeated time: TM_ERR_INVALID_ARGUMENT (tracker: frame time"),
+        "{text}"
+    );
+}
+
+#[test]
+fn c_tracker_example_matches_the_rust_tracker_shared_library() {
+    let exe = build("track", false);
+    for w in ["traj-tiny", "jrdb-tiny"] {
+        check_track_against_rust(&exe, &fixture(&format!("{w}.weights.safetensors")));
+    }
+    check_track_against_rust(&exe, &root().join("weights/eth-ucy-eth.safetensors"));
+}
+
+#[test]
+fn c_tracker_example_matches_the_rust_tracker_static_library() {
+    let exe = build("track", true);
+    check_track_against_rust(&exe, &fixture("traj-tiny.weights.safetensors"));
 }

@@ -219,17 +219,56 @@ fn rust_struct(src: &str, name: &str) -> Vec<(String, String)> {
         .collect()
 }
 
+/// Every source file of the C API (`capi/src/*.rs`), concatenated.
+fn library_sources() -> String {
+    let dir = root().join("capi/src");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "rs"))
+        .collect();
+    files.sort();
+    assert!(files.len() >= 2, "{}: {files:?}", dir.display());
+    files
+        .iter()
+        .map(|p| std::fs::read_to_string(p).unwrap())
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
 #[test]
 fn header_prototypes_match_the_library() {
     let header = read("include/transmotion.h");
-    let src = read("capi/src/lib.rs");
+    let src = library_sources();
     let c = header_functions(&header);
     let rust = rust_functions(&src);
     assert!(
-        rust.len() >= 25,
+        rust.len() >= 40,
         "found only {} extern fns in lib.rs",
         rust.len()
     );
+    // The float64 world-coordinate entry points and the tracker are there
+    // (in their own module file: every capi/src file is read).
+    for name in [
+        "tm_scene_set_trajectory_f64",
+        "tm_scene_set_pose_3d_f64",
+        "tm_predict_f64",
+        "tm_predict_agent_f64",
+        "tm_predict_all_f64",
+        "tm_predict_with_attention_f64",
+        "tm_tracker_new",
+        "tm_tracker_new_at_rate",
+        "tm_tracker_free",
+        "tm_tracker_clear",
+        "tm_tracker_dt",
+        "tm_tracker_observe",
+        "tm_tracker_observe_boxes",
+        "tm_tracker_frame_tracks",
+        "tm_tracker_predict",
+    ] {
+        assert!(rust.contains_key(name), "{name} is not defined in capi/src");
+        assert!(c.contains_key(name), "{name} is not declared in the header");
+    }
     let mut problems = Vec::new();
     for (name, sig) in &rust {
         match c.get(name) {

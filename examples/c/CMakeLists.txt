@@ -3,6 +3,7 @@
 #   cargo build --release -p transmotion-capi      # libtransmotion_capi.{so,a} in target/release
 #   cmake -S examples/c -B build/c -DTRANSMOTION_ROOT=$PWD
 #   cmake --build build/c && build/c/predict tests/fixtures/jrdb-tiny.weights.safetensors
+#   build/c/track weights/default.safetensors     # the tracker: frames in, every track predicted
 #
 # In your own project, copy the block between the markers and set
 # TRANSMOTION_ROOT to the transmotion checkout (or wherever you installed
@@ -33,3 +34,7 @@ set_target_properties(transmotion PROPERTIES
 add_executable(predict predict.c)
 set_target_properties(predict PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON)
 target_link_libraries(predict PRIVATE transmotion)
+
+add_executable(track track.c)
+set_target_properties(track PROPERTIES C_STANDARD 99 C_STANDARD_REQUIRED ON)
+target_link_libraries(track PRIVATE transmotion)

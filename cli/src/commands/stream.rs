@@ -18,6 +18,9 @@
 //! `min(distinct ids, 1024)` tracks (more live at once is an error naming the
 //! frame's line), each holding every observation a window can need at the
 //! input's densest rate; one session for `min(tracks, person table)` agents.
+//! Each frame's tracks are predicted together: one reused scene per track of
+//! the densest frame, filled by `fill_scene_with`, then one
+//! `Session::predict_batch` over the frame's scenes.
 //!
 //! Output (stdout or `--output`, written whole at the end): one line per frame
 //! `{"frame": id|t, "predictions": [{"id", "trajectory"}], "us": µs}` (`us`:
@@ -36,7 +39,7 @@ use std::collections::HashMap;
 use std::io::{IsTerminal, Write};
 use std::path::Path;
 use std::time::Instant;
-use transmotion::{Neighbours, Observation, Tracker, TrackerCapacity};
+use transmotion::{Neighbours, Observation, Scene, Tracker, TrackerCapacity};
 use transmotion_cli::eth_ucy::{self, NeighbourCaps};
 use transmotion_cli::frames::{history_needed, read_jsonl, Frame, Input, Track};
 use transmotion_cli::json::write_prediction;
@@ -93,7 +96,18 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
         history: history_needed(&data.frames, config),
     };
     let mut tracker = Tracker::new(config, capacity)?;
-    let mut scene = tracker.scene();
+    // One scene per track of the densest frame: each frame's tracks are
+    // predicted together, in one `predict_batch`. The scenes grow to the
+    // most agents they are filled with and then keep their memory.
+    let most_per_frame = data
+        .frames
+        .iter()
+        .map(|f| f.tracks.len())
+        .max()
+        .unwrap_or(0);
+    let mut scenes: Vec<Scene> = (0..most_per_frame.min(capacity.tracks))
+        .map(|_| Scene::for_config(config))
+        .collect();
     let max_agents = capacity.tracks.min(config.person_rows).max(1);
     let mut session = model.session_with_threads(max_agents, o.threads)?;
     let table = caps.within_table(config.person_rows);
@@ -107,7 +121,7 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
     let progress = std::io::stderr().is_terminal() && n >= 100;
     let mut out = String::new();
     let mut times = Vec::with_capacity(n);
-    let mut futures: Vec<[f64; 2]> = Vec::new();
+    let mut futures: Vec<[f64; 2]> = vec![[0.0; 2]; scenes.len() * t_pred];
     let mut observations: Vec<Observation> = Vec::new();
     let mut errors: Vec<Option<(f64, f64)>> = vec![None; samples.len()];
     let mut max_tracks = 0;
@@ -119,15 +133,14 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
             .observe(frame.t, &observations)
             .map_err(|e| format!("{}:{}: {e}", input.display(), frame.line))?;
         let ids = tracker.frame_tracks();
-        futures.resize(ids.len() * t_pred, [0.0; 2]);
-        for (k, &id) in ids.iter().enumerate() {
+        for (&id, scene) in ids.iter().zip(&mut scenes) {
             tracker
-                .fill_scene_with(id, neighbours, &mut scene)
-                .map_err(|e| format!("{}:{}: {e}", input.display(), frame.line))?;
-            session
-                .predict(&scene, &mut futures[k * t_pred..(k + 1) * t_pred])
+                .fill_scene_with(id, neighbours, scene)
                 .map_err(|e| format!("{}:{}: {e}", input.display(), frame.line))?;
         }
+        session
+            .predict_batch(&scenes[..ids.len()], &mut futures[..ids.len() * t_pred])
+            .map_err(|e| format!("{}:{}: {e}", input.display(), frame.line))?;
         let us = start.elapsed().as_secs_f64() * 1e6;
         times.push(us);
         max_tracks = max_tracks.max(ids.len());
