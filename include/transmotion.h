@@ -329,7 +329,8 @@ tm_status tm_attention_temporal(const tm_attention* attention, size_t layer, flo
  * any rate: each track's history is resampled to the model's step,
  * tm_tracker_dt) and one observation per tracked agent, keyed by a uint64_t
  * id: a world position in double and, for a model with those cues,
- * optionally a 3D and a 2D box. A track unseen for t_obs steps is dropped.
+ * optionally boxes and poses (tm_tracker_observe_cues). A track unseen for
+ * t_obs steps is dropped.
  *
  * tm_tracker_predict predicts every track of the latest frame as the
  * primary, its neighbours chosen by `transmotion eval`'s rule: every other
@@ -391,6 +392,26 @@ tm_status tm_tracker_observe_boxes(tm_tracker* tracker, double t, size_t n, cons
                                    const double* xy, const double* box_3d,
                                    const uint8_t* box_3d_present, const double* box_2d,
                                    const uint8_t* box_2d_present);
+
+/* The visual cues of one frame's n observations, for tm_tracker_observe_cues.
+ * Each array is NULL when the frame gives none of that cue (a cue the model
+ * does not have must be NULL); each mask is NULL when everything its array
+ * holds is present. Poses are frame-major per observation: observation i,
+ * joint j is at (i * joints + j) * channels, its flag at i * joints + j. */
+typedef struct tm_frame_cues {
+    const double* box_3d;            /* [n * 4] h, w, l, rot_z */
+    const uint8_t* box_3d_present;   /* [n] */
+    const double* box_2d;            /* [n * 4] left, top, width, height */
+    const uint8_t* box_2d_present;   /* [n] */
+    const double* pose_3d;           /* [n * joints * 3] x, y, z */
+    const uint8_t* pose_3d_present;  /* [n * joints] */
+    const double* pose_2d;           /* [n * joints * 2] u, v */
+    const uint8_t* pose_2d_present;  /* [n * joints] */
+} tm_frame_cues;
+
+/* tm_tracker_observe with any of the model's cues (`cues` may be NULL: none). */
+tm_status tm_tracker_observe_cues(tm_tracker* tracker, double t, size_t n, const uint64_t* ids,
+                                  const double* xy, const tm_frame_cues* cues);
 
 /* *out = the number of tracks of the latest frame: how many
  * tm_tracker_predict predicts (0 before the first frame). */

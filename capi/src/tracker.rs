@@ -8,7 +8,7 @@
 //! (`tests/tracker_no_alloc.rs`), except for the message of an error.
 
 use crate::{boundary, invalid, non_null, ptr_mut, ptr_ref, tm_model, tm_session, tm_status, Fail};
-use transmotion::{Config, Error, Neighbours, Observation, Scene, Tracker, TrackerCapacity};
+use transmotion::{Config, Cue, Error, Neighbours, Observation, Scene, Tracker, TrackerCapacity};
 
 /// `nearest` for no cap on the neighbour count (`TM_NEIGHBOURS_ALL` in the header).
 pub const TM_NEIGHBOURS_ALL: usize = usize::MAX;
@@ -26,9 +26,14 @@ pub struct tm_tracker {
     /// The most agents in one scene: the primary and its neighbours.
     scene_agents: usize,
     t_pred: usize,
-    /// `[tracks]` the frame being observed (boxes are owned values, so the
-    /// observations borrow nothing: `'static`).
+    /// The frame being observed, `[tracks]` (kept empty between calls: its
+    /// memory is lent to each call's observations, [`recycle`]).
     observations: Vec<Observation<'static>>,
+    /// Joints per pose.
+    joints: usize,
+    /// `[tracks × joints]` the frame's 3D and 2D poses, per observation.
+    pose_3d: Vec<Option<[f64; 3]>>,
+    pose_2d: Vec<Option<[f64; 2]>>,
     /// `[tracks × t_pred]` the predictions, copied out only on success.
     world: Vec<[f64; 2]>,
 }
@@ -67,6 +72,15 @@ unsafe fn new_tracker(
         let world = tracks
             .checked_mul(t_pred)
             .ok_or_else(|| invalid(format!("tracker capacity of {tracks} tracks is too large")))?;
+        // Poses are kept for models that have them.
+        let poses = |cue| {
+            if config.has_cue(cue) {
+                tracks * config.joints
+            } else {
+                0
+            }
+        };
+        let (pose_3d, pose_2d) = (poses(Cue::Pose3d), poses(Cue::Pose2d));
         let scenes = (0..tracks)
             .map(|_| grown_scene(config, scene_agents))
             .collect();
@@ -76,6 +90,9 @@ unsafe fn new_tracker(
             scene_agents,
             t_pred,
             observations: Vec::with_capacity(tracks),
+            joints: config.joints,
+            pose_3d: vec![None; pose_3d],
+            pose_2d: vec![None; pose_2d],
             world: vec![[0.0; 2]; world],
         }));
         Ok(())
@@ -163,21 +180,166 @@ unsafe fn optional<'a, T>(p: *const T, n: usize) -> Option<&'a [T]> {
     (!p.is_null()).then(|| unsafe { std::slice::from_raw_parts(p, n) })
 }
 
-/// One frame's boxes of one kind: `[n × 4]` values and `[n]` presence flags
-/// (NULL: every box present).
-struct Boxes<'a> {
+/// The optional cues of one frame's `n` observations (`tm_frame_cues` in
+/// the header): each array NULL when the frame gives none of that cue; each
+/// mask NULL when every box (every joint) the array holds is present.
+#[repr(C)]
+#[derive(Debug, Clone, Copy)]
+pub struct tm_frame_cues {
+    pub box_3d: *const f64,
+    pub box_3d_present: *const u8,
+    pub box_2d: *const f64,
+    pub box_2d_present: *const u8,
+    pub pose_3d: *const f64,
+    pub pose_3d_present: *const u8,
+    pub pose_2d: *const f64,
+    pub pose_2d_present: *const u8,
+}
+
+const NO_CUES: tm_frame_cues = tm_frame_cues {
+    box_3d: std::ptr::null(),
+    box_3d_present: std::ptr::null(),
+    box_2d: std::ptr::null(),
+    box_2d_present: std::ptr::null(),
+    pose_3d: std::ptr::null(),
+    pose_3d_present: std::ptr::null(),
+    pose_2d: std::ptr::null(),
+    pose_2d_present: std::ptr::null(),
+};
+
+/// One cue of a frame's observations: `[n × points × C]` values and
+/// `[n × points]` presence flags (None: all present).
+struct Values<'a> {
     values: &'a [f64],
     present: Option<&'a [u8]>,
 }
 
-impl Boxes<'_> {
-    fn get(&self, i: usize) -> Option<[f64; 4]> {
-        if self.present.is_some_and(|p| p[i] == 0) {
+impl Values<'_> {
+    /// Point `p` (observation × points + joint) as `C` values, or None where missing.
+    fn get<const C: usize>(&self, p: usize) -> Option<[f64; C]> {
+        if self.present.is_some_and(|m| m[p] == 0) {
             return None;
         }
-        let v = &self.values[4 * i..4 * i + 4];
-        Some([v[0], v[1], v[2], v[3]])
+        let mut v = [0.0; C];
+        v.copy_from_slice(&self.values[C * p..C * (p + 1)]);
+        Some(v)
     }
+}
+
+/// A cue's values and mask for `points` points of `channels` values, where given.
+///
+/// SAFETY (of the caller): a non-null `values` points to `points × channels`
+/// readable doubles and a non-null `present` to `points` flags.
+unsafe fn values<'a>(
+    values: *const f64,
+    present: *const u8,
+    points: usize,
+    channels: usize,
+) -> Option<Values<'a>> {
+    // SAFETY: as the caller promises.
+    unsafe {
+        optional(values, points * channels).map(|values| Values {
+            values,
+            present: optional(present, points),
+        })
+    }
+}
+
+/// The vector's memory for observations of another lifetime (empty):
+/// collecting a `vec::IntoIter` in place reuses its allocation, so lending
+/// the tracker's one buffer to each frame allocates nothing
+/// (`tests/tracker_no_alloc.rs` checks).
+fn recycle<'a>(mut v: Vec<Observation<'_>>) -> Vec<Observation<'a>> {
+    v.clear();
+    v.into_iter()
+        .map(|_| unreachable!("the vector is empty"))
+        .collect()
+}
+
+/// Takes a frame of `n` observations with the cues of `cues`.
+unsafe fn observe_frame(
+    tracker: *mut tm_tracker,
+    t: f64,
+    n: usize,
+    ids: *const u64,
+    xy: *const f64,
+    cues: &tm_frame_cues,
+) -> tm_status {
+    boundary(|| {
+        let tr = ptr_mut(tracker, "tracker")?;
+        if n > 0 {
+            non_null(ids, "ids")?;
+            non_null(xy, "xy")?;
+        }
+        let tracks = tr.tracker.capacity().tracks;
+        if n > tracks {
+            return Err(invalid(format!(
+                "the frame has {n} observations, the tracker holds at most {tracks} tracks"
+            )));
+        }
+        let joints = tr.joints;
+        // Every size below is at most tracks × joints × 3, which the
+        // tracker's own buffers bound.
+        //
+        // SAFETY: the caller passes `n` ids and `2n` coordinates at `ids` and
+        // `xy` (non-null when n > 0, checked), and at each non-null cue
+        // pointer of `cues` the values and flags the header documents.
+        let (ids, xy, box_3d, box_2d, pose_3d, pose_2d) = unsafe {
+            (
+                optional(ids, n).unwrap_or(&[]),
+                optional(xy, 2 * n).unwrap_or(&[]),
+                values(cues.box_3d, cues.box_3d_present, n, 4),
+                values(cues.box_2d, cues.box_2d_present, n, 4),
+                values(cues.pose_3d, cues.pose_3d_present, n * joints, 3),
+                values(cues.pose_2d, cues.pose_2d_present, n * joints, 2),
+            )
+        };
+        let tm_tracker {
+            tracker,
+            observations,
+            pose_3d: pose_3d_buffer,
+            pose_2d: pose_2d_buffer,
+            ..
+        } = tr;
+        if let Some(pose) = &pose_3d {
+            for (p, slot) in pose_3d_buffer.iter_mut().take(n * joints).enumerate() {
+                *slot = pose.get::<3>(p);
+            }
+        }
+        if let Some(pose) = &pose_2d {
+            for (p, slot) in pose_2d_buffer.iter_mut().take(n * joints).enumerate() {
+                *slot = pose.get::<2>(p);
+            }
+        }
+        // A pose the model has no cue for has no buffer: it is given as an
+        // empty pose, which the tracker refuses (`CueNotInModel`).
+        let (refuse_3d, refuse_2d) = (pose_3d_buffer.is_empty(), pose_2d_buffer.is_empty());
+        let mut frame = recycle(std::mem::take(observations));
+        frame.extend((0..n).map(|i| Observation {
+            id: ids[i],
+            xy: [xy[2 * i], xy[2 * i + 1]],
+            box_3d: box_3d.as_ref().and_then(|b| b.get::<4>(i)),
+            box_2d: box_2d.as_ref().and_then(|b| b.get::<4>(i)),
+            pose_3d: pose_3d.as_ref().map(|_| {
+                if refuse_3d {
+                    &[][..]
+                } else {
+                    &pose_3d_buffer[i * joints..(i + 1) * joints]
+                }
+            }),
+            pose_2d: pose_2d.as_ref().map(|_| {
+                if refuse_2d {
+                    &[][..]
+                } else {
+                    &pose_2d_buffer[i * joints..(i + 1) * joints]
+                }
+            }),
+        }));
+        // All or nothing: a refused frame leaves the tracker as it was.
+        let result = tracker.observe(t, &frame);
+        *observations = recycle(frame);
+        result.map_err(|e| Fail::from(Error::from(e)))
+    })
 }
 
 #[no_mangle]
@@ -188,17 +350,7 @@ pub unsafe extern "C" fn tm_tracker_observe(
     ids: *const u64,
     xy: *const f64,
 ) -> tm_status {
-    tm_tracker_observe_boxes(
-        tracker,
-        t,
-        n,
-        ids,
-        xy,
-        std::ptr::null(),
-        std::ptr::null(),
-        std::ptr::null(),
-        std::ptr::null(),
-    )
+    observe_frame(tracker, t, n, ids, xy, &NO_CUES)
 }
 
 #[no_mangle]
@@ -213,49 +365,30 @@ pub unsafe extern "C" fn tm_tracker_observe_boxes(
     box_2d: *const f64,
     box_2d_present: *const u8,
 ) -> tm_status {
-    boundary(|| {
-        let tr = ptr_mut(tracker, "tracker")?;
-        if n > 0 {
-            non_null(ids, "ids")?;
-            non_null(xy, "xy")?;
-        }
-        let tracks = tr.tracker.capacity().tracks;
-        if n > tracks {
-            return Err(invalid(format!(
-                "the frame has {n} observations, the tracker holds at most {tracks} tracks"
-            )));
-        }
-        let doubled = n * 2; // n <= tracks, which the tracker's buffers bound
-                             // SAFETY: the caller passes `n` ids and `2n` coordinates at `ids` and
-                             // `xy` (non-null when n > 0, checked), and, where non-null, `4n`
-                             // values and `n` flags at each box pointer (header).
-        let (ids, xy, boxes) = unsafe {
-            let ids = optional(ids, n).unwrap_or(&[]);
-            let xy = optional(xy, doubled).unwrap_or(&[]);
-            let boxes =
-                [(box_3d, box_3d_present), (box_2d, box_2d_present)].map(|(values, present)| {
-                    optional(values, 4 * n).map(|values| Boxes {
-                        values,
-                        present: optional(present, n),
-                    })
-                });
-            (ids, xy, boxes)
-        };
-        let [box_3d, box_2d] = boxes;
-        tr.observations.clear();
-        tr.observations.extend((0..n).map(|i| Observation {
-            id: ids[i],
-            xy: [xy[2 * i], xy[2 * i + 1]],
-            box_3d: box_3d.as_ref().and_then(|b| b.get(i)),
-            box_2d: box_2d.as_ref().and_then(|b| b.get(i)),
-            pose_3d: None,
-            pose_2d: None,
-        }));
-        // All or nothing: a refused frame leaves the tracker as it was.
-        let result = tr.tracker.observe(t, &tr.observations);
-        tr.observations.clear();
-        result.map_err(|e| Fail::from(Error::from(e)))
-    })
+    let cues = tm_frame_cues {
+        box_3d,
+        box_3d_present,
+        box_2d,
+        box_2d_present,
+        ..NO_CUES
+    };
+    observe_frame(tracker, t, n, ids, xy, &cues)
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn tm_tracker_observe_cues(
+    tracker: *mut tm_tracker,
+    t: f64,
+    n: usize,
+    ids: *const u64,
+    xy: *const f64,
+    cues: *const tm_frame_cues,
+) -> tm_status {
+    // SAFETY: a non-null `cues` points to a readable tm_frame_cues (header).
+    match unsafe { cues.as_ref() } {
+        Some(cues) => observe_frame(tracker, t, n, ids, xy, cues),
+        None => observe_frame(tracker, t, n, ids, xy, &NO_CUES),
+    }
 }
 
 /// eval's neighbour caps from C: `nearest` (`usize::MAX`: none) and

@@ -894,3 +894,205 @@ fn tracker_errors_are_statuses_and_change_nothing() {
         tm_model_free(m);
     }
 }
+
+/// Every cue through `tm_tracker_observe_cues` (jta-tiny: both boxes and
+/// both poses, some boxes and joints missing, one frame without 2D poses)
+/// equals the Rust tracker fed the same observations, bit for bit; a pose
+/// for a model without one, or a non-finite joint, is refused.
+#[test]
+fn tracker_takes_every_cue() {
+    use transmotion::{Model, Neighbours, Observation, Tracker, TrackerCapacity};
+    unsafe {
+        let m = load("jta-tiny");
+        let i = info(m);
+        let (t_pred, joints) = (i.t_pred, i.joints);
+        let max_agents = 6;
+        let mut tr = null_mut();
+        assert_eq!(tm_tracker_new_at_rate(m, 8, 1, max_agents, &mut tr), TM_OK);
+        let mut sess = null_mut();
+        assert_eq!(tm_session_new(m, max_agents, &mut sess), TM_OK);
+        let model = Model::load(weights("jta-tiny").to_str().unwrap()).unwrap();
+        let c = model.config();
+        let mut rust = Tracker::new(c, TrackerCapacity::at_rate(c, 8, 1)).unwrap();
+        let mut session = model.session(max_agents).unwrap();
+        let mut scene = rust.scene();
+        let caps = Neighbours {
+            nearest: Some(max_agents - 1),
+            radius: None,
+        };
+        let (mut ids, mut out) = (vec![0u64; 8], vec![0f64; 8 * t_pred * 2]);
+        for k in 0..30 {
+            let frame = feed_frame(k);
+            let n = frame.len();
+            let t = k as f64 * c.dt;
+            let id: Vec<u64> = frame.iter().map(|f| f.0).collect();
+            let xy: Vec<f64> = frame.iter().flat_map(|f| f.1).collect();
+            let b2: Vec<f64> = frame.iter().flat_map(|f| f.2).collect();
+            let b3: Vec<f64> = frame
+                .iter()
+                .flat_map(|f| [1.75, 0.625, 0.5, 0.125 * f.1[0]])
+                .collect();
+            let b3_present: Vec<u8> = (0..n).map(|o| u8::from((o + k) % 3 != 0)).collect();
+            let joint = |o: usize, j: usize| {
+                let p = frame[o].1;
+                [
+                    p[0] + 0.03125 * j as f64,
+                    p[1] - 0.0625 * j as f64,
+                    0.078125 * j as f64,
+                ]
+            };
+            let p3: Vec<f64> = (0..n)
+                .flat_map(|o| (0..joints).flat_map(move |j| joint(o, j)))
+                .collect();
+            let p3_present: Vec<u8> = (0..n * joints)
+                .map(|p| u8::from((p + k) % 7 != 0))
+                .collect();
+            let p2: Vec<f64> = (0..n)
+                .flat_map(|o| {
+                    (0..joints).flat_map(move |j| [300.0 + j as f64 + o as f64, 200.0 - k as f64])
+                })
+                .collect();
+            let with_2d = k % 4 != 1;
+            let cues = tm_frame_cues {
+                box_3d: b3.as_ptr(),
+                box_3d_present: b3_present.as_ptr(),
+                box_2d: b2.as_ptr(),
+                box_2d_present: null(),
+                pose_3d: p3.as_ptr(),
+                pose_3d_present: p3_present.as_ptr(),
+                pose_2d: if with_2d { p2.as_ptr() } else { null() },
+                pose_2d_present: null(),
+            };
+            assert_eq!(
+                tm_tracker_observe_cues(tr, t, n, id.as_ptr(), xy.as_ptr(), &cues),
+                TM_OK,
+                "frame {k}: {}",
+                last_error()
+            );
+            let poses_3d: Vec<Vec<Option<[f64; 3]>>> = (0..n)
+                .map(|o| {
+                    (0..joints)
+                        .map(|j| (p3_present[o * joints + j] != 0).then(|| joint(o, j)))
+                        .collect()
+                })
+                .collect();
+            let poses_2d: Vec<Vec<Option<[f64; 2]>>> = (0..n)
+                .map(|o| {
+                    (0..joints)
+                        .map(|j| Some([p2[(o * joints + j) * 2], p2[(o * joints + j) * 2 + 1]]))
+                        .collect()
+                })
+                .collect();
+            let obs: Vec<Observation> = (0..n)
+                .map(|o| {
+                    let mut ob = Observation::new(id[o], frame[o].1)
+                        .with_box_2d(frame[o].2)
+                        .with_pose_3d(&poses_3d[o]);
+                    if b3_present[o] != 0 {
+                        ob = ob.with_box_3d([
+                            b3[4 * o],
+                            b3[4 * o + 1],
+                            b3[4 * o + 2],
+                            b3[4 * o + 3],
+                        ]);
+                    }
+                    if with_2d {
+                        ob = ob.with_pose_2d(&poses_2d[o]);
+                    }
+                    ob
+                })
+                .collect();
+            rust.observe(t, &obs).unwrap();
+            let mut got_n = 0;
+            assert_eq!(
+                tm_tracker_predict(
+                    tr,
+                    sess,
+                    TM_NEIGHBOURS_ALL,
+                    f64::INFINITY,
+                    ids.as_mut_ptr(),
+                    ids.len(),
+                    out.as_mut_ptr(),
+                    out.len(),
+                    &mut got_n,
+                ),
+                TM_OK
+            );
+            let (want_ids, want) = rust_frame(&rust, &mut session, caps, &mut scene, t_pred);
+            assert_eq!(&ids[..got_n], &want_ids[..]);
+            let got: Vec<u64> = out[..got_n * t_pred * 2]
+                .iter()
+                .map(|v| v.to_bits())
+                .collect();
+            assert_eq!(got, want, "jta-tiny frame {k}");
+        }
+        // A non-finite joint: refused, naming the joint.
+        let later = 30.0 * 0.4 + 1.0;
+        let id = [100u64];
+        let xy = [0.0, 0.0];
+        let mut pose = vec![0.0; joints * 3];
+        pose[3 * 4 + 1] = f64::NAN;
+        let cues = tm_frame_cues {
+            pose_3d: pose.as_ptr(),
+            ..no_cues()
+        };
+        assert_eq!(
+            tm_tracker_observe_cues(tr, later, 1, id.as_ptr(), xy.as_ptr(), &cues),
+            TM_ERR_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("pose_3d joint 4"), "{}", last_error());
+        assert_eq!(
+            tm_tracker_observe_cues(tr, later, 1, id.as_ptr(), xy.as_ptr(), null()),
+            TM_OK
+        );
+        tm_session_free(sess);
+        tm_tracker_free(tr);
+        tm_model_free(m);
+
+        // A pose for a model without poses: refused, the tracker unchanged.
+        let m = load("traj-tiny");
+        let mut tr = null_mut();
+        assert_eq!(tm_tracker_new_at_rate(m, 4, 1, 4, &mut tr), TM_OK);
+        let pose = vec![0.0; joints * 3];
+        let cues = tm_frame_cues {
+            pose_3d: pose.as_ptr(),
+            ..no_cues()
+        };
+        assert_eq!(
+            tm_tracker_observe_cues(tr, 0.0, 1, id.as_ptr(), xy.as_ptr(), &cues),
+            TM_ERR_INVALID_ARGUMENT
+        );
+        assert!(
+            last_error().contains("pose_3d") && last_error().contains("does not have"),
+            "{}",
+            last_error()
+        );
+        let mut n = 9;
+        assert_eq!(tm_tracker_frame_tracks(tr, &mut n), TM_OK);
+        assert_eq!(n, 0);
+        let cues = tm_frame_cues {
+            pose_2d: pose.as_ptr(),
+            ..no_cues()
+        };
+        assert_eq!(
+            tm_tracker_observe_cues(tr, 0.0, 1, id.as_ptr(), xy.as_ptr(), &cues),
+            TM_ERR_INVALID_ARGUMENT
+        );
+        assert!(last_error().contains("pose_2d"), "{}", last_error());
+        tm_tracker_free(tr);
+        tm_model_free(m);
+    }
+}
+
+fn no_cues() -> tm_frame_cues {
+    tm_frame_cues {
+        box_3d: null(),
+        box_3d_present: null(),
+        box_2d: null(),
+        box_2d_present: null(),
+        pose_3d: null(),
+        pose_3d_present: null(),
+        pose_2d: null(),
+        pose_2d_present: null(),
+    }
+}

@@ -194,9 +194,14 @@ fn header_struct(header: &str, name: &str) -> Vec<(String, String)> {
     body.split(';')
         .filter(|f| !f.trim().is_empty())
         .map(|f| {
+            // `const double* box_3d` -> ("const double*", "box_3d"): the
+            // field's type as a parameter's, then its name.
             let f = normalise_c(f);
-            let (t, n) = f.rsplit_once(' ').expect("field");
-            (t.to_string(), n.to_string())
+            let cut = f
+                .rfind(|c: char| !(c.is_alphanumeric() || c == '_'))
+                .map(|i| i + 1)
+                .expect("field");
+            (c_type_of_param(&f), f[cut..].to_string())
         })
         .collect()
 }
@@ -263,6 +268,7 @@ fn header_prototypes_match_the_library() {
         "tm_tracker_dt",
         "tm_tracker_observe",
         "tm_tracker_observe_boxes",
+        "tm_tracker_observe_cues",
         "tm_tracker_frame_tracks",
         "tm_tracker_predict",
     ] {
@@ -300,7 +306,7 @@ fn header_prototypes_match_the_library() {
 #[test]
 fn header_enums_and_structs_match_the_library() {
     let header = read("include/transmotion.h");
-    let src = read("capi/src/lib.rs");
+    let src = library_sources();
     for name in ["tm_status", "tm_cue"] {
         assert_eq!(
             header_enum(&header, name),
@@ -308,7 +314,7 @@ fn header_enums_and_structs_match_the_library() {
             "enum {name}"
         );
     }
-    for name in ["tm_model_info", "tm_attention_shape"] {
+    for name in ["tm_model_info", "tm_attention_shape", "tm_frame_cues"] {
         assert_eq!(
             header_struct(&header, name),
             rust_struct(&src, name),

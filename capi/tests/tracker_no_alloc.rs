@@ -1,4 +1,4 @@
-//! `tm_tracker_observe`, `tm_tracker_observe_boxes` and `tm_tracker_predict`
+//! `tm_tracker_observe`, `_observe_boxes`, `_observe_cues` and `tm_tracker_predict`
 //! allocate nothing once the tracker and the session exist: frame after
 //! frame, tracks coming and going, uncapped and capped neighbours, under a
 //! counting global allocator (its own test binary: a global allocator is per
@@ -52,12 +52,14 @@ fn weights(name: &str) -> CString {
     .unwrap()
 }
 
-/// One frame of the feed: ids, xy, 2D boxes, box presence.
-type Frame = (Vec<u64>, Vec<f64>, Vec<f64>, Vec<u8>);
+/// One frame of the feed: ids, xy, boxes, box presence, poses, joint presence.
+type Frame = (Vec<u64>, Vec<f64>, Vec<f64>, Vec<u8>, Vec<f64>, Vec<u8>);
 
 #[test]
 fn observing_and_predicting_frames_do_not_allocate() {
-    for (name, boxes) in [("traj-tiny", false), ("jrdb-tiny", true)] {
+    // 0: positions (tm_tracker_observe); 1: 2D boxes (_observe_boxes);
+    // 2: boxes and poses (_observe_cues).
+    for (name, mode) in [("traj-tiny", 0), ("jrdb-tiny", 1), ("jta-tiny", 2)] {
         unsafe {
             let mut m = null_mut();
             assert_eq!(tm_model_load(weights(name).as_ptr(), &mut m), TM_OK);
@@ -95,7 +97,17 @@ fn observing_and_predicting_frames_do_not_allocate() {
                         .iter()
                         .map(|&p| u8::from((p + f) % 4 != 0))
                         .collect();
-                    (ids, xy, b, mask)
+                    let joints = info.joints;
+                    let pose = present
+                        .iter()
+                        .flat_map(|&p| {
+                            (0..joints).flat_map(move |j| [j as f64 * 0.1, p as f64, 1.0])
+                        })
+                        .collect();
+                    let pose_mask = (0..present.len() * joints)
+                        .map(|q| u8::from((q + f) % 5 != 0))
+                        .collect();
+                    (ids, xy, b, mask, pose, pose_mask)
                 })
                 .collect();
             let mut out_ids = vec![0u64; tracks];
@@ -103,9 +115,21 @@ fn observing_and_predicting_frames_do_not_allocate() {
 
             let (mut predicted, mut most) = (0, 0);
             let counted = allocations(|| {
-                for (f, (ids, xy, b, mask)) in feed.iter().enumerate() {
+                for (f, (ids, xy, b, mask, pose, pose_mask)) in feed.iter().enumerate() {
                     let t = f as f64 * dt / 2.0;
-                    let status = if boxes {
+                    let cues = tm_frame_cues {
+                        box_3d: b.as_ptr(),
+                        box_3d_present: null(),
+                        box_2d: b.as_ptr(),
+                        box_2d_present: mask.as_ptr(),
+                        pose_3d: pose.as_ptr(),
+                        pose_3d_present: pose_mask.as_ptr(),
+                        pose_2d: if f % 2 == 0 { pose.as_ptr() } else { null() },
+                        pose_2d_present: null(),
+                    };
+                    let status = if mode == 2 {
+                        tm_tracker_observe_cues(tr, t, ids.len(), ids.as_ptr(), xy.as_ptr(), &cues)
+                    } else if mode == 1 {
                         tm_tracker_observe_boxes(
                             tr,
                             t,
