@@ -4,6 +4,7 @@ the transmotion engine, in one run on one machine (issue 5). Writes BENCHMARKS.m
 
     .venv/bin/python benches/compare.py                 # everything (about 10 minutes)
     .venv/bin/python benches/compare.py --quick         # fewer workloads / iterations (a smoke test)
+    .venv/bin/python benches/compare.py --frames-only   # the all-agent job alone (a few minutes)
 
 What it does, in order:
 
@@ -21,7 +22,12 @@ What it does, in order:
    interleaved chunks (PyTorch, ORT, engine, rotating) so that a burst of load
    from other users of the machine hits all three alike, pooling each one's
    chunks into one median and p99;
-5. writes BENCHMARKS.md (tables, FLOPs, GFLOPS, % of peak, jitter, goals).
+5. the all-agent job (every primary of the densest univ / zara2 test frame, each
+   with its neighbours by eval's rule; `FRAME_JOBS`): ONNX Runtime on one batch of
+   every primary's scene against the engine's `predict_batch` over the same scenes
+   (`benches/frame_times.rs`), checked (max abs diff) and timed interleaved on 1 and
+   2 threads (`--frames-only`: this and the peak alone; `--frame-jobs` picks jobs);
+6. writes BENCHMARKS.md (tables, FLOPs, GFLOPS, % of peak, jitter, goals).
 
 The three:
 
