@@ -12,15 +12,33 @@ use crate::view::{RawRows, Rows, RowsMut, Shape};
 /// buffer is `[ATTENTION_QUERY_BLOCK × s]` whatever `nq` is.
 pub const ATTENTION_QUERY_BLOCK: usize = 64;
 
+/// Keys are visited in tiles of at most this many: a sequence of up to
+/// `ATTENTION_KEY_TILE` keys is one tile (its softmax row is computed whole),
+/// a longer one goes tile by tile with an online softmax, so that a block's
+/// scores (`[ATTENTION_QUERY_BLOCK × ATTENTION_KEY_TILE]`, 16 KiB) stay in L1
+/// whatever the sequence length ([`attention_head`]).
+pub const ATTENTION_KEY_TILE: usize = 256;
+
+/// Scratch elements [`attention_head`] needs for `bq` query rows of a head
+/// of width `dh` against `s` keys: one tile of scores `[bq × min(s, tile)]`,
+/// and for more than one tile the context accumulator `[bq × dh]`.
+pub fn attention_head_scratch_len(s: usize, bq: usize, dh: usize) -> usize {
+    if s <= ATTENTION_KEY_TILE {
+        bq * s
+    } else {
+        bq * ATTENTION_KEY_TILE + bq * dh
+    }
+}
+
 /// Scratch elements [`attention_block_residual_t`] needs for a block of `bq`
-/// query rows against `s` keys:
+/// query rows against `s` keys, for any head width up to `d`:
 ///
 /// ```text
 /// q      [bq × d]   the block's queries; each head's context overwrites its queries
-/// scores [bq × s]   one head's scores for the block
+/// head   attention_head_scratch_len(s, bq, d): one head's score tile (and accumulator)
 /// ```
 pub fn attention_block_scratch_len(s: usize, bq: usize, d: usize) -> usize {
-    bq * d + bq * s
+    bq * d + attention_head_scratch_len(s, bq, d)
 }
 
 /// The weights of one attention layer transposed once at load (for the `_t` kernels).
@@ -185,7 +203,7 @@ pub(crate) fn attention_block_residual_t_on(
     let wq = PanelCols::all(&w.in_proj_t[..d * d], &w.in_proj_bias[..d]);
     linear_t_on(path, q, xq, wq, Fuse::None, bq, d);
     let dh = keys.dh();
-    let scores = &mut rest[..bq * s];
+    let scores = &mut rest[..attention_head_scratch_len(s, bq, dh)];
     for h in 0..keys.heads {
         let probs = probs.map(|p| Probs {
             start: p.start + h * p.head_stride,
@@ -202,27 +220,41 @@ pub(crate) fn attention_block_residual_t_on(
 /// the core of [`attention_block_residual_t`]: `ctx[bq × dh]` starts as the
 /// head's queries and is overwritten by `softmax(Q_h Kᵀ_h / sqrt(dh)) V_h`,
 /// `dh = d / heads`. Heads are independent, so the caller may run them on
-/// different threads. `scores` is `[bq × s]` scratch. With `probs`, the
-/// softmax probabilities of the first `probs.rows` query rows are also
-/// written out ([`Probs`]).
+/// different threads. `scratch` holds [`attention_head_scratch_len`]
+/// elements. With `probs`, the softmax probabilities of the first
+/// `probs.rows` query rows are also written out ([`Probs`]).
 ///
-/// Per head `scores = Q_h · Kᵀ_h` on the micro-kernel (against the
-/// transposed keys), the `1/sqrt(dh)` scale folded into the exponent pass
-/// (`exp(scale·x − scale·max x)`, which is exactly `exp(y − max y)` for
-/// `y = scale·x`: rounding is monotone), the softmax rows in SIMD code
-/// selected at run time, then `P · V_h` on the unnormalised exponentials
-/// and each of the `dh` context values divided by the row's sum (`dh`
-/// divisions instead of `s`).
+/// The keys go in tiles of [`ATTENTION_KEY_TILE`]. Per tile,
+/// `scores = Q_h · Kᵀ_h` on the micro-kernel (against the transposed keys),
+/// the `1/sqrt(dh)` scale folded into the exponent pass
+/// (`exp(scale·x − scale·m)`, which is exactly `exp(y − scale·m)` for
+/// `y = scale·x`: rounding is monotone), the exponentials in SIMD code
+/// selected at run time, then `P · V_h` on the unnormalised exponentials;
+/// at the end each of the `dh` context values is divided by the row's sum
+/// (`dh` divisions instead of `s`).
+///
+/// - **One tile** (`s <= ATTENTION_KEY_TILE`, every CMT of the shipped
+///   presets): `m` is the row's maximum, the product goes straight into
+///   `ctx`.
+/// - **Several tiles** (the Social Transformer of a crowd): an online
+///   softmax. `m` is the running maximum of the tiles so far; when a tile
+///   raises it, the row's accumulated context and sum are first multiplied
+///   by `exp(scale·m_old − scale·m_new)`, then the tile's exponentials are
+///   added (`acc += P·V_h` on the micro-kernel). No `[bq × s]` score matrix
+///   exists, only one tile.
+///
+/// Each row's arithmetic depends on its query, the keys and values and `s`
+/// alone: never on the block it falls in, the other rows, or the thread.
 #[inline]
 pub fn attention_head(
     ctx: RowsMut<'_>, // [bq × dh]
     keys: KeysValues<'_>,
     head: usize,
-    scores: &mut [f32], // >= [bq × s]
+    scratch: &mut [f32], // >= attention_head_scratch_len(s, bq, dh)
     probs: Option<Probs<'_, '_>>,
     bq: usize,
 ) {
-    attention_head_on(selected(), ctx, keys, head, scores, probs, bq);
+    attention_head_on(selected(), ctx, keys, head, scratch, probs, bq);
 }
 
 /// [`attention_head`] on `path`.
@@ -232,21 +264,69 @@ pub(crate) fn attention_head_on(
     ctx: RowsMut<'_>, // [bq × dh]
     keys: KeysValues<'_>,
     head: usize,
-    scores: &mut [f32], // >= [bq × s]
+    scratch: &mut [f32], // >= attention_head_scratch_len(s, bq, dh)
     probs: Option<Probs<'_, '_>>,
     bq: usize,
 ) {
     keys.check();
+    let (s, dh) = (keys.s, keys.dh());
+    assert!(
+        bq <= ATTENTION_QUERY_BLOCK
+            && scratch.len() >= attention_head_scratch_len(s, bq, dh)
+            && head < keys.heads,
+        "attention_head: bq={bq} (at most {ATTENTION_QUERY_BLOCK}), scratch {} for s={s} \
+         dh={dh}, head {head} of {}",
+        scratch.len(),
+        keys.heads
+    );
+    if s <= ATTENTION_KEY_TILE {
+        head_one_tile(path, ctx, keys, head, scratch, probs, bq);
+    } else {
+        head_tiled(
+            path,
+            ctx,
+            keys,
+            head,
+            scratch,
+            probs,
+            bq,
+            ATTENTION_KEY_TILE,
+        );
+    }
+}
+
+/// Experiment hook (not API): one head with key tiles of `tile` (0: the
+/// whole row at once, any `s`); `scratch` must be large enough.
+#[doc(hidden)]
+pub fn attention_head_with_tile(
+    ctx: RowsMut<'_>,
+    keys: KeysValues<'_>,
+    head: usize,
+    scratch: &mut [f32],
+    bq: usize,
+    tile: usize,
+) {
+    if tile == 0 {
+        head_one_tile(selected(), ctx, keys, head, scratch, None, bq);
+    } else {
+        head_tiled(selected(), ctx, keys, head, scratch, None, bq, tile);
+    }
+}
+
+/// [`attention_head_on`] for a sequence of one key tile: the whole softmax
+/// row at once.
+fn head_one_tile(
+    path: Path,
+    ctx: RowsMut<'_>,
+    keys: KeysValues<'_>,
+    head: usize,
+    scores: &mut [f32],
+    probs: Option<Probs<'_, '_>>,
+    bq: usize,
+) {
     let (s, d, dh) = (keys.s, keys.d, keys.dh());
     let col = head * dh;
     let scale = 1.0 / (dh as f32).sqrt();
-    assert!(
-        bq <= ATTENTION_QUERY_BLOCK && scores.len() >= bq * s && head < keys.heads,
-        "attention_head: bq={bq} (at most {ATTENTION_QUERY_BLOCK}), scores {} for s={s}, head \
-         {head} of {}",
-        scores.len(),
-        keys.heads
-    );
     let RowsMut {
         data: ctx,
         rs: ctx_rs,
@@ -294,6 +374,97 @@ pub(crate) fn attention_head_on(
     }
 }
 
+/// [`attention_head_on`] for a sequence of several key tiles: the online
+/// softmax of [`attention_head`].
+#[allow(clippy::too_many_arguments)]
+fn head_tiled(
+    path: Path,
+    ctx: RowsMut<'_>,
+    keys: KeysValues<'_>,
+    head: usize,
+    scratch: &mut [f32],
+    probs: Option<Probs<'_, '_>>,
+    bq: usize,
+    key_tile: usize,
+) {
+    let (s, d, dh) = (keys.s, keys.d, keys.dh());
+    let col = head * dh;
+    let scale = 1.0 / (dh as f32).sqrt();
+    let exp = scalar_exp(path);
+    let RowsMut {
+        data: ctx,
+        rs: ctx_rs,
+    } = ctx;
+    let (acc, scores) = scratch.split_at_mut(bq * dh);
+    // Per row: the running maximum of the unscaled scores, it scaled, the
+    // running sum of exponentials, and one tile's sum.
+    let mut max = [f32::NEG_INFINITY; ATTENTION_QUERY_BLOCK];
+    let mut sum = [0.0f32; ATTENTION_QUERY_BLOCK];
+    for j0 in (0..s).step_by(key_tile) {
+        let n = key_tile.min(s - j0);
+        let tile = &mut scores[..bq * n];
+        gemm_with(
+            path,
+            RowsMut::new(tile, n),
+            Rows::new(ctx, ctx_rs),
+            Rows::new(&keys.kt[col * s + j0..], s),
+            Shape { m: bq, k: dh, n },
+            false,
+        );
+        let rows = OnlineRows {
+            max: &mut max[..bq],
+            sum: &mut sum[..bq],
+            acc: &mut acc[..bq * dh],
+            dh,
+            first: j0 == 0,
+        };
+        online_softmax_tile(path, tile, n, scale, rows);
+        // acc (+)= exp(tile) · V_h of the tile's keys
+        gemm_with(
+            path,
+            RowsMut::new(acc, dh),
+            Rows::new(tile, n),
+            Rows::new(&keys.kv[j0 * 2 * d + d + col..], 2 * d),
+            Shape { m: bq, k: n, n: dh },
+            j0 > 0,
+        );
+    }
+    if let Some(p) = probs {
+        // The maps' rows (the prediction never reads them): each row's scores
+        // once more, straight into the maps while `ctx` still holds the
+        // queries, then exp(scale·x − scale·m) / sum with the final m and sum.
+        let rows = p.rows.min(bq);
+        // SAFETY: `Probs`' contract: these rows of `p.buf` are this call's alone.
+        let dst = unsafe { p.buf.slice_mut(p.start, rows * s) };
+        gemm_with(
+            path,
+            RowsMut::new(dst, s),
+            Rows::new(ctx, ctx_rs),
+            Rows::new(&keys.kt[col * s..], s),
+            Shape {
+                m: rows,
+                k: dh,
+                n: s,
+            },
+            false,
+        );
+        for (r, row) in dst.chunks_exact_mut(s).enumerate() {
+            let (inv, m) = (1.0 / sum[r], max[r] * scale);
+            for v in row {
+                *v = exp(*v * scale - m) * inv;
+            }
+        }
+    }
+    for (i, &total) in sum[..bq].iter().enumerate() {
+        let inv = 1.0 / total;
+        for (v, &a) in ctx[i * ctx_rs..i * ctx_rs + dh]
+            .iter_mut()
+            .zip(&acc[i * dh..(i + 1) * dh])
+        {
+            *v = a * inv;
+        }
+    }
+}
 /// Where [`attention_head`] (and [`attention_block_residual_t`], per head)
 /// also writes the softmax probabilities of its first `rows` query rows:
 /// `[rows × s]` at `buf[start..]`, head `h` of a block call at
@@ -332,14 +503,145 @@ pub(crate) fn softmax_rows(path: Path, scores: &mut [f32], s: usize, scale: f32,
     softmax_rows_generic(scores, s, scale, sums, exp_nonpositive);
 }
 
-/// The scalar exponential [`softmax_rows`] uses on `path` (the AVX-512
-/// rows run a vector copy of [`exp_nonpositive_fma`] with its bits).
-#[cfg(test)]
-pub(crate) fn softmax_exp(path: Path) -> fn(f32) -> f32 {
+/// The running state of the online softmax for a block of rows: per row the
+/// maximum of the unscaled scores so far, the sum of exponentials so far,
+/// and the context accumulator `acc[rows × dh]`; `first` for the first tile.
+pub(crate) struct OnlineRows<'a> {
+    pub(crate) max: &'a mut [f32],
+    pub(crate) sum: &'a mut [f32],
+    pub(crate) acc: &'a mut [f32],
+    pub(crate) dh: usize,
+    pub(crate) first: bool,
+}
+
+/// One tile of the online softmax (module docs of [`attention_head`]), per
+/// row `r` of `tile[rows × n]`: `m = max(row)`; on the first tile the
+/// running maximum becomes `m`; later, when `m` exceeds it, `acc` row `r`
+/// and the running sum are multiplied by `exp(scale·old − scale·m)` and the
+/// maximum becomes `m`; then `row = exp(scale·row − scale·max)` and the
+/// running sum grows by `Σ row` ([`exp_row`]'s order).
+pub(crate) fn online_softmax_tile(
+    path: Path,
+    tile: &mut [f32],
+    n: usize,
+    scale: f32,
+    rows: OnlineRows<'_>,
+) {
+    assert!(
+        path.is_supported()
+            && n > 0
+            && tile.len() == rows.max.len() * n
+            && rows.sum.len() == rows.max.len()
+            && rows.acc.len() == rows.max.len() * rows.dh,
+        "online softmax: path {path:?}, tile {} for n={n}, {} rows, acc {}",
+        tile.len(),
+        rows.max.len(),
+        rows.acc.len()
+    );
+    #[cfg(target_arch = "x86_64")]
+    match path {
+        // SAFETY: AVX-512F is available (`is_supported`, asserted above).
+        Path::Avx512 => return unsafe { online_tile_avx512(tile, n, scale, rows) },
+        // SAFETY: AVX2 and FMA are available (asserted above).
+        Path::Avx2Fma => return unsafe { online_tile_avx2(tile, n, scale, rows) },
+        Path::Faer => {}
+    }
+    online_tile_generic(tile, n, scale, rows, exp_nonpositive, exp_row_portable);
+}
+
+/// # Safety
+/// AVX2 and FMA available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn online_tile_avx2(tile: &mut [f32], n: usize, scale: f32, rows: OnlineRows<'_>) {
+    online_tile_generic(
+        tile,
+        n,
+        scale,
+        rows,
+        exp_nonpositive_fma,
+        |row, scale, m| exp_row(row, scale, m, &exp_nonpositive_fma),
+    );
+}
+
+/// # Safety
+/// AVX-512F available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn online_tile_avx512(tile: &mut [f32], n: usize, scale: f32, rows: OnlineRows<'_>) {
+    online_tile_generic(
+        tile,
+        n,
+        scale,
+        rows,
+        exp_nonpositive_fma,
+        |row, scale, m| {
+            // SAFETY: AVX-512F is available (this function's contract).
+            unsafe { exp_row_avx512(row, scale, m) }
+        },
+    );
+}
+
+/// [`exp_row`] with the portable exponential.
+fn exp_row_portable(row: &mut [f32], scale: f32, m: f32) -> f32 {
+    exp_row(row, scale, m, &exp_nonpositive)
+}
+
+/// [`online_softmax_tile`] with the scalar exponential `exp` (for the
+/// rescale factors) and the row pass `row_exp` (inlined into the caller's
+/// target features).
+#[inline(always)]
+fn online_tile_generic(
+    tile: &mut [f32],
+    n: usize,
+    scale: f32,
+    rows: OnlineRows<'_>,
+    exp: impl Fn(f32) -> f32,
+    row_exp: impl Fn(&mut [f32], f32, f32) -> f32,
+) {
+    let OnlineRows {
+        max,
+        sum,
+        acc,
+        dh,
+        first,
+    } = rows;
+    for (r, row) in tile.chunks_exact_mut(n).enumerate() {
+        let m = reduce::max(row);
+        if first {
+            max[r] = m;
+        } else if m > max[r] {
+            // exp(scale·old − scale·new) ≤ 1: scale > 0, rounding is monotone.
+            let alpha = exp(max[r] * scale - m * scale);
+            for v in &mut acc[r * dh..(r + 1) * dh] {
+                *v *= alpha;
+            }
+            sum[r] *= alpha;
+            max[r] = m;
+        }
+        let tile_sum = row_exp(row, scale, max[r] * scale);
+        // On the first tile, 0 + Σ: exactly Σ.
+        sum[r] = if first { tile_sum } else { sum[r] + tile_sum };
+    }
+}
+
+/// The scalar exponential [`softmax_rows`] and [`exp_rows`] use on `path`
+/// (the AVX-512 rows run a vector copy of [`exp_nonpositive_fma`] with its
+/// bits).
+pub(crate) fn scalar_exp(path: Path) -> fn(f32) -> f32 {
     match path {
         Path::Avx512 | Path::Avx2Fma => exp_nonpositive_fma,
         Path::Faer => exp_nonpositive,
     }
+}
+
+/// `row = exp(scale·row − m)`, returning `Σ row` in [`reduce::sum16`]'s order.
+#[inline(always)]
+fn exp_row(row: &mut [f32], scale: f32, m: f32, exp: &impl Fn(f32) -> f32) -> f32 {
+    for v in row.iter_mut() {
+        *v = exp(*v * scale - m);
+    }
+    reduce::sum16(row)
 }
 
 /// The AVX-512 softmax rows: 16 lanes with masked tails, the same bits as
@@ -362,13 +664,12 @@ unsafe fn softmax_avx512(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f
     let rem = s % 16;
     let tail_mask: __mmask16 = ((1u32 << rem) - 1) as u16;
     let neg_inf = _mm512_set1_ps(f32::NEG_INFINITY);
-    let vscale = _mm512_set1_ps(scale);
     for (row, sum) in scores.chunks_exact_mut(s).zip(sums) {
         let p = row.as_mut_ptr();
         // SAFETY (this block): every access is to row[16·i .. 16·i + 16]
         // for i < full, or to the first `rem` lanes after them through a
         // mask (masked-off lanes are neither read nor written, nor fault).
-        unsafe {
+        let m = unsafe {
             // max, skipping NaN as `f32::max` does (`max_ps(x, m)` returns m
             // when x is NaN); masked-off lanes read as -inf.
             let mut mv = neg_inf;
@@ -381,38 +682,67 @@ unsafe fn softmax_avx512(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f
                     mv,
                 );
             }
-            let m = _mm512_set1_ps(_mm512_reduce_max_ps(mv) * scale);
-            let mut acc = _mm512_setzero_ps();
-            for i in 0..full {
-                let x = _mm512_sub_ps(_mm512_mul_ps(_mm512_loadu_ps(p.add(16 * i)), vscale), m);
-                let e = exp_nonpositive_avx512(x);
-                _mm512_storeu_ps(p.add(16 * i), e);
-                acc = _mm512_add_ps(acc, e);
-            }
-            if rem > 0 {
-                let x = _mm512_sub_ps(
-                    _mm512_mul_ps(
-                        _mm512_mask_loadu_ps(neg_inf, tail_mask, p.add(16 * full)),
-                        vscale,
-                    ),
-                    m,
-                );
-                // The masked-off lanes were -inf, so their exponentials are
-                // exactly +0 and adding them leaves those accumulators as
-                // they are (all partial sums are ≥ +0).
-                let e = exp_nonpositive_avx512(x);
-                _mm512_mask_storeu_ps(p.add(16 * full), tail_mask, e);
-                acc = _mm512_add_ps(acc, e);
-            }
-            // Lanes l and l + 8 together, then `reduce::combine`.
-            let half = _mm256_add_ps(
-                _mm512_castps512_ps256(acc),
-                _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(acc))),
-            );
-            let mut lanes = [0.0f32; 8];
-            _mm256_storeu_ps(lanes.as_mut_ptr(), half);
-            *sum = reduce::combine(lanes);
+            _mm512_reduce_max_ps(mv) * scale
+        };
+        // SAFETY: AVX-512F is available (this function's contract).
+        *sum = unsafe { exp_row_avx512(row, scale, m) };
+    }
+}
+
+/// `row = exp(scale·row − m)` on 16 lanes with a masked tail, returning
+/// `Σ row` in `reduce::sum16`'s order (one vector of sixteen lane
+/// accumulators, the masked tail included): the bits of [`exp_row`] with
+/// [`exp_nonpositive_fma`].
+///
+/// # Safety
+/// AVX-512F available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+#[inline]
+unsafe fn exp_row_avx512(row: &mut [f32], scale: f32, m: f32) -> f32 {
+    use core::arch::x86_64::*;
+    let s = row.len();
+    let full = s / 16;
+    let rem = s % 16;
+    let tail_mask: __mmask16 = ((1u32 << rem) - 1) as u16;
+    let neg_inf = _mm512_set1_ps(f32::NEG_INFINITY);
+    let vscale = _mm512_set1_ps(scale);
+    let p = row.as_mut_ptr();
+    // SAFETY (this block): every access is to row[16·i .. 16·i + 16] for
+    // i < full, or to the first `rem` lanes after them through a mask
+    // (masked-off lanes are neither read nor written, nor fault).
+    unsafe {
+        let m = _mm512_set1_ps(m);
+        let mut acc = _mm512_setzero_ps();
+        for i in 0..full {
+            let x = _mm512_sub_ps(_mm512_mul_ps(_mm512_loadu_ps(p.add(16 * i)), vscale), m);
+            let e = exp_nonpositive_avx512(x);
+            _mm512_storeu_ps(p.add(16 * i), e);
+            acc = _mm512_add_ps(acc, e);
         }
+        if rem > 0 {
+            let x = _mm512_sub_ps(
+                _mm512_mul_ps(
+                    _mm512_mask_loadu_ps(neg_inf, tail_mask, p.add(16 * full)),
+                    vscale,
+                ),
+                m,
+            );
+            // The masked-off lanes were -inf, so their exponentials are
+            // exactly +0 and adding them leaves those accumulators as
+            // they are (all partial sums are ≥ +0).
+            let e = exp_nonpositive_avx512(x);
+            _mm512_mask_storeu_ps(p.add(16 * full), tail_mask, e);
+            acc = _mm512_add_ps(acc, e);
+        }
+        // Lanes l and l + 8 together, then `reduce::combine`.
+        let half = _mm256_add_ps(
+            _mm512_castps512_ps256(acc),
+            _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(acc))),
+        );
+        let mut lanes = [0.0f32; 8];
+        _mm256_storeu_ps(lanes.as_mut_ptr(), half);
+        reduce::combine(lanes)
     }
 }
 
@@ -477,10 +807,7 @@ fn softmax_rows_generic(
     for (row, sum) in scores.chunks_exact_mut(s).zip(sums) {
         // max(scale·x) = scale·max(x) exactly for scale > 0 (monotone rounding).
         let m = reduce::max(row) * scale;
-        for v in row.iter_mut() {
-            *v = exp(*v * scale - m);
-        }
-        *sum = reduce::sum16(row);
+        *sum = exp_row(row, scale, m, &exp);
     }
 }
 

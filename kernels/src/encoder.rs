@@ -94,13 +94,157 @@ impl<'a> EncoderWeights<'a> {
     }
 }
 
-/// The shape of one call: `count` sequences of `len` rows each, stacked;
-/// only the query rows `queries` of each sequence are computed.
-#[derive(Clone, Debug)]
-pub struct Sequences {
-    pub count: usize,
-    pub len: usize,
-    pub queries: Range<usize>,
+/// The shape of one call: sequences stacked row after row, and which of
+/// each sequence's rows are queries (computed; keys and values always come
+/// from every row).
+///
+/// - [`Sequences::uniform`]: `count` sequences of `len` rows (the CMT's
+///   agents, the ST of one scene).
+/// - [`Sequences::stacked`]: sequences of any lengths given by their start
+///   rows (the ST of several scenes at once, one sequence per scene).
+///
+/// The query rows of sequence `m` land in the output one after the other,
+/// sequence after sequence ([`Sequences::out_start`]).
+#[derive(Clone, Copy, Debug)]
+pub struct Sequences<'a> {
+    starts: Starts<'a>,
+    /// `None`: every row of each sequence; `Some(r)`: rows `r` of each (every
+    /// sequence at least `r.end` long).
+    queries: Option<(usize, usize)>,
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Starts<'a> {
+    Uniform {
+        count: usize,
+        len: usize,
+    },
+    /// `count + 1` row offsets: sequence `m` is rows `starts[m]..starts[m + 1]`.
+    Stacked(&'a [usize]),
+}
+
+impl<'a> Sequences<'a> {
+    /// `count` sequences of `len` rows each; rows `queries` of each are computed.
+    pub fn uniform(count: usize, len: usize, queries: Range<usize>) -> Sequences<'static> {
+        assert!(
+            queries.start <= queries.end && queries.end <= len,
+            "Sequences: query rows {queries:?} of sequences of {len}"
+        );
+        Sequences {
+            starts: Starts::Uniform { count, len },
+            queries: Some((queries.start, queries.end)),
+        }
+    }
+
+    /// Sequences stacked at the row offsets `starts` (`starts[0] = 0`,
+    /// ascending, no empty sequence; sequence `m` is rows
+    /// `starts[m]..starts[m + 1]`). With `queries`, those rows of each
+    /// sequence are computed (every sequence at least `queries.end` long);
+    /// without, all rows.
+    pub fn stacked(starts: &'a [usize], queries: Option<Range<usize>>) -> Sequences<'a> {
+        assert!(
+            starts.first() == Some(&0) && starts.windows(2).all(|w| w[0] < w[1]),
+            "Sequences: starts must begin at 0 and ascend strictly, got {starts:?}"
+        );
+        if let Some(q) = &queries {
+            let shortest = starts
+                .windows(2)
+                .map(|w| w[1] - w[0])
+                .min()
+                .unwrap_or(usize::MAX);
+            assert!(
+                q.start <= q.end && q.end <= shortest,
+                "Sequences: query rows {q:?} of sequences of at least {shortest}"
+            );
+        }
+        Sequences {
+            starts: Starts::Stacked(starts),
+            queries: queries.map(|q| (q.start, q.end)),
+        }
+    }
+
+    /// Number of sequences.
+    pub fn count(&self) -> usize {
+        match self.starts {
+            Starts::Uniform { count, .. } => count,
+            Starts::Stacked(st) => st.len() - 1,
+        }
+    }
+
+    /// The stacked rows of sequence `m`.
+    pub fn rows(&self, m: usize) -> Range<usize> {
+        match self.starts {
+            Starts::Uniform { len, .. } => m * len..(m + 1) * len,
+            Starts::Stacked(st) => st[m]..st[m + 1],
+        }
+    }
+
+    /// Rows of all sequences together.
+    pub fn total_rows(&self) -> usize {
+        match self.starts {
+            Starts::Uniform { count, len } => count * len,
+            Starts::Stacked(st) => st[st.len() - 1],
+        }
+    }
+
+    /// The longest sequence.
+    pub fn longest(&self) -> usize {
+        match self.starts {
+            Starts::Uniform { count, len } => len * usize::from(count > 0),
+            Starts::Stacked(st) => st.windows(2).map(|w| w[1] - w[0]).max().unwrap_or(0),
+        }
+    }
+
+    /// The query rows of sequence `m`, relative to its first row.
+    pub fn queries(&self, m: usize) -> Range<usize> {
+        match self.queries {
+            Some((a, b)) => a..b,
+            None => 0..self.rows(m).len(),
+        }
+    }
+
+    /// Whether every sequence's queries start at its first row.
+    fn queries_from_first_row(&self) -> bool {
+        self.queries.is_none_or(|(a, _)| a == 0)
+    }
+
+    /// The output row of sequence `m`'s first query row.
+    pub fn out_start(&self, m: usize) -> usize {
+        match self.queries {
+            Some((a, b)) => m * (b - a),
+            None => self.rows(m).start,
+        }
+    }
+
+    /// Query rows of all sequences together (the output's rows).
+    pub fn total_queries(&self) -> usize {
+        match self.queries {
+            Some((a, b)) => self.count() * (b - a),
+            None => self.total_rows(),
+        }
+    }
+
+    /// The sequence of output row `c` and its index among that sequence's query rows.
+    fn locate_query(&self, c: usize) -> (usize, usize) {
+        match (self.queries, self.starts) {
+            (Some((a, b)), _) => {
+                let q = b - a;
+                (c / q, c % q)
+            }
+            (None, _) => self.locate_row(c),
+        }
+    }
+
+    /// The sequence of stacked row `r` and its index in that sequence.
+    fn locate_row(&self, r: usize) -> (usize, usize) {
+        match self.starts {
+            Starts::Uniform { len, .. } => (r / len, r % len),
+            Starts::Stacked(st) => {
+                let m = st.partition_point(|&start| start <= r) - 1;
+                (m, r - st[m])
+            }
+        }
+    }
 }
 
 /// Elements of the shared layer workspace a call over `rows` stacked rows
@@ -131,15 +275,16 @@ impl EncoderScratch {
 
 /// Where [`encoder_layer`] writes the attention probabilities of the first
 /// `rows` query rows of sequence 0, every head: `[heads × rows × len]` in
-/// `probs`. Needs `queries.start == 0`.
+/// `probs`, `len` that sequence's length. Needs its queries to start at its
+/// first row.
 pub struct AttentionProbe<'p> {
     pub probs: &'p mut [f32],
     pub rows: usize,
 }
 
-/// The layer over `seq.count` sequences of `seq.len` rows stacked in
-/// `x[count·len × D]`: `out[count·q × D]` holds rows `seq.queries` (`q` of
-/// them) of each sequence. `ws` is the shared workspace
+/// The layer over the sequences `seq` stacked in `x[rows × D]`:
+/// `out[queries × D]` holds the query rows of each sequence, sequence after
+/// sequence ([`Sequences`]). `ws` is the shared workspace
 /// ([`encoder_workspace_len`]), `scratch` one [`EncoderScratch`] per thread
 /// of `pool`. Schedules: module docs.
 #[allow(clippy::too_many_arguments)] // the engine's call: output, input, shape, weights, buffers
@@ -155,7 +300,7 @@ pub fn encoder_layer(
 ) {
     let call = Call {
         path: selected(),
-        schedule: Schedule::for_rows(seq.count * seq.queries.len()),
+        schedule: Schedule::for_rows(seq.total_queries()),
         x,
         seq,
         w,
@@ -190,7 +335,7 @@ pub(crate) struct Call<'c, 'w> {
     pub(crate) path: Path,
     pub(crate) schedule: Schedule,
     pub(crate) x: &'c [f32],
-    pub(crate) seq: &'c Sequences,
+    pub(crate) seq: &'c Sequences<'c>,
     pub(crate) w: &'c EncoderWeights<'w>,
 }
 
@@ -206,39 +351,41 @@ impl Call<'_, '_> {
     ) {
         let (seq, w) = (self.seq, self.w);
         let (d, f) = w.dims();
-        let (seqs, s, q) = (seq.count, seq.len, seq.queries.len());
+        let (seqs, rows_in, nq) = (seq.count(), seq.total_rows(), seq.total_queries());
         assert!(
-            seq.queries.end <= s && self.x.len() >= seqs * s * d && out.len() >= seqs * q * d,
-            "encoder_layer: query rows {:?} of {s}, x {} and out {} elements for {seqs} sequences, d={d}",
-            seq.queries,
+            self.x.len() >= rows_in * d && out.len() >= nq * d,
+            "encoder_layer: x {} and out {} elements for {rows_in} rows, {nq} query rows, d={d}",
             self.x.len(),
             out.len()
         );
         assert!(
-            ws.len() >= encoder_workspace_len(seqs * s, d, f) && f > 0 && d > 0,
+            ws.len() >= encoder_workspace_len(rows_in, d, f) && f > 0 && d > 0,
             "encoder_layer: workspace {} elements, needs {}",
             ws.len(),
-            encoder_workspace_len(seqs * s, d, f)
+            encoder_workspace_len(rows_in, d, f)
         );
         assert!(
-            self.schedule == Schedule::RowBlocks || seqs * q <= TILE_MAX_ROWS,
-            "encoder_layer: {} query rows are too many for the tile schedule",
-            seqs * q
+            self.schedule == Schedule::RowBlocks || nq <= TILE_MAX_ROWS,
+            "encoder_layer: {nq} query rows are too many for the tile schedule"
         );
         let probe = probe.map(|p| {
-            let rows = p.rows.min(q);
             assert!(
-                seq.queries.start == 0 && seqs > 0 && p.probs.len() >= w.heads * rows * s,
-                "encoder_layer: attention probe of {} elements for {rows} rows of {s}",
+                seqs > 0,
+                "encoder_layer: attention probe without a sequence"
+            );
+            let (rows, s0) = (p.rows.min(seq.queries(0).len()), seq.rows(0).len());
+            assert!(
+                seq.queries_from_first_row() && p.probs.len() >= w.heads * rows * s0,
+                "encoder_layer: attention probe of {} elements for {rows} rows of {s0}",
                 p.probs.len()
             );
-            (SharedMut::new(p.probs), rows)
+            (SharedMut::new(p.probs), rows, s0)
         });
-        let probe = probe.as_ref().map(|(buf, rows)| Probs {
+        let probe = probe.as_ref().map(|(buf, rows, s0)| Probs {
             buf,
             start: 0,
             rows: *rows,
-            head_stride: rows * s,
+            head_stride: rows * s0,
         });
         match self.schedule {
             Schedule::Tiles => self.tiles(out, ws, pool, scratch, probe),
@@ -248,11 +395,11 @@ impl Call<'_, '_> {
 
     /// The keys and values of sequence `m` from the layer's `kv` and `kt`.
     fn keys<'k>(&self, kv: &'k [f32], kt: &'k [f32], m: usize) -> KeysValues<'k> {
-        let (d, s) = (self.w.dims().0, self.seq.len);
+        let (d, rows) = (self.w.dims().0, self.seq.rows(m));
         KeysValues {
-            kv: &kv[m * s * 2 * d..(m + 1) * s * 2 * d],
-            kt: &kt[m * s * d..(m + 1) * s * d],
-            s,
+            kv: &kv[rows.start * 2 * d..rows.end * 2 * d],
+            kt: &kt[rows.start * d..rows.end * d],
+            s: rows.len(),
             d,
             heads: self.w.heads,
         }
@@ -269,8 +416,7 @@ impl Call<'_, '_> {
     ) {
         let (path, x, seq, w) = (self.path, self.x, self.seq, self.w);
         let (d, f) = w.dims();
-        let (seqs, s, q0, q) = (seq.count, seq.len, seq.queries.start, seq.queries.len());
-        let rows_in = seqs * s;
+        let rows_in = seq.total_rows();
         let (kv, kt, _) = split_kv(ws, rows_in, d);
         // Keys and values of every row, and the keys again transposed per
         // sequence (`kt[m] = K_mᵀ [D × s]`, what Q·Kᵀ multiplies by).
@@ -289,12 +435,12 @@ impl Call<'_, '_> {
                     let keys = Rows::new(kv_b, 2 * d);
                     // SAFETY: the keys of rows r0..r0 + rows are this block's
                     // alone (each row is in exactly one block).
-                    unsafe { scatter_keys(&kt, keys, r0..r0 + rows, 0..d, s, d) };
+                    unsafe { scatter_keys(&kt, keys, r0..r0 + rows, 0..d, seq, d) };
                 },
             );
         }
         let (kv, kt) = (&*kv, &*kt);
-        let nq = seqs * q;
+        let nq = seq.total_queries();
         let q_block = row_block(nq);
         for_each_block(
             pool,
@@ -306,12 +452,13 @@ impl Call<'_, '_> {
                 // Attention, one run of query rows of one sequence at a time.
                 let mut c = c0;
                 while c < c0 + rows {
-                    let (m, t0) = (c / q, c % q);
-                    let len = (q - t0).min(c0 + rows - c);
-                    let r = m * s + q0 + t0;
+                    let (m, t0) = seq.locate_query(c);
+                    let queries = seq.queries(m);
+                    let len = (queries.len() - t0).min(c0 + rows - c);
+                    let r = seq.rows(m).start + queries.start + t0;
                     // The probe's rows of sequence 0 that fall in this run.
                     let probs = probe.filter(|p| m == 0 && t0 < p.rows).map(|p| Probs {
-                        start: t0 * s,
+                        start: t0 * seq.rows(0).len(),
                         rows: p.rows - t0,
                         ..p
                     });
@@ -348,8 +495,7 @@ impl Call<'_, '_> {
     ) {
         let (path, x, seq, w) = (self.path, self.x, self.seq, self.w);
         let (d, f) = w.dims();
-        let (seqs, s, q0, q) = (seq.count, seq.len, seq.queries.start, seq.queries.len());
-        let (rows_in, nq) = (seqs * s, seqs * q);
+        let (seqs, rows_in, nq) = (seq.count(), seq.total_rows(), seq.total_queries());
         let in_t = w.attention.in_proj_t;
         let in_b = w.attention.in_proj_bias;
         let (kv, kt, rest) = split_kv(ws, rows_in, d);
@@ -365,8 +511,13 @@ impl Call<'_, '_> {
         let kv_cols = 2 * q_cols;
         let cols = tile_cols;
         let dh = d / w.heads;
-        // The query rows of sequence `m`.
-        let xq = |m: usize| &x[(m * s + q0) * d..(m * s + q0 + q) * d];
+        // The query rows of sequence `m` (`x` rows), their count, and where
+        // they go in the queries / output.
+        let xq = |m: usize| {
+            let (r0, qs) = (seq.rows(m).start, seq.queries(m));
+            &x[(r0 + qs.start) * d..(r0 + qs.end) * d]
+        };
+        let q_of = |m: usize| seq.queries(m).len();
 
         run_team(pool, scratch, |team, scr| {
             let n_kv = kv_row_blocks * kv_cols;
@@ -388,7 +539,7 @@ impl Call<'_, '_> {
                         // SAFETY: features c0..c0 + nc of rows r0.. are this
                         // task's alone in this step.
                         unsafe {
-                            scatter_keys(&kt, Rows::new(kb, nc), r0..r0 + rows, c0..c0 + nc, s, d)
+                            scatter_keys(&kt, Rows::new(kb, nc), r0..r0 + rows, c0..c0 + nc, seq, d)
                         };
                         continue;
                     }
@@ -414,10 +565,10 @@ impl Call<'_, '_> {
                     };
                 } else {
                     let (m, c0) = ((task - n_kv) / q_cols, (task - n_kv) % q_cols * TILE_COLS);
-                    let queries = cols(&in_t[..d * d], &in_b[..d], c0);
+                    let (queries, q) = (cols(&in_t[..d * d], &in_b[..d], c0), q_of(m));
                     let dst = OutBlock {
                         buf: &qb,
-                        start: m * q * d + c0,
+                        start: seq.out_start(m) * d + c0,
                         rs: d,
                     };
                     // SAFETY: rows m·q.., columns c0.. of the queries belong to
@@ -431,18 +582,19 @@ impl Call<'_, '_> {
 
             for task in Step::Attention.tasks(team, seqs * w.heads) {
                 let (m, head) = (task / w.heads, task % w.heads);
-                let col = head * dh;
+                let (col, q, o0, rows) = (head * dh, q_of(m), seq.out_start(m), seq.rows(m));
+                let s = rows.len();
                 let (qh, scores) = scr.attn.split_at_mut(q * dh);
                 for (i, row) in qh.chunks_exact_mut(dh).take(q).enumerate() {
                     // SAFETY: the head's columns of these rows are this task's
                     // alone in this step.
-                    row.copy_from_slice(unsafe { qb.slice((m * q + i) * d + col, dh) });
+                    row.copy_from_slice(unsafe { qb.slice((o0 + i) * d + col, dh) });
                 }
                 // SAFETY: nothing writes `kv` or `kt` in this step.
                 let (kv_m, kt_m) = unsafe {
                     (
-                        kv.slice(m * s * 2 * d, s * 2 * d),
-                        kt.slice(m * s * d, s * d),
+                        kv.slice(rows.start * 2 * d, s * 2 * d),
+                        kt.slice(rows.start * d, s * d),
                     )
                 };
                 let keys = KeysValues {
@@ -459,7 +611,7 @@ impl Call<'_, '_> {
                 attention_head_on(path, RowsMut::new(qh, dh), keys, head, scores, probs, q);
                 for (i, row) in qh.chunks_exact(dh).take(q).enumerate() {
                     // SAFETY: as for the reads above.
-                    unsafe { qb.slice_mut((m * q + i) * d + col, dh) }.copy_from_slice(row);
+                    unsafe { qb.slice_mut((o0 + i) * d + col, dh) }.copy_from_slice(row);
                 }
             }
             team.barrier();
@@ -467,17 +619,17 @@ impl Call<'_, '_> {
             let (wo, bo) = (w.attention.out_proj_t, w.attention.out_proj_bias);
             for task in Step::OutProjection.tasks(team, seqs * q_cols) {
                 let (m, c0) = (task / q_cols, task % q_cols * TILE_COLS);
-                let proj = cols(wo, bo, c0);
+                let (proj, q, o0) = (cols(wo, bo, c0), q_of(m), seq.out_start(m));
                 let dst = OutBlock {
                     buf: &mid,
-                    start: m * q * d + c0,
+                    start: o0 * d + c0,
                     rs: d,
                 };
                 let residual = Fuse::Residual(Rows::new(&xq(m)[c0..], d));
                 // SAFETY: nothing writes the contexts in this step; the block of
                 // `mid` is this task's alone.
                 unsafe {
-                    let ctx = qb.slice(m * q * d, q * d);
+                    let ctx = qb.slice(o0 * d, q * d);
                     linear_t_block_on(path, dst, Rows::new(ctx, d), proj, residual, q, d)
                 };
             }
@@ -587,9 +739,9 @@ fn tile_cols<'a>(wt: &'a [f32], bias: &'a [f32], c0: usize) -> PanelCols<'a> {
 }
 
 /// Writes keys into the per-sequence transposed keys `kt` (`kt[m] = K_mᵀ`,
-/// `[D × s]` each): row `i` of `src` holds features `features` of stacked
-/// row `rows.start + i`, for the rows `rows`. Each (feature, sequence) pair
-/// is one contiguous run of `kt`.
+/// `[D × s_m]` each, at row offset `seq.rows(m).start · D`): row `i` of
+/// `src` holds features `features` of stacked row `rows.start + i`, for the
+/// rows `rows`. Each (feature, sequence) pair is one contiguous run of `kt`.
 ///
 /// # Safety
 ///
@@ -600,7 +752,7 @@ unsafe fn scatter_keys(
     src: Rows<'_>,
     rows: Range<usize>,
     features: Range<usize>,
-    s: usize,
+    seq: &Sequences<'_>,
     d: usize,
 ) {
     let (src, src_rs) = (src.data, src.rs);
@@ -609,12 +761,13 @@ unsafe fn scatter_keys(
     assert!(rows == 0 || src.len() >= (rows - 1) * src_rs + nc);
     let mut r = r0;
     while r < r0 + rows {
-        let (m, t0) = (r / s, r % s);
+        let (m, t0) = seq.locate_row(r);
+        let (start, s) = (seq.rows(m).start, seq.rows(m).len());
         let len = (s - t0).min(r0 + rows - r);
         let block = &src[(r - r0) * src_rs..];
         for c in 0..nc {
             // SAFETY: features c0 + c of rows r..r + len, ours by the contract.
-            let dst = unsafe { kt.slice_mut(m * s * d + (c0 + c) * s + t0, len) };
+            let dst = unsafe { kt.slice_mut(start * d + (c0 + c) * s + t0, len) };
             // Column c of the run's rows (strided; the block is in L1).
             for (v, &x) in dst.iter_mut().zip(block[c..].iter().step_by(src_rs)) {
                 *v = x;

@@ -306,26 +306,27 @@ pub fn layer_norm(
 }
 
 /// The post-norm encoder layer, one sequence at a time: for sequence `m`
-/// (rows `x_m`), `kv = attention_kv_t(x_m)`, `kt = transpose_keys(kv)`, and
+/// (rows `x_m`, whatever the sequences' lengths), `kv = attention_kv_t(x_m)`, `kt = transpose_keys(kv)`, and
 /// for its query rows `xq = x_m[queries]`:
 /// `a = attention_block_residual_t(xq)`, `a = LayerNorm1(a)`,
 /// `out_m = LayerNorm2(mlp_residual_t(a))`. With a probe, the
 /// probabilities of the first `rows` query rows of sequence 0, every head
 /// (`[heads × rows × len]`).
 pub fn encoder_layer(
-    out: &mut [f32], // [count · q × d]
-    x: &[f32],       // [count · len × d]
-    seq: &Sequences,
+    out: &mut [f32], // [queries × d]
+    x: &[f32],       // [rows × d]
+    seq: &Sequences<'_>,
     w: &EncoderWeights<'_>,
     mut probe: Option<AttentionProbe<'_>>,
 ) {
     let d = w.dims().0;
-    let (s, q) = (seq.len, seq.queries.len());
-    let mut kv = vec![0.0f32; s * 2 * d];
-    let mut kt = vec![0.0f32; s * d];
-    let mut a = vec![0.0f32; q * d];
-    for m in 0..seq.count {
-        let x_m = &x[m * s * d..(m + 1) * s * d];
+    for m in 0..seq.count() {
+        let (rows, queries) = (seq.rows(m), seq.queries(m));
+        let (s, q) = (rows.len(), queries.len());
+        let mut kv = vec![0.0f32; s * 2 * d];
+        let mut kt = vec![0.0f32; s * d];
+        let mut a = vec![0.0f32; q * d];
+        let x_m = &x[rows.start * d..rows.end * d];
         attention_kv_t(&mut kv, x_m, w.attention, s, d);
         transpose_keys(&mut kt, &kv, s, d);
         let keys = KeysValues {
@@ -335,14 +336,15 @@ pub fn encoder_layer(
             d,
             heads: w.heads,
         };
-        let xq = &x_m[seq.queries.start * d..seq.queries.end * d];
+        let xq = &x_m[queries.start * d..queries.end * d];
         let probs = probe
             .as_mut()
             .filter(|_| m == 0)
             .map(|p| (&mut *p.probs, p.rows.min(q)));
         attention_block_residual_t(&mut a, xq, keys, w.attention, probs, q);
         layer_norm(&mut a, w.norm1.0, w.norm1.1, q, d, w.eps);
-        let out_m = &mut out[m * q * d..(m + 1) * q * d];
+        let o0 = seq.out_start(m);
+        let out_m = &mut out[o0 * d..(o0 + q) * d];
         mlp_residual_t(out_m, &a, w.ff1(), w.ff2(), q);
         layer_norm(out_m, w.norm2.0, w.norm2.1, q, d, w.eps);
     }

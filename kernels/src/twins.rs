@@ -10,7 +10,7 @@ use std::ops::Range;
 
 use crate::attention::{
     attention_block_residual_t_on, attention_block_scratch_len, attention_head_on,
-    attention_kv_t_on, softmax_exp, softmax_rows, transpose_keys, AttentionWeightsT, KeysValues,
+    attention_kv_t_on, scalar_exp, softmax_rows, transpose_keys, AttentionWeightsT, KeysValues,
     Probs,
 };
 use crate::encoder::{Call, Schedule};
@@ -511,7 +511,7 @@ twin_test!(exp_matches_its_twin:
     tolerance EXP_CLOSE, same bits SameBits::SimdPaths,
     // The scalar exponential of each path's softmax; the AVX-512 softmax's
     // vector copy has its bits (`simd_softmax_rows_have_the_generic_bits`).
-    fast |path, xs| xs.iter().map(|&x| softmax_exp(path)(x)).collect(),
+    fast |path, xs| xs.iter().map(|&x| scalar_exp(path)(x)).collect(),
     twin |xs| xs.iter().map(|&x| naive::exp(x)).collect(),
 );
 
@@ -603,6 +603,9 @@ fn attention_cases() -> Cases<AttentionCase> {
         (336, 12, 128, 4, 1.0),
         (435, 64, 128, 4, 1.0),
         (100, 33, 8, 1, 10.0),
+        // Many key tiles, the running maximum raised in later tiles.
+        (1280, 64, 64, 4, 3.0),
+        (129, 7, 32, 2, 10.0),
         (30, 0, 8, 2, 1.0),
     ]
     .into_iter()
@@ -651,7 +654,7 @@ twin_test!(attention_head_matches_its_twin:
             let shared = SharedMut::new(&mut probs);
             for h in 0..c.heads {
                 let mut ctx: Vec<f32> = q.chunks_exact(d.max(1)).flat_map(|r| r[h * dh..(h + 1) * dh].to_vec()).collect();
-                let mut scores = vec![f32::NAN; c.bq * c.s];
+                let mut scores = vec![f32::NAN; crate::attention::attention_head_scratch_len(c.s, c.bq, dh)];
                 let p = Probs { buf: &shared, start: h * c.probe_rows * c.s, rows: c.probe_rows, head_stride: 0 };
                 attention_head_on(path, RowsMut::new(&mut ctx, dh), c.keys(), h, &mut scores, Some(p), c.bq);
                 all.extend(ctx);
@@ -702,9 +705,11 @@ twin_test!(attention_block_residual_t_matches_its_twin:
 
 // ---- the encoder layer ---------------------------------------------------
 
-/// `count` sequences of `len` rows, their query rows, and one layer's weights.
+/// Stacked sequences (their start rows), their query rows (`None`: all),
+/// and one layer's weights.
 struct LayerCase {
-    seq: Sequences,
+    starts: Vec<usize>,
+    queries: Option<Range<usize>>,
     d: usize,
     f: usize,
     heads: usize,
@@ -741,25 +746,57 @@ impl LayerCase {
         }
     }
 
+    fn seq(&self) -> Sequences<'_> {
+        Sequences::stacked(&self.starts, self.queries.clone())
+    }
+
     fn out_len(&self) -> usize {
-        self.seq.count * self.seq.queries.len() * self.d
+        self.seq().total_queries() * self.d
     }
 
     fn probs_len(&self) -> usize {
-        self.heads * self.probe_rows * self.seq.len
+        self.heads * self.probe_rows * self.seq().rows(0).len()
+    }
+
+    /// Whether the probe can run (the queries start at each sequence's first row).
+    fn probed(&self) -> bool {
+        self.queries.as_ref().is_none_or(|q| q.start == 0)
+    }
+
+    /// Sequence `m` alone, as a case of its own (the same weights).
+    fn alone(&self, m: usize) -> LayerCase {
+        let (d, rows) = (self.d, self.seq().rows(m));
+        LayerCase {
+            starts: vec![0, rows.len()],
+            queries: self.queries.clone(),
+            x: self.x[rows.start * d..rows.end * d].to_vec(),
+            in_t: self.in_t.clone(),
+            in_b: self.in_b.clone(),
+            out_t: self.out_t.clone(),
+            out_b: self.out_b.clone(),
+            w1t: self.w1t.clone(),
+            b1: self.b1.clone(),
+            w2t: self.w2t.clone(),
+            b2: self.b2.clone(),
+            norms: self.norms.clone(),
+            ..*self
+        }
     }
 
     /// The layer on `path` with `schedule` and `pool`: its output, then the
     /// probe's probabilities (none when the queries do not start at row 0).
     fn run(&self, path: Path, schedule: Schedule, pool: Option<&Pool>) -> Vec<f32> {
-        let (d, f, s) = (self.d, self.f, self.seq.len);
+        let (d, f, seq) = (self.d, self.f, self.seq());
         let w = self.weights();
         let threads = pool.map_or(1, Pool::threads);
-        let mut scratch: Vec<_> = (0..threads).map(|_| EncoderScratch::new(s, d, f)).collect();
-        let mut ws = vec![f32::NAN; crate::encoder_workspace_len(self.seq.count * s, d, f)];
+        let longest = seq.longest();
+        let mut scratch: Vec<_> = (0..threads)
+            .map(|_| EncoderScratch::new(longest, d, f))
+            .collect();
+        let mut ws = vec![f32::NAN; crate::encoder_workspace_len(seq.total_rows(), d, f)];
         let mut out = vec![f32::NAN; self.out_len()];
         let mut probs = vec![f32::NAN; self.probs_len()];
-        let probe = (self.seq.queries.start == 0).then(|| AttentionProbe {
+        let probe = self.probed().then(|| AttentionProbe {
             probs: &mut probs,
             rows: self.probe_rows,
         });
@@ -767,7 +804,7 @@ impl LayerCase {
             path,
             schedule,
             x: &self.x,
-            seq: &self.seq,
+            seq: &seq,
             w: &w,
         };
         call.run(&mut out, &mut ws, pool, &mut scratch, probe);
@@ -776,40 +813,53 @@ impl LayerCase {
     }
 }
 
-/// (sequences, rows each, query rows, d, f, heads): N = 1 shapes on the
-/// tile schedule (one short sequence, the last ST layer's 12 query rows),
-/// several sequences, exactly 64 query rows, and the row-block schedule
-/// (more than 64) with runs of query rows crossing sequences and blocks.
+/// (sequence lengths, query rows, d, f, heads): N = 1 shapes on the tile
+/// schedule (one short sequence, the last ST layer's 12 query rows),
+/// several sequences, exactly 64 query rows, the row-block schedule (more
+/// than 64) with runs of query rows crossing sequences and blocks, and
+/// sequences of different lengths stacked (several scenes' ST at once:
+/// every row, or the primary's predicted-frame rows of each), some longer
+/// than one key tile.
 fn layer_cases() -> Cases<LayerCase> {
     let mut rng = Rng::new(7);
+    let n = |count: usize, len: usize| vec![len; count];
     [
-        (1, 9, 0..9, 64, 128, 4),
-        (1, 21, 9..21, 64, 128, 4),
-        (7, 9, 0..9, 64, 128, 4),
-        (4, 16, 0..16, 32, 64, 2),
-        (1, 30, 0..30, 96, 200, 3),
-        (3, 30, 0..30, 64, 128, 2),
-        (2, 70, 0..70, 64, 64, 1),
-        (5, 21, 3..21, 64, 130, 4),
-        (1, 150, 0..150, 128, 256, 4),
+        (n(1, 9), Some(0..9), 64, 128, 4),
+        (n(1, 21), Some(9..21), 64, 128, 4),
+        (n(7, 9), Some(0..9), 64, 128, 4),
+        (n(4, 16), Some(0..16), 32, 64, 2),
+        (n(1, 30), Some(0..30), 96, 200, 3),
+        (n(3, 30), Some(0..30), 64, 128, 2),
+        (n(2, 70), Some(0..70), 64, 64, 1),
+        (n(5, 21), Some(3..21), 64, 130, 4),
+        (n(1, 150), Some(0..150), 128, 256, 4),
+        (vec![20, 340, 20, 60, 200], None, 64, 256, 4),
+        (vec![20, 340, 20, 60, 200], Some(8..20), 64, 256, 4),
+        (vec![40, 20, 60], Some(8..20), 64, 256, 4),
+        (vec![20, 1280], Some(8..20), 64, 128, 4),
     ]
     .into_iter()
-    .map(|(count, len, queries, d, f, heads)| {
+    .map(|(lens, queries, d, f, heads)| {
+        let starts: Vec<usize> = std::iter::once(0)
+            .chain(lens.iter().scan(0, |acc, &l| {
+                *acc += l;
+                Some(*acc)
+            }))
+            .collect();
+        let rows = *starts.last().unwrap();
+        let first = lens[0];
         let sc = (3.0 / d as f32).sqrt();
         let mut in_t = vec![0.0; 3 * d * d];
         transpose_in_proj(&mut in_t, &rng.vec(3 * d * d, sc), d);
-        let q = queries.len();
-        let label = format!("{count} × {len} rows, queries {queries:?}, d={d} f={f} heads={heads}");
+        let q = queries.clone().map_or(first, |q| q.len());
+        let label = format!("rows {lens:?}, queries {queries:?}, d={d} f={f} heads={heads}");
         let c = LayerCase {
-            seq: Sequences {
-                count,
-                len,
-                queries,
-            },
+            starts,
+            queries,
             d,
             f,
             heads,
-            x: rng.vec(count * len * d, 1.0),
+            x: rng.vec(rows * d, 1.0),
             in_t,
             in_b: rng.vec(3 * d, 0.1),
             out_t: transposed(&rng.vec(d * d, sc), d, d),
@@ -837,7 +887,7 @@ twin_test!(encoder_layer_matches_its_twin_on_every_schedule_and_thread_count:
         // The engine's schedule on one thread is the result; two threads
         // give its bits on every path, and on the micro-kernel paths the
         // row-block schedule gives them too where both can run.
-        let schedule = Schedule::for_rows(c.seq.count * c.seq.queries.len());
+        let schedule = Schedule::for_rows(c.seq().total_queries());
         let one = c.run(path, schedule, None);
         let pool = Pool::new(2).expect("a pool of 2 threads");
         let two = c.run(path, schedule, Some(&pool));
@@ -853,9 +903,43 @@ twin_test!(encoder_layer_matches_its_twin_on_every_schedule_and_thread_count:
     twin |c| {
         let mut out = vec![f32::NAN; c.out_len()];
         let mut probs = vec![f32::NAN; c.probs_len()];
-        let probe = (c.seq.queries.start == 0).then(|| AttentionProbe { probs: &mut probs, rows: c.probe_rows });
-        naive::encoder_layer(&mut out, &c.x, &c.seq, &c.weights(), probe);
+        let probe = c.probed().then(|| AttentionProbe { probs: &mut probs, rows: c.probe_rows });
+        naive::encoder_layer(&mut out, &c.x, &c.seq(), &c.weights(), probe);
         out.extend(probs);
         out
     },
 );
+
+/// Stacking changes no bits on the micro-kernel paths: each sequence of a
+/// stacked call (several scenes' Social Transformers at once) gets exactly
+/// the output it gets alone, on one thread and two, whichever schedule each
+/// call picks. On the portable path (faer may order a product by its
+/// shape) only closeness is promised, which the twin test checks.
+#[test]
+fn stacked_sequences_have_the_bits_of_each_sequence_alone() {
+    let pool = Pool::new(2).expect("a pool of 2 threads");
+    for path in [Path::Avx512, Path::Avx2Fma]
+        .into_iter()
+        .filter(|p| p.is_supported())
+    {
+        for (label, c) in layer_cases() {
+            let seq = c.seq();
+            if seq.count() < 2 {
+                continue;
+            }
+            for p in [None, Some(&pool)] {
+                let all = c.run(path, Schedule::for_rows(seq.total_queries()), p);
+                for m in 0..seq.count() {
+                    let one = c.alone(m);
+                    let alone = one.run(path, Schedule::for_rows(one.seq().total_queries()), p);
+                    let (o0, q) = (seq.out_start(m), seq.queries(m).len());
+                    let got = &all[o0 * c.d..(o0 + q) * c.d];
+                    assert!(
+                        same_bits(got, &alone[..q * c.d]),
+                        "{path:?} {label}: sequence {m} stacked differs from alone"
+                    );
+                }
+            }
+        }
+    }
+}

@@ -223,11 +223,7 @@ impl Layer {
         };
         for queries in [0..s, s / 2..s] {
             let q = queries.len();
-            let seq = k::Sequences {
-                count: 1,
-                len: s,
-                queries,
-            };
+            let seq = k::Sequences::uniform(1, s, queries);
             k::encoder_layer(
                 &mut self.out[..q * d],
                 &self.x,

@@ -302,11 +302,7 @@ impl Layer {
     ) -> Vec<f32> {
         let (d, f) = (self.d, self.f);
         let q = queries.len();
-        let seq = k::Sequences {
-            count,
-            len,
-            queries,
-        };
+        let seq = k::Sequences::uniform(count, len, queries);
         let mut ws = vec![fill; k::encoder_workspace_len(count * len, d, f)];
         let mut scratch = [k::EncoderScratch::new(len, d, f)];
         let mut out = vec![f32::NAN; count * q * d];
