@@ -15,9 +15,9 @@ pub const ATTENTION_QUERY_BLOCK: usize = 64;
 /// Keys are visited in tiles of at most this many: a sequence of up to
 /// `ATTENTION_KEY_TILE` keys is one tile (its softmax row is computed whole),
 /// a longer one goes tile by tile with an online softmax, so that a block's
-/// scores (`[ATTENTION_QUERY_BLOCK × ATTENTION_KEY_TILE]`, 16 KiB) stay in L1
+/// scores (`[ATTENTION_QUERY_BLOCK × ATTENTION_KEY_TILE]`, 32 KiB) stay in L1 or L2
 /// whatever the sequence length ([`attention_head`]).
-pub const ATTENTION_KEY_TILE: usize = 256;
+pub const ATTENTION_KEY_TILE: usize = 128;
 
 /// Scratch elements [`attention_head`] needs for `bq` query rows of a head
 /// of width `dh` against `s` keys: one tile of scores `[bq × min(s, tile)]`,

@@ -154,20 +154,12 @@ impl EncoderStack {
                 // The maps need rows the pruned layer skips: a pass over
                 // rows 0..rows for them alone (its output is overwritten).
                 let rows = probe.as_ref().map_or(0, |p| p.rows);
-                let seq = k::Sequences {
-                    count: seqs,
-                    len: s,
-                    queries: 0..rows,
-                };
+                let seq = k::Sequences::uniform(seqs, s, 0..rows);
                 let p = probe.take();
                 k::encoder_layer(next, cur, &seq, &weights, run.ws, run.pool, run.scratch, p);
             }
             let rows = seqs * queries.len();
-            let seq = k::Sequences {
-                count: seqs,
-                len: s,
-                queries,
-            };
+            let seq = k::Sequences::uniform(seqs, s, queries);
             k::encoder_layer(
                 next,
                 cur,
