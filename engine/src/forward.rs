@@ -2,10 +2,12 @@
 //!
 //! normalise → embeddings → CMT → ST → head → de-normalise
 //!
-//! [`forward`] is the whole computation; [`Workspace`] holds every buffer it
-//! writes, one named buffer per activation, sized once by
-//! [`Workspace::new`] from the config and the most agents, so that a
-//! prediction never allocates.
+//! [`forward`] is the whole computation, for one primary or a batch of them
+//! (every agent of a frame): the batch runs in groups of scenes, and
+//! [`forward_group`] is one group's pass; a single prediction is a group of
+//! one. [`Workspace`] holds every buffer it writes, one named buffer per
+//! activation, sized once by [`Workspace::new`] from the config and the most
+//! agents, so that a prediction never allocates.
 
 use crate::attention::AttentionMaps;
 use crate::blocks::encoder_layer::LayerRun;
@@ -55,26 +57,96 @@ impl Tracer for NoTrace {
     fn record(&mut self, _: TracePoint, _: &[f32]) {}
 }
 
-/// Every buffer of a prediction, for scenes of up to `max_agents` agents
-/// computed on `threads` threads. `S` is the CMT sequence length, `T` the
-/// frames, `chunk = min(max_agents, AGENT_CHUNK)`.
+/// One primary to predict: its scene, and which of the scene's agents it is.
+#[derive(Clone, Copy)]
+pub(crate) struct Job<'s> {
+    pub scene: &'s Scene,
+    pub primary: usize,
+}
+
+/// The primaries of one forward call, in output order.
+pub(crate) trait Jobs {
+    fn len(&self) -> usize;
+    fn get(&self, i: usize) -> Job<'_>;
+}
+
+/// One scene's primary (a single prediction, with tracing or maps).
+pub(crate) struct One<'s>(pub Job<'s>);
+impl Jobs for One<'_> {
+    fn len(&self) -> usize {
+        1
+    }
+    fn get(&self, _: usize) -> Job<'_> {
+        self.0
+    }
+}
+
+/// Every scene's own primary (`Session::predict_batch`).
+pub(crate) struct EachPrimary<'s>(pub &'s [Scene]);
+impl Jobs for EachPrimary<'_> {
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+    fn get(&self, i: usize) -> Job<'_> {
+        Job {
+            scene: &self.0[i],
+            primary: self.0[i].primary(),
+        }
+    }
+}
+
+/// Every agent of one scene as the primary in turn (`Session::predict_all`).
+pub(crate) struct EveryAgent<'s>(pub &'s Scene);
+impl Jobs for EveryAgent<'_> {
+    fn len(&self) -> usize {
+        self.0.agents()
+    }
+    fn get(&self, i: usize) -> Job<'_> {
+        Job {
+            scene: self.0,
+            primary: i,
+        }
+    }
+}
+
+/// A batch runs in groups of scenes with at most this many agents together
+/// (or one scene, if it alone has more): the workspace, and so the cache
+/// footprint of a group's tokens, stays bounded whatever the batch.
+pub(crate) const GROUP_AGENTS: usize = 256;
+
+/// Every buffer of a forward call: groups of up to `group_agents` agents
+/// (`max(max_agents, GROUP_AGENTS)`, so any one scene fits), each scene of up
+/// to `max_agents` agents, on `threads` threads. `S` is the CMT sequence
+/// length, `T` the frames, `chunk = min(group_agents, AGENT_CHUNK)`; `A` is
+/// an agent's index in its group (scenes side by side, each in model order:
+/// its primary first).
 pub(crate) struct Workspace {
     pub max_agents: usize,
-    /// The normalised cues of every agent, model order.
+    pub group_agents: usize,
+    /// The normalised cues of the group's agents (`A` order).
     pub inputs: NormInputs,
+    /// `[group_agents]` each agent's row of the person table: its index in
+    /// its own scene's model order.
+    pub person_rows: Vec<usize>,
+    /// `[group_agents + 1]` the first ST row of each scene of the group
+    /// (`T` per agent), and the end.
+    pub st_starts: Vec<usize>,
+    /// `[group_agents]` each scene's origin (its primary's last observed position).
+    pub origins: Vec<[f64; 2]>,
     /// `[chunk·S × D]` CMT tokens of a chunk of agents: the embeddings, then
     /// each layer's output (ping-pong with `cmt_next`).
     pub cmt: Vec<f32>,
     /// `[chunk·S × D]`
     pub cmt_next: Vec<f32>,
-    /// `[max_agents·T × D]` the CMT outputs with their outer residual (the
+    /// `[group_agents·T × D]` the CMT outputs with their outer residual (the
     /// ST input), then the ST activations (ping-pong with `st_next`).
     pub st: Vec<f32>,
-    /// `[max_agents·T × D]`
+    /// `[group_agents·T × D]`
     pub st_next: Vec<f32>,
-    /// `[T_pred × D]` the primary's predicted-frame rows after the ST outer residual.
+    /// `[group_agents·T_pred × D]` each primary's predicted-frame rows after
+    /// the ST outer residual.
     pub queries: Vec<f32>,
-    /// `[T_pred × 2]` the prediction in the normalised frame.
+    /// `[group_agents·T_pred × 2]` the predictions in the normalised frame.
     pub prediction: Vec<f32>,
     /// The encoder layers' shared workspace (`k::encoder_workspace_len`):
     /// keys, values, transposed keys, the tile schedule's buffers.
@@ -84,24 +156,30 @@ pub(crate) struct Workspace {
 }
 
 impl Workspace {
-    /// Allocates every buffer a prediction of up to `max_agents` agents on
-    /// `threads` threads writes (the one place these sizes are decided).
+    /// Allocates every buffer a forward call over scenes of up to
+    /// `max_agents` agents on `threads` threads writes (the one place these
+    /// sizes are decided).
     pub(crate) fn new(c: &Config, max_agents: usize, threads: usize) -> Workspace {
         let (s, t, d, f) = (c.seq_len(), c.t_total(), c.d_model, c.dim_feedforward);
-        let chunk = max_agents.min(AGENT_CHUNK);
-        // The longest stacked input of one layer call: a CMT chunk or the ST.
-        let layer_rows = (chunk * s).max(max_agents * t);
-        // The longest sequence one attention call sees.
+        let group_agents = max_agents.max(GROUP_AGENTS);
+        let chunk = group_agents.min(AGENT_CHUNK);
+        // The longest stacked input of one layer call: a CMT chunk or a group's ST.
+        let layer_rows = (chunk * s).max(group_agents * t);
+        // The longest sequence one attention call sees: one agent's CMT or one scene's ST.
         let longest_sequence = s.max(max_agents * t);
         Workspace {
             max_agents,
-            inputs: NormInputs::new(c, max_agents),
+            group_agents,
+            inputs: NormInputs::new(c, group_agents),
+            person_rows: vec![0; group_agents],
+            st_starts: vec![0; group_agents + 1],
+            origins: vec![[0.0; 2]; group_agents],
             cmt: vec![0.0; chunk * s * d],
             cmt_next: vec![0.0; chunk * s * d],
-            st: vec![0.0; max_agents * t * d],
-            st_next: vec![0.0; max_agents * t * d],
-            queries: vec![0.0; c.t_pred * d],
-            prediction: vec![0.0; c.t_pred * 2],
+            st: vec![0.0; group_agents * t * d],
+            st_next: vec![0.0; group_agents * t * d],
+            queries: vec![0.0; group_agents * c.t_pred * d],
+            prediction: vec![0.0; group_agents * c.t_pred * 2],
             layer: vec![0.0; k::encoder_workspace_len(layer_rows, d, f)],
             threads: (0..threads)
                 .map(|_| EncoderScratch::new(longest_sequence, d, f))
@@ -110,97 +188,203 @@ impl Workspace {
     }
 }
 
-/// Predicts `primary` of `scene` (checked by the caller against the model
-/// and `ws`) into `out[T_pred]` world positions, handing intermediates to
-/// `tracer` and, when asked, the primary's attention probabilities to
-/// `maps` (made for this model, with room for the scene's agents).
-#[allow(clippy::too_many_arguments)]
+/// Predicts every job's primary (each checked by the caller against the
+/// model and `ws`) into `out[jobs × T_pred]` world positions, in job order.
+/// The jobs run in groups ([`GROUP_AGENTS`]); within a group every linear
+/// layer sees all its scenes' rows at once and the ST runs each scene as a
+/// sequence of its own, so each result is bit for bit the one its scene gets
+/// alone (the kernels compute each row on its own; on the portable path,
+/// where that does not hold, each scene is a group of its own).
+///
+/// `tracer` and `maps` (made for this model, with room for the scene's
+/// agents) are for a single job: intermediates are handed to `tracer` only
+/// when there is one job, and `maps` gets the primary's attention
+/// probabilities.
 pub(crate) fn forward<T: Tracer>(
     model: &Model,
     ws: &mut Workspace,
     pool: Option<&Pool>,
-    scene: &Scene,
-    primary: usize,
+    jobs: &impl Jobs,
+    out: &mut [[f64; 2]],
+    mut maps: Option<&mut AttentionMaps>,
+    tracer: &mut T,
+) -> Result<()> {
+    let t_pred = model.config.t_pred;
+    debug_assert!(maps.is_none() || jobs.len() == 1);
+    // On the portable kernel path a product's bits may depend on its row
+    // count, so there each scene is a group of its own: the same bits as
+    // alone, without the batching.
+    let cap = if k::rows_independent_of_batch() {
+        ws.group_agents
+    } else {
+        0
+    };
+    let mut b0 = 0;
+    while b0 < jobs.len() {
+        // The next group: as many jobs as fit in the workspace, at least one.
+        let (mut b1, mut agents) = (b0, 0);
+        while b1 < jobs.len() {
+            let n = jobs.get(b1).scene.agents();
+            if b1 > b0 && agents + n > cap {
+                break;
+            }
+            agents += n;
+            b1 += 1;
+        }
+        let group = Group {
+            jobs,
+            range: b0..b1,
+        };
+        let out = &mut out[b0 * t_pred..b1 * t_pred];
+        forward_group(model, ws, pool, &group, out, maps.as_deref_mut(), tracer)?;
+        b0 = b1;
+    }
+    Ok(())
+}
+
+/// Jobs `range` of `jobs`: one group of a forward call.
+struct Group<'j, J> {
+    jobs: &'j J,
+    range: std::ops::Range<usize>,
+}
+
+impl<J: Jobs> Group<'_, J> {
+    fn len(&self) -> usize {
+        self.range.len()
+    }
+    fn get(&self, g: usize) -> Job<'_> {
+        self.jobs.get(self.range.start + g)
+    }
+}
+
+/// One group's forward pass, top to bottom (docs/model.md §4-9).
+fn forward_group<J: Jobs, T: Tracer>(
+    model: &Model,
+    ws: &mut Workspace,
+    pool: Option<&Pool>,
+    group: &Group<'_, J>,
     out: &mut [[f64; 2]],
     mut maps: Option<&mut AttentionMaps>,
     tracer: &mut T,
 ) -> Result<()> {
     let (c, w) = (&model.config, &model.weights);
-    let (n, s, t, d) = (scene.agents(), c.seq_len(), c.t_total(), c.d_model);
+    let (s, t, d, t_pred) = (c.seq_len(), c.t_total(), c.d_model, c.t_pred);
+    let (scenes, single) = (group.len(), group.jobs.len() == 1);
     let mut run = LayerRun {
         ws: &mut ws.layer,
         scratch: &mut ws.threads,
         pool,
     };
 
-    // 1. Normalise (docs/model.md §4): positions relative to the primary's
-    // last observed position, other cues to their own last frame, in
-    // float64. The primary goes first ("model order").
-    let origin = ws.inputs.fill(c, scene, primary);
-    for &cue in &c.cues {
-        tracer.record(TracePoint::Normalised(cue), ws.inputs.all(cue, n));
+    // 1. Normalise (docs/model.md §4): each scene's positions relative to its
+    // primary's last observed position, other cues to their own last frame,
+    // in float64; each scene in model order (its primary first), scenes side
+    // by side. `st_starts[g]` is scene g's first ST row.
+    let mut first = 0;
+    for g in 0..scenes {
+        let job = group.get(g);
+        let n = job.scene.agents();
+        ws.origins[g] = ws.inputs.fill(c, job.scene, job.primary, first);
+        for (local, row) in ws.person_rows[first..first + n].iter_mut().enumerate() {
+            *row = local;
+        }
+        ws.st_starts[g] = first * t;
+        first += n;
+    }
+    let agents = first;
+    ws.st_starts[scenes] = agents * t;
+    if single {
+        for &cue in &c.cues {
+            tracer.record(TracePoint::Normalised(cue), ws.inputs.all(cue, agents));
+        }
     }
 
-    // 2-3. Embeddings (§5) and the CMT (§7) over chunks of agents: their
-    // sequences stacked, so the linear layers see one tall matrix; attention
-    // stays within each agent. `st[m·T..]` gets agent m's first T tokens
-    // after the CMT and its outer residual.
+    // 2-3. Embeddings (§5) and the CMT (§7) over chunks of agents, whichever
+    // scenes they belong to: their sequences stacked, so the linear layers
+    // see one tall matrix; attention stays within each agent. `st[A·T..]`
+    // gets agent A's first T tokens after the CMT and its outer residual.
     let last_cmt = c.num_layers_local - 1;
-    for c0 in (0..n).step_by(AGENT_CHUNK) {
-        let agents = AGENT_CHUNK.min(n - c0);
-        for (i, x) in ws.cmt.chunks_exact_mut(s * d).take(agents).enumerate() {
-            model.embeddings.forward(w, x, &ws.inputs, c0 + i);
-            tracer.record(TracePoint::Embed { agent: c0 + i }, x);
+    for c0 in (0..agents).step_by(AGENT_CHUNK) {
+        let chunk = AGENT_CHUNK.min(agents - c0);
+        for (i, x) in ws.cmt.chunks_exact_mut(s * d).take(chunk).enumerate() {
+            let a = c0 + i;
+            model
+                .embeddings
+                .forward(w, x, &ws.inputs, a, ws.person_rows[a]);
+            if single {
+                tracer.record(TracePoint::Embed { agent: a }, x);
+            }
         }
-        // The primary is agent 0 of the first chunk.
+        // The (single) primary is agent 0 of the first chunk.
         let probs = maps
             .as_deref_mut()
             .filter(|_| c0 == 0)
             .map(|m| m.cmt_probs());
         model.cmt.forward(
             w,
-            &mut ws.st[c0 * t * d..(c0 + agents) * t * d],
+            &mut ws.st[c0 * t * d..(c0 + chunk) * t * d],
             &mut ws.cmt,
             &mut ws.cmt_next,
-            agents,
+            chunk,
             &mut run,
             probs,
             |layer, rows| {
-                if c0 == 0 {
+                if single && c0 == 0 {
                     let primary_rows = if layer == last_cmt { t } else { s };
                     tracer.record(TracePoint::Cmt { layer }, &rows[..primary_rows * d]);
                 }
             },
         );
     }
-    tracer.record(TracePoint::CmtOut, &ws.st[..n * t * d]);
+    if single {
+        tracer.record(TracePoint::CmtOut, &ws.st[..agents * t * d]);
+    }
 
-    // 4. The ST (§8) over all agents' T tokens; the primary's predicted-frame
-    // rows, with the outer residual, into `queries`.
-    let probs = maps.as_deref_mut().map(|m| m.st_probs(n));
+    // 4. The ST (§8): each scene's agents' T tokens a sequence of its own,
+    // all the group's scenes in one call per layer; each primary's
+    // predicted-frame rows, with the outer residual, into `queries`.
+    let probs = maps.as_deref_mut().map(|m| m.st_probs(agents));
     model.st.forward(
         w,
         &mut ws.queries,
         &mut ws.st,
         &mut ws.st_next,
-        n,
+        &ws.st_starts[..=scenes],
         &mut run,
         probs,
-        |layer, rows| tracer.record(TracePoint::St { layer }, rows),
+        |layer, rows| {
+            if single {
+                tracer.record(TracePoint::St { layer }, rows)
+            }
+        },
     );
-    tracer.record(TracePoint::StOut, &ws.queries);
+    let queries = &ws.queries[..scenes * t_pred * d];
+    if single {
+        tracer.record(TracePoint::StOut, queries);
+    }
     if let Some(maps) = maps {
         // Scene order and per-agent sums of the ST maps just written.
-        maps.finish(n, primary);
+        maps.finish(agents, group.get(0).primary);
     }
 
     // 5. The head (§9): 2D positions in the normalised frame.
-    model.head.forward(w, &mut ws.prediction, &ws.queries);
-    tracer.record(TracePoint::PredictionNormalised, &ws.prediction);
+    model.head.forward(w, &mut ws.prediction, queries, scenes);
+    let prediction = &ws.prediction[..scenes * t_pred * 2];
+    if single {
+        tracer.record(TracePoint::PredictionNormalised, prediction);
+    }
 
-    // 6. De-normalise (§9): add the primary's last position back, in float64.
-    if !to_world(out, &ws.prediction, origin) {
-        return Err(Error::NonFiniteOutput { agent: primary });
+    // 6. De-normalise (§9): add each primary's last position back, in float64.
+    for (g, (out, pred)) in out
+        .chunks_exact_mut(t_pred)
+        .zip(prediction.chunks_exact(t_pred * 2))
+        .enumerate()
+    {
+        if !to_world(out, pred, ws.origins[g]) {
+            return Err(Error::NonFiniteOutput {
+                agent: group.get(g).primary,
+            });
+        }
     }
     Ok(())
 }

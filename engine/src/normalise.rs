@@ -58,15 +58,24 @@ impl NormInputs {
         }
     }
 
-    /// Fills the inputs for `scene` with `primary` as model agent 0; returns
-    /// the origin (the primary's last observed position). The caller has
-    /// checked that the primary's last position is present and N fits.
-    pub(crate) fn fill(&mut self, config: &Config, scene: &Scene, primary: usize) -> [f64; 2] {
+    /// Fills the inputs for `scene` with `primary` as model agent 0, at
+    /// agents `first..first + N` of the inputs (several scenes of a batch
+    /// side by side); returns the origin (the primary's last observed
+    /// position). The caller has checked that the primary's last position
+    /// is present and the agents fit.
+    pub(crate) fn fill(
+        &mut self,
+        config: &Config,
+        scene: &Scene,
+        primary: usize,
+        first: usize,
+    ) -> [f64; 2] {
         let (t_obs, t) = (config.t_obs, self.t);
         let (origin, _) = scene.point(Cue::Trajectory, primary, t_obs - 1);
         let origin = [origin[0], origin[1]];
-        for m in 0..scene.agents() {
-            let agent = scene_agent(m, primary);
+        for local in 0..scene.agents() {
+            let agent = scene_agent(local, primary);
+            let m = first + local;
             let dst = &mut self.traj[m * t * 2..(m + 1) * t * 2];
             for frame in 0..t_obs {
                 let (v, present) = scene.point(Cue::Trajectory, agent, frame);

@@ -4,7 +4,9 @@
 
 use crate::attention::AttentionMaps;
 use crate::error::{Error, Result};
-use crate::forward::{forward, NoTrace, Tracer, Workspace};
+use crate::forward::{
+    forward, EachPrimary, EveryAgent, Job, Jobs, NoTrace, One, Tracer, Workspace,
+};
 use crate::model::Model;
 use crate::scene::Scene;
 use std::sync::Arc;
@@ -143,37 +145,53 @@ impl<'m> Session<'m> {
         self.run(scene, agent, out, None, &mut NoTrace)
     }
 
-    /// Predicts every agent in turn as the primary: `out[N × T_pred]`, agent-major.
+    /// Predicts every agent of `scene` as the primary (the others keep
+    /// their order behind it): `out[N × T_pred]`, agent-major, as one
+    /// batched forward ([`Session::predict_batch`]). Every agent needs its
+    /// last observed position; otherwise nothing is predicted.
     pub fn predict_all(&mut self, scene: &Scene, out: &mut [[f64; 2]]) -> Result<()> {
-        let t_pred = self.model.config.t_pred;
-        let need = scene.agents() * t_pred;
-        if out.len() < need {
-            return Err(Error::InvalidArgument(format!(
-                "output holds {} positions, predict_all needs {need}",
-                out.len()
-            )));
-        }
-        for (agent, chunk) in out[..need].chunks_exact_mut(t_pred).enumerate() {
-            self.predict_agent(scene, agent, chunk)?;
-        }
-        Ok(())
+        self.run_batch(&EveryAgent(scene), out, "predict_all")
     }
 
-    /// Predicts the primary of each scene: `out[B × T_pred]`. Each result is
-    /// exactly the one the scene gets alone (scenes never see each other).
+    /// Predicts the primary of each scene: `out[B × T_pred]`, scene by scene.
+    ///
+    /// This is the all-agent job of vehicle software (every tracked agent,
+    /// each with its neighbours as a scene of its own): all scenes run as one
+    /// batched forward over the session's threads. Every linear layer sees
+    /// the rows of many scenes at once and each scene's Social Transformer
+    /// is a sequence of its own, so scenes never see each other and each
+    /// result is bit for bit the one [`Session::predict`] gives the scene
+    /// alone. (On the portable kernel path, whose products faer may order by
+    /// their shape, the scenes run one by one to keep that promise.) The
+    /// scenes are checked first: if one does not fit, nothing is predicted.
+    /// Does not allocate.
     pub fn predict_batch(&mut self, scenes: &[Scene], out: &mut [[f64; 2]]) -> Result<()> {
+        self.run_batch(&EachPrimary(scenes), out, "predict_batch")
+    }
+
+    fn run_batch(&mut self, jobs: &impl Jobs, out: &mut [[f64; 2]], what: &str) -> Result<()> {
         let t_pred = self.model.config.t_pred;
-        let need = scenes.len() * t_pred;
+        let need = jobs.len() * t_pred;
         if out.len() < need {
             return Err(Error::InvalidArgument(format!(
-                "output holds {} positions, predict_batch needs {need}",
+                "output holds {} positions, {what} needs {need}",
                 out.len()
             )));
         }
-        for (scene, chunk) in scenes.iter().zip(out[..need].chunks_exact_mut(t_pred)) {
-            self.predict(scene, chunk)?;
+        for i in 0..jobs.len() {
+            let Job { scene, primary } = jobs.get(i);
+            self.check_scene(scene, primary)?;
         }
-        Ok(())
+        let pool = self.pool.as_ref();
+        forward(
+            &self.model,
+            &mut self.ws,
+            pool,
+            jobs,
+            out,
+            None,
+            &mut NoTrace,
+        )
     }
 
     /// [`Session::predict_agent`], also filling `maps` with the primary's
@@ -227,16 +245,11 @@ impl<'m> Session<'m> {
             )));
         }
         let pool = self.pool.as_ref();
-        forward(
-            &self.model,
-            &mut self.ws,
-            pool,
+        let job = One(Job {
             scene,
-            agent,
-            out,
-            maps,
-            tracer,
-        )
+            primary: agent,
+        });
+        forward(&self.model, &mut self.ws, pool, &job, out, maps, tracer)
     }
 
     /// Checks that `scene` fits this model and session and `agent` can be the primary.

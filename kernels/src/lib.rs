@@ -113,3 +113,12 @@ pub use view::{Rows, RowsMut};
 pub fn kernel_path() -> &'static str {
     path::selected().name()
 }
+
+/// Whether every kernel of the path this process runs computes each row of
+/// a product independently of how many rows share the call: true on the
+/// micro-kernel paths (AVX-512, AVX2), false on the portable path, where
+/// faer may order a product by its shape. Batching many scenes into one
+/// call keeps each scene's bits exactly when this holds.
+pub fn rows_independent_of_batch() -> bool {
+    path::selected() != Path::Faer
+}

@@ -70,8 +70,17 @@ impl Embeddings {
         })
     }
 
-    /// `out[S × D]`: the CMT input sequence of the agent at model index `agent`.
-    pub(crate) fn forward(&self, w: &Weights, out: &mut [f32], inputs: &NormInputs, agent: usize) {
+    /// `out[S × D]`: the CMT input sequence of the agent whose normalised
+    /// inputs are `inputs`' agent `agent` and whose index in its scene's
+    /// model order (its row of the person table) is `person_row`.
+    pub(crate) fn forward(
+        &self,
+        w: &Weights,
+        out: &mut [f32],
+        inputs: &NormInputs,
+        agent: usize,
+        person_row: usize,
+    ) {
         let (t, d, half) = (self.t, self.d, self.d / 2);
         let traj_out = &mut out[..t * d];
         k::linear(
@@ -84,7 +93,7 @@ impl Embeddings {
             d,
         );
         let temporal = w.get(self.temporal);
-        let person = &w.get(self.person)[agent * half..(agent + 1) * half];
+        let person = &w.get(self.person)[person_row * half..(person_row + 1) * half];
         for (frame, token) in traj_out.chunks_exact_mut(d).enumerate() {
             let time = &temporal[frame * half..(frame + 1) * half];
             for (i, pair) in token.chunks_exact_mut(2).enumerate() {

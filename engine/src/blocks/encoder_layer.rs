@@ -112,24 +112,23 @@ impl EncoderStack {
         &self.layers
     }
 
-    /// Runs every layer on the `seqs` sequences of `s` rows stacked in `a`,
+    /// Runs every layer on the sequences `layout` stacked in `a`,
     /// ping-ponging between `a` and `b`; the last layer computes only rows
     /// `keep` of each sequence (the exact pruning of docs/model.md §10).
-    /// With `probs` (`[layers × heads × rows × s]`), each layer also writes
-    /// the attention probabilities of the first `rows` rows of sequence 0;
-    /// where the pruned last layer does not compute those rows, one more
-    /// pass of it computes them for the maps alone, so the output is the
-    /// pruned layer's, bit for bit, on every kernel path. `on_layer(i, out)`
-    /// sees each layer's output (`[seqs·s × D]`, the last
-    /// `[seqs·keep.len() × D]`), which is returned.
+    /// With `probs` (`[layers × heads × rows × s]`, `s` the first sequence's
+    /// length), each layer also writes the attention probabilities of the
+    /// first `rows` rows of sequence 0; where the pruned last layer does not
+    /// compute those rows, one more pass of it computes them for the maps
+    /// alone, so the output is the pruned layer's, bit for bit, on every
+    /// kernel path. `on_layer(i, out)` sees each layer's output (every row,
+    /// the last `[count·keep.len() × D]`), which is returned.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward<'a>(
         &self,
         w: &Weights,
         a: &'a mut [f32],
         b: &'a mut [f32],
-        seqs: usize,
-        s: usize,
+        layout: Layout<'_>,
         keep: Range<usize>,
         run: &mut LayerRun<'_>,
         mut probs: Option<(&mut [f32], usize)>,
@@ -142,24 +141,22 @@ impl EncoderStack {
         let (mut cur, mut next) = (a, b);
         for (i, layer) in self.layers.iter().enumerate() {
             let weights = layer.weights(w);
-            let queries = if i == last { keep.clone() } else { 0..s };
+            let queries = (i == last).then(|| keep.clone());
             let mut probe = probs.as_mut().map(|(all, rows)| k::AttentionProbe {
                 probs: &mut all[i * per_layer..(i + 1) * per_layer],
                 rows: *rows,
             });
-            if probe
-                .as_ref()
-                .is_some_and(|p| queries.start > 0 || queries.end < p.rows)
-            {
-                // The maps need rows the pruned layer skips: a pass over
-                // rows 0..rows for them alone (its output is overwritten).
-                let rows = probe.as_ref().map_or(0, |p| p.rows);
-                let seq = k::Sequences::uniform(seqs, s, 0..rows);
-                let p = probe.take();
-                k::encoder_layer(next, cur, &seq, &weights, run.ws, run.pool, run.scratch, p);
+            if let (Some(p), Some(q)) = (&probe, &queries) {
+                if q.start > 0 || q.end < p.rows {
+                    // The maps need rows the pruned layer skips: a pass over
+                    // rows 0..rows for them alone (its output is overwritten).
+                    let seq = layout.sequences(Some(0..p.rows));
+                    let p = probe.take();
+                    k::encoder_layer(next, cur, &seq, &weights, run.ws, run.pool, run.scratch, p);
+                }
             }
-            let rows = seqs * queries.len();
-            let seq = k::Sequences::uniform(seqs, s, queries);
+            let seq = layout.sequences(queries);
+            let rows = seq.total_queries();
             k::encoder_layer(
                 next,
                 cur,
@@ -173,6 +170,35 @@ impl EncoderStack {
             on_layer(i, &next[..rows * self.d]);
             std::mem::swap(&mut cur, &mut next);
         }
-        &cur[..seqs * keep.len() * self.d]
+        &cur[..layout.count() * keep.len() * self.d]
+    }
+}
+
+/// How the input of an [`EncoderStack`] is cut into sequences.
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum Layout<'a> {
+    /// `count` sequences of `len` rows (the CMT's agents).
+    Uniform { count: usize, len: usize },
+    /// Sequences starting at these rows, `count + 1` offsets (the ST of
+    /// each scene of a batch, one sequence per scene).
+    Stacked(&'a [usize]),
+}
+
+impl<'a> Layout<'a> {
+    /// The kernels' shape for one layer: every row of each sequence, or rows `queries`.
+    fn sequences(self, queries: Option<Range<usize>>) -> k::Sequences<'a> {
+        match self {
+            Layout::Uniform { count, len } => {
+                k::Sequences::uniform(count, len, queries.unwrap_or(0..len))
+            }
+            Layout::Stacked(starts) => k::Sequences::stacked(starts, queries),
+        }
+    }
+
+    fn count(self) -> usize {
+        match self {
+            Layout::Uniform { count, .. } => count,
+            Layout::Stacked(starts) => starts.len() - 1,
+        }
     }
 }

@@ -24,17 +24,26 @@ impl Head {
         })
     }
 
-    /// `out[T_pred × 2]` from the primary's predicted-frame rows `g[T_pred × D]`.
-    pub(crate) fn forward(&self, w: &Weights, out: &mut [f32], g: &[f32]) {
-        let queries = &g[..self.t_pred * self.d];
-        k::linear(
-            out,
-            queries,
-            w.get(self.fc_out.weight),
-            w.get(self.fc_out.bias),
-            self.t_pred,
-            self.d,
-            2,
-        );
+    /// `out[scenes × T_pred × 2]` from the primaries' predicted-frame rows
+    /// `g[scenes × T_pred × D]`, one scene at a time: `k::linear` is faer's
+    /// GEMM, which may order a product by its row count, so each scene's
+    /// product has the shape it has alone.
+    pub(crate) fn forward(&self, w: &Weights, out: &mut [f32], g: &[f32], scenes: usize) {
+        let (tp, d) = (self.t_pred, self.d);
+        for (out, g) in out
+            .chunks_exact_mut(tp * 2)
+            .zip(g.chunks_exact(tp * d))
+            .take(scenes)
+        {
+            k::linear(
+                out,
+                g,
+                w.get(self.fc_out.weight),
+                w.get(self.fc_out.bias),
+                tp,
+                d,
+                2,
+            );
+        }
     }
 }

@@ -6,7 +6,7 @@
 //! stack computes the primary's other rows of that layer in a pass of their
 //! own).
 
-use super::encoder_layer::{EncoderStack, LayerRun, LayerShape};
+use super::encoder_layer::{EncoderStack, LayerRun, LayerShape, Layout};
 use super::outer_residual;
 use crate::config::Config;
 use crate::error::Result;
@@ -37,11 +37,15 @@ impl St {
         &self.stack
     }
 
-    /// `g[T_pred × D]`, the primary's predicted-frame rows, from
-    /// `h[agents·T × D]`; `h` and `tmp` (both at least `agents·T × D`) are
-    /// overwritten. With `probs` (`[L_st × H × T × agents·T]`), the primary's
-    /// attention probabilities, columns in model order. `on_layer(i, out)`
-    /// sees each layer's output, the last one's `T_pred` rows.
+    /// `g[scenes × T_pred × D]`, each scene's primary's predicted-frame rows,
+    /// from `h`: the scenes' tokens stacked, scene `m` in rows
+    /// `starts[m]..starts[m + 1]` (its agents' T tokens each, the primary
+    /// first). Each scene is a sequence of its own: scenes never see each
+    /// other. `h` and `tmp` (both at least `starts[scenes] × D`) are
+    /// overwritten. With `probs` (`[L_st × H × T × rows]`, one scene), the
+    /// primary's attention probabilities, columns in model order.
+    /// `on_layer(i, out)` sees each layer's output, the last one's
+    /// `scenes × T_pred` rows.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn forward(
         &self,
@@ -49,20 +53,25 @@ impl St {
         g: &mut [f32],
         h: &mut [f32],
         tmp: &mut [f32],
-        agents: usize,
+        starts: &[usize],
         run: &mut LayerRun<'_>,
         probs: Option<&mut [f32]>,
         on_layer: impl FnMut(usize, &[f32]),
     ) {
         let (predicted, d) = (self.t_obs..self.t, self.d);
-        let g = &mut g[..predicted.len() * d];
-        g.copy_from_slice(&h[predicted.start * d..predicted.end * d]);
-        let rows = agents * self.t;
+        let (scenes, tp) = (starts.len() - 1, predicted.len());
+        let g = &mut g[..scenes * tp * d];
+        for (gm, &r0) in g.chunks_exact_mut(tp * d).zip(starts) {
+            let r = r0 + predicted.start;
+            gm.copy_from_slice(&h[r * d..(r + tp) * d]);
+        }
+        let rows = starts[scenes];
         let (h, tmp) = (&mut h[..rows * d], &mut tmp[..rows * d]);
         let probs = probs.map(|p| (p, self.t));
+        let layout = Layout::Stacked(starts);
         let out = self
             .stack
-            .forward(w, h, tmp, 1, rows, predicted, run, probs, on_layer);
+            .forward(w, h, tmp, layout, predicted, run, probs, on_layer);
         outer_residual(g, out, self.output_scale);
     }
 }
