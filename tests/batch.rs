@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use transmotion::{Model, Scene};
 use transmotion_cli::eth_ucy::{load_keyed, NeighbourCaps};
 
-fn bits(out: &[[f64; 2]]) -> Vec<u32> {
+fn bits(out: &[[f64; 2]]) -> Vec<u64> {
     out.iter().flatten().map(|v| v.to_bits()).collect()
 }
 
