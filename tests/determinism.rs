@@ -1,13 +1,17 @@
 //! The same scene gives bit-identical predictions however it is run: again,
 //! in a new session, in a session sized for more agents, after other scenes,
 //! in a batch with any companions, mapped or in-memory weights, built through
-//! the API or parsed from JSON, into a buffer holding anything.
+//! the API or parsed from JSON, into a buffer holding anything. A recording
+//! fed through the tracker gives bit-identical scenes and predictions fed
+//! twice, into two trackers, with 1 or 2 session threads.
 //! (Agent order is not in the list: the person encodings depend on it by design.)
 
 mod common;
 
 use common::*;
-use transmotion::{json, Cue, LoadMode, Model, Scene};
+use transmotion::{
+    json, Cue, LoadMode, Model, Neighbours, Observation, Scene, Session, Tracker, TrackerCapacity,
+};
 
 fn model(name: &str, mode: LoadMode) -> Model {
     Model::load_with(
@@ -209,4 +213,180 @@ fn load_modes_and_input_paths_agree() {
             "{name}: refilled scene"
         );
     }
+}
+
+// ---------------------------------------------------------------- the tracker
+
+/// A recording: per frame its time and each track's id and position (a
+/// model with visual cues also gets a 3D box, a 2D box and a 3D pose made
+/// from them, see `replay`).
+type Recording = Vec<(f64, Vec<(u64, [f64; 2])>)>;
+
+/// The first `max_frames` frames of an ETH-UCY file, the i-th distinct frame
+/// id at `i·dt` (as `transmotion stream` feeds a `.txt`); None where the data
+/// is not there.
+fn eth_ucy(file: &str, dt: f64, max_frames: usize) -> Option<Recording> {
+    let root = std::env::var_os("TRANSMOTION_ETH_UCY").map_or_else(
+        || root().join("../shared/data/eth-ucy"),
+        std::path::PathBuf::from,
+    );
+    let text = std::fs::read_to_string(root.join(file)).ok()?;
+    let mut frames: Recording = Vec::new();
+    let mut last = f64::NAN;
+    for line in text.lines().filter(|l| !l.trim().is_empty()) {
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(|x| x.parse().unwrap())
+            .collect();
+        if v[0] != last {
+            if frames.len() == max_frames {
+                break;
+            }
+            frames.push((frames.len() as f64 * dt, Vec::new()));
+            last = v[0];
+        }
+        frames
+            .last_mut()
+            .unwrap()
+            .1
+            .push((v[1] as u64, [v[2], v[3]]));
+    }
+    Some(frames)
+}
+
+/// What one replay gives: every filled scene (`Debug`, exact for f64) and
+/// every prediction's bits, in order.
+#[derive(PartialEq)]
+struct Replay {
+    scenes: Vec<String>,
+    predictions: Vec<u64>,
+}
+
+/// Feeds `frames` to `tracker`, fills a scene for every track of each frame
+/// and predicts them all in one `predict_batch` (every `predict_every`-th frame).
+fn replay(
+    frames: &Recording,
+    tracker: &mut Tracker,
+    session: &mut Session,
+    neighbours: Neighbours,
+    predict_every: usize,
+) -> Replay {
+    let c = session.model().config().clone();
+    let joints = c.joints;
+    let cued = c.cues.len() > 1;
+    let mut scenes: Vec<Scene> = (0..tracker.capacity().tracks)
+        .map(|_| tracker.scene())
+        .collect();
+    let mut out = vec![[0f64; 2]; scenes.len() * c.t_pred];
+    let mut r = Replay {
+        scenes: Vec::new(),
+        predictions: Vec::new(),
+    };
+    let poses: Vec<Vec<Option<[f64; 3]>>> = frames
+        .iter()
+        .map(|(t, _)| {
+            (0..joints)
+                .map(|j| (j % 5 != 1).then_some([j as f64 * 0.1, t.sin(), 1.0]))
+                .collect()
+        })
+        .collect();
+    for (f, (t, tracks)) in frames.iter().enumerate() {
+        let obs: Vec<Observation> = tracks
+            .iter()
+            .map(|&(id, xy)| {
+                let o = Observation::new(id, xy);
+                if !cued {
+                    return o;
+                }
+                o.with_box_3d([1.7, 0.5, 0.3, xy[0] * 0.1])
+                    .with_box_2d([100.0 + xy[0], 50.0 + xy[1], 40.0, 90.0])
+                    .with_pose_3d(&poses[f])
+            })
+            .collect();
+        tracker.observe(*t, &obs).unwrap();
+        let n = tracker.frame_tracks().len();
+        for (k, &id) in tracker.frame_tracks().iter().enumerate() {
+            tracker
+                .fill_scene_with(id, neighbours, &mut scenes[k])
+                .unwrap();
+            r.scenes.push(format!("{:?}", scenes[k]));
+        }
+        if f % predict_every == 0 {
+            session.predict_batch(&scenes[..n], &mut out).unwrap();
+            r.predictions.extend(bits(&out[..n * c.t_pred]));
+        }
+    }
+    r
+}
+
+/// The replay of `frames` again after `clear`, into a second tracker, and
+/// with a 2-thread session, against the first (1 thread).
+fn check_replays(what: &str, m: &Model, frames: &Recording, tracks: usize, predict_every: usize) {
+    let c = m.config();
+    let capacity = TrackerCapacity::at_rate(c, tracks, 3);
+    let max_agents = tracks.min(c.person_rows);
+    let all = Neighbours::ALL;
+    let capped = Neighbours {
+        nearest: Some(max_agents.min(5) - 1),
+        radius: Some(6.0),
+    };
+    let mut a = Tracker::new(c, capacity).unwrap();
+    let mut one = m.session_with_threads(max_agents, 1).unwrap();
+    let mut two = m.session_with_threads(max_agents, 2).unwrap();
+    let first = replay(frames, &mut a, &mut one, all, predict_every);
+    let predicted = first.predictions.len() / (2 * c.t_pred);
+    eprintln!(
+        "{what}: {} scenes, {predicted} predicted",
+        first.scenes.len()
+    );
+    assert!(predicted > 100, "{what}: {predicted} predictions");
+    a.clear();
+    assert!(
+        replay(frames, &mut a, &mut one, all, predict_every) == first,
+        "{what}: fed twice"
+    );
+    let mut b = Tracker::new(c, capacity).unwrap();
+    assert!(
+        replay(frames, &mut b, &mut two, all, predict_every) == first,
+        "{what}: a second tracker, 2 threads"
+    );
+    // the capped neighbours: the same across trackers and thread counts too
+    a.clear();
+    b.clear();
+    let capped_first = replay(frames, &mut a, &mut one, capped, predict_every);
+    assert!(
+        capped_first.scenes != first.scenes,
+        "{what}: the cap changed nothing"
+    );
+    assert!(
+        replay(frames, &mut b, &mut two, capped, predict_every) == capped_first,
+        "{what}: capped"
+    );
+}
+
+#[test]
+fn tracker_replays_of_a_recording_are_bit_identical() {
+    let m = Model::load(root().join("weights/eth-ucy-hotel.safetensors")).unwrap();
+    match eth_ucy("hotel/test/biwi_hotel.txt", m.config().dt, 200) {
+        Some(frames) => check_replays("biwi_hotel", &m, &frames, 64, 1),
+        None => eprintln!("skipped biwi_hotel: ../shared/data/eth-ucy is not there"),
+    }
+    // Always: a synthetic feed with every cue, at irregular times about
+    // twice per step (interpolated frames), tracks coming and going.
+    let m = model("jta-tiny", LoadMode::Map);
+    let dt = m.config().dt;
+    let frames: Recording = (0..120)
+        .map(|f| {
+            let t = f as f64 * dt / 2.0 + 0.1 * dt * (f as f64).sin();
+            let tracks = (0..8u64)
+                .filter(|k| !(f / 15 + *k as usize).is_multiple_of(4))
+                .map(|k| {
+                    let s = t + k as f64;
+                    (100 + 7 * k, [s.cos() * 3.0 + k as f64, s * 0.5])
+                })
+                .collect();
+            (t, tracks)
+        })
+        .collect();
+    check_replays("synthetic jta", &m, &frames, 8, 3);
 }

@@ -9,7 +9,9 @@
 //! `assert!` of the invariants below:
 //! - an error's message is one non-empty line (the CLI prints it as one line);
 //! - the memory-mapped and the in-memory load of the same bytes agree;
-//! - a prediction is finite or `Error::NonFiniteOutput`, never NaN or Inf.
+//! - a prediction is finite or `Error::NonFiniteOutput`, never NaN or Inf;
+//! - a tracker call that is refused changes nothing, and every scene a
+//!   tracker fills is finite (`tracker_calls`, `stream_frames`: see them).
 //!
 //! Only `transmotion`, `transmotion_cli` (stream's frame parser) and
 //! `serde_json` are used, so the test crate can include it.
@@ -651,14 +653,18 @@ pub fn scene_bits(scene: &Scene, out: &mut Vec<u64>) {
     }
 }
 
-/// Everything a tracker shows: its time, tracks, frame tracks and, for each
-/// track, the scene it fills with every neighbour and with the nearest two.
-pub fn tracker_state(tracker: &Tracker, scene: &mut Scene) -> Vec<u64> {
+/// Everything a tracker shows: its time, tracks, frame tracks and (`scenes`)
+/// for each track the scene it fills with every neighbour and with the
+/// nearest two.
+pub fn tracker_state(tracker: &Tracker, scene: &mut Scene, scenes: bool) -> Vec<u64> {
     let mut out = vec![tracker.time().map_or(u64::MAX, f64::to_bits)];
     out.extend(tracker.tracks());
     out.push(u64::MAX);
     out.extend_from_slice(tracker.frame_tracks());
     out.push(u64::MAX);
+    if !scenes {
+        return out;
+    }
     let near = Neighbours {
         nearest: Some(2),
         radius: Some(10.0),
@@ -932,17 +938,18 @@ pub fn tracker_calls(models: &[Model], bytes: &[u8]) {
         .expect("a small session");
     let limit = MAX_TIME_STEPS * c.dt;
     let mut budget = 4;
-    while let Some(op) = r.byte() {
+    let mut full_checks = 8usize;
+    'calls: while let Some(op) = r.byte() {
         match op % 8 {
             0..=3 => {
                 let Some(t) = frame_time(&mut r, tracker.time(), c.dt) else {
-                    return;
+                    break 'calls;
                 };
-                let Some(n) = r.byte() else { return };
+                let Some(n) = r.byte() else { break 'calls };
                 let mut frame = Vec::new();
                 for _ in 0..n % 10 {
                     let Some(g) = given(&mut r, c.joints) else {
-                        return;
+                        break 'calls;
                     };
                     frame.push(g);
                 }
@@ -980,8 +987,12 @@ pub fn tracker_calls(models: &[Model], bytes: &[u8]) {
                             );
                         }
                         // the twin never saw the bad frame
-                        let unchanged = tracker_state(&twin, &mut probe);
-                        let after = tracker_state(&tracker, &mut probe);
+                        // (the scenes too for the first few errors: they
+                        // cost most of a run; the end of the run compares all)
+                        full_checks = full_checks.saturating_sub(1);
+                        let scenes = full_checks > 0;
+                        let unchanged = tracker_state(&twin, &mut probe, scenes);
+                        let after = tracker_state(&tracker, &mut probe, scenes);
                         assert!(
                             unchanged == after,
                             "observe: {message}: the tracker changed"
@@ -992,7 +1003,7 @@ pub fn tracker_calls(models: &[Model], bytes: &[u8]) {
             4 => {
                 // one request, any id, any neighbours, maybe the wrong scene
                 let (Some(b), Some(k), Some(which)) = (r.byte(), r.byte(), r.byte()) else {
-                    return;
+                    break 'calls;
                 };
                 let live: Vec<u64> = tracker.tracks().collect();
                 let id = match live.get(b as usize % 8) {
@@ -1054,7 +1065,7 @@ pub fn tracker_calls(models: &[Model], bytes: &[u8]) {
                 }
             }
             5 => {
-                let Some(b) = r.byte() else { return };
+                let Some(b) = r.byte() else { break 'calls };
                 if b % 4 == 0 {
                     tracker.clear();
                     twin.clear();
@@ -1076,6 +1087,11 @@ pub fn tracker_calls(models: &[Model], bytes: &[u8]) {
             }
         }
     }
+    // Whatever was refused on the way, the tracker is the twin.
+    assert!(
+        tracker_state(&tracker, &mut probe, true) == tracker_state(&twin, &mut probe, true),
+        "the tracker differs from its twin at the end"
+    );
 }
 
 // ---------------------------------------------------------- stream frames
