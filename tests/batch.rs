@@ -20,8 +20,11 @@ fn bits(out: &[[f64; 2]]) -> Vec<u64> {
 fn check_batch(model: &Model, scenes: &[Scene], label: &str) {
     let t_pred = model.config().t_pred;
     let max_n = scenes.iter().map(Scene::agents).max().unwrap();
-    for threads in [1, 2] {
-        let mut session = model.session_with_threads(max_n, threads).unwrap();
+    // Sessions sized for exactly these scenes, and for many more agents
+    // (buffers sized for long sequences serve these shorter ones).
+    let large = model.config().person_rows.min(400).max(max_n);
+    for (max_agents, threads) in [(max_n, 1), (max_n, 2), (large, 2)] {
+        let mut session = model.session_with_threads(max_agents, threads).unwrap();
         let mut batch = vec![[f64::NAN; 2]; scenes.len() * t_pred];
         session.predict_batch(scenes, &mut batch).unwrap();
         for (i, scene) in scenes.iter().enumerate() {
@@ -30,7 +33,7 @@ fn check_batch(model: &Model, scenes: &[Scene], label: &str) {
             assert_eq!(
                 bits(&batch[i * t_pred..(i + 1) * t_pred]),
                 bits(&alone),
-                "{label}, {threads} threads: scene {i} of {} ({} agents) differs from alone",
+                "{label}, {threads} threads, session of {max_agents}: scene {i} of {} ({} agents) differs from alone",
                 scenes.len(),
                 scene.agents()
             );
@@ -69,7 +72,7 @@ fn densest_univ_frame_batched_has_the_bits_of_each_scene_alone() {
         let agents: usize = scenes.iter().map(Scene::agents).sum();
         // Many groups of scenes, so the batch crosses group boundaries.
         assert!(
-            scenes.len() >= 40 && agents > 2 * 256,
+            scenes.len() >= 40 && agents > 4 * 64,
             "{label}: {} scenes, {agents} agents",
             scenes.len()
         );
@@ -97,7 +100,7 @@ fn walkers(model: &Model, n: usize, seed: usize) -> Scene {
 
 #[test]
 fn a_scene_larger_than_a_group_and_small_ones_batched() {
-    // 300 agents alone exceed the 256-agent groups: a group of its own,
+    // 300 agents alone exceed the 64-agent groups: a group of its own,
     // between groups of small scenes.
     let model = Model::load(root().join("weights/eth-ucy-univ.safetensors")).unwrap();
     let scenes: Vec<Scene> = [3, 300, 1, 40, 300, 7]

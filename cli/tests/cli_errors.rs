@@ -339,3 +339,44 @@ fn two_runs_print_identical_bytes() {
     assert!(a.status.success() && b.status.success());
     assert_eq!(a.stdout, b.stdout);
 }
+
+/// `--output` naming something that is not a regular file (here a FIFO, as
+/// `/dev/null` or a pipe would be) is written in place: never replaced by a
+/// renamed temporary file (which, run as root on `/dev/null`, turned the
+/// device into a regular file). Skipped where `mkfifo` is missing.
+#[test]
+fn output_to_a_fifo_writes_through_it() {
+    use std::os::unix::fs::FileTypeExt;
+    let fifo = tmp("out.fifo");
+    let _ = std::fs::remove_file(&fifo);
+    let made = Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .is_ok_and(|s| s.success());
+    if !made {
+        eprintln!("mkfifo unavailable: skipped");
+        return;
+    }
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read_to_string(&fifo).unwrap())
+    };
+    let input = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/eth-354-ped-126.json");
+    let w = Path::new(env!("CARGO_MANIFEST_DIR")).join("../weights/eth-ucy-eth.safetensors");
+    let out = run(&[
+        "predict",
+        "--weights",
+        w.to_str().unwrap(),
+        "--input",
+        input.to_str().unwrap(),
+        "--output",
+        fifo.to_str().unwrap(),
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    // Checked before joining: a reader of a replaced FIFO never returns.
+    let kind = std::fs::symlink_metadata(&fifo).unwrap().file_type();
+    assert!(kind.is_fifo(), "the FIFO was replaced: {kind:?}");
+    let text = reader.join().unwrap();
+    assert!(text.contains("\"predictions\""), "{text}");
+    std::fs::remove_file(&fifo).unwrap();
+}

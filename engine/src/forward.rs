@@ -111,8 +111,11 @@ impl Jobs for EveryAgent<'_> {
 
 /// A batch runs in groups of scenes with at most this many agents together
 /// (or one scene, if it alone has more): the workspace, and so the cache
-/// footprint of a group's tokens, stays bounded whatever the batch.
-pub(crate) const GROUP_AGENTS: usize = 256;
+/// footprint of a group's tokens, keys and values, stays bounded whatever
+/// the batch. 64 measured faster than 256 on a dense frame
+/// (benches/notes.md, "Batch groups"): past that, the group's keys and
+/// values leave the cache faster than one call per layer saves.
+pub(crate) const GROUP_AGENTS: usize = 64;
 
 /// Every buffer of a forward call: groups of up to `group_agents` agents
 /// (`max(max_agents, GROUP_AGENTS)`, so any one scene fits), each scene of up

@@ -12,21 +12,29 @@ use crate::view::{RawRows, Rows, RowsMut, Shape};
 /// buffer is `[ATTENTION_QUERY_BLOCK × s]` whatever `nq` is.
 pub const ATTENTION_QUERY_BLOCK: usize = 64;
 
-/// Keys are visited in tiles of at most this many: a sequence of up to
-/// `ATTENTION_KEY_TILE` keys is one tile (its softmax row is computed whole),
-/// a longer one goes tile by tile with an online softmax, so that a block's
-/// scores (`[ATTENTION_QUERY_BLOCK × ATTENTION_KEY_TILE]`, 32 KiB) stay in L1 or L2
-/// whatever the sequence length ([`attention_head`]).
-pub const ATTENTION_KEY_TILE: usize = 128;
+/// A sequence of at most this many keys is one tile: its softmax rows are
+/// computed whole (a block's scores, `[ATTENTION_QUERY_BLOCK × s]`, at most
+/// 128 KiB, stay in L2).
+pub const ATTENTION_ONE_TILE_MAX: usize = 512;
+
+/// A longer sequence goes in key tiles of this many with an online
+/// softmax, so that a block's scores (`[ATTENTION_QUERY_BLOCK ×
+/// ATTENTION_KEY_TILE]`, 64 KiB) stay in cache whatever the sequence length
+/// ([`attention_head`]). Measured on a Zen 3 (benches/notes.md): tiles of
+/// 256 are 6% faster than whole rows at 1520 keys, whole rows 11% faster
+/// than tiles at 340.
+pub const ATTENTION_KEY_TILE: usize = 256;
 
 /// Scratch elements [`attention_head`] needs for `bq` query rows of a head
-/// of width `dh` against `s` keys: one tile of scores `[bq × min(s, tile)]`,
-/// and for more than one tile the context accumulator `[bq × dh]`.
+/// of width `dh` against up to `s` keys: one tile of scores
+/// `[bq × min(s, ATTENTION_ONE_TILE_MAX)]`, and for sequences longer than
+/// one tile the context accumulator `[bq × dh]`. Never less for a larger
+/// `s`, so scratch sized for the longest sequence serves every shorter one.
 pub fn attention_head_scratch_len(s: usize, bq: usize, dh: usize) -> usize {
-    if s <= ATTENTION_KEY_TILE {
+    if s <= ATTENTION_ONE_TILE_MAX {
         bq * s
     } else {
-        bq * ATTENTION_KEY_TILE + bq * dh
+        bq * ATTENTION_ONE_TILE_MAX + bq * dh
     }
 }
 
@@ -224,7 +232,7 @@ pub(crate) fn attention_block_residual_t_on(
 /// elements. With `probs`, the softmax probabilities of the first
 /// `probs.rows` query rows are also written out ([`Probs`]).
 ///
-/// The keys go in tiles of [`ATTENTION_KEY_TILE`]. Per tile,
+/// The keys go in tiles ([`ATTENTION_ONE_TILE_MAX`], [`ATTENTION_KEY_TILE`]). Per tile,
 /// `scores = Q_h · Kᵀ_h` on the micro-kernel (against the transposed keys),
 /// the `1/sqrt(dh)` scale folded into the exponent pass
 /// (`exp(scale·x − scale·m)`, which is exactly `exp(y − scale·m)` for
@@ -233,9 +241,9 @@ pub(crate) fn attention_block_residual_t_on(
 /// at the end each of the `dh` context values is divided by the row's sum
 /// (`dh` divisions instead of `s`).
 ///
-/// - **One tile** (`s <= ATTENTION_KEY_TILE`, every CMT of the shipped
-///   presets): `m` is the row's maximum, the product goes straight into
-///   `ctx`.
+/// - **One tile** (`s <= ATTENTION_ONE_TILE_MAX`, every CMT of the shipped
+///   presets, the ST of up to 25 agents of 20 frames): `m` is the row's
+///   maximum, the product goes straight into `ctx`.
 /// - **Several tiles** (the Social Transformer of a crowd): an online
 ///   softmax. `m` is the running maximum of the tiles so far; when a tile
 ///   raises it, the row's accumulated context and sum are first multiplied
@@ -279,7 +287,7 @@ pub(crate) fn attention_head_on(
         scratch.len(),
         keys.heads
     );
-    if s <= ATTENTION_KEY_TILE {
+    if s <= ATTENTION_ONE_TILE_MAX {
         head_one_tile(path, ctx, keys, head, scratch, probs, bq);
     } else {
         head_tiled(
@@ -292,24 +300,6 @@ pub(crate) fn attention_head_on(
             bq,
             ATTENTION_KEY_TILE,
         );
-    }
-}
-
-/// Experiment hook (not API): one head with key tiles of `tile` (0: the
-/// whole row at once, any `s`); `scratch` must be large enough.
-#[doc(hidden)]
-pub fn attention_head_with_tile(
-    ctx: RowsMut<'_>,
-    keys: KeysValues<'_>,
-    head: usize,
-    scratch: &mut [f32],
-    bq: usize,
-    tile: usize,
-) {
-    if tile == 0 {
-        head_one_tile(selected(), ctx, keys, head, scratch, None, bq);
-    } else {
-        head_tiled(selected(), ctx, keys, head, scratch, None, bq, tile);
     }
 }
 
@@ -833,6 +823,23 @@ fn check_block(out: &[f32], xq: &[f32], s: usize, bq: usize, d: usize, scratch: 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Scratch made for the longest sequence serves every shorter one (a
+    /// session sizes it once for its most agents).
+    #[test]
+    fn scratch_lengths_never_shrink_as_sequences_grow() {
+        for (bq, d, dh) in [(64, 64, 16), (64, 128, 32), (7, 8, 4)] {
+            let mut last = (0, 0);
+            for s in 1..3 * ATTENTION_ONE_TILE_MAX {
+                let now = (
+                    attention_head_scratch_len(s, bq, dh),
+                    attention_block_scratch_len(s, bq, d),
+                );
+                assert!(now.0 >= last.0 && now.1 >= last.1, "s={s} bq={bq} d={d}");
+                last = now;
+            }
+        }
+    }
 
     /// A reproducible stream of scores in `[-spread, spread)`.
     fn scores(n: usize, seed: u64, spread: f32) -> Vec<f32> {

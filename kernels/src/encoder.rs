@@ -765,12 +765,17 @@ unsafe fn scatter_keys(
         let (start, s) = (seq.rows(m).start, seq.rows(m).len());
         let len = (s - t0).min(r0 + rows - r);
         let block = &src[(r - r0) * src_rs..];
-        for c in 0..nc {
-            // SAFETY: features c0 + c of rows r..r + len, ours by the contract.
-            let dst = unsafe { kt.slice_mut(start * d + (c0 + c) * s + t0, len) };
-            // Column c of the run's rows (strided; the block is in L1).
-            for (v, &x) in dst.iter_mut().zip(block[c..].iter().step_by(src_rs)) {
-                *v = x;
+        // In tiles of 8 rows × every feature: the tile's rows stay in L1
+        // while each feature's 8 values are written as one short run.
+        for i0 in (0..len).step_by(8) {
+            let n = 8.min(len - i0);
+            let tile = &block[i0 * src_rs..];
+            for c in 0..nc {
+                // SAFETY: features c0 + c of rows r + i0.., ours by the contract.
+                let dst = unsafe { kt.slice_mut(start * d + (c0 + c) * s + t0 + i0, n) };
+                for (i, v) in dst.iter_mut().enumerate() {
+                    *v = tile[i * src_rs + c];
+                }
             }
         }
         r += len;

@@ -606,6 +606,8 @@ fn attention_cases() -> Cases<AttentionCase> {
         // Many key tiles, the running maximum raised in later tiles.
         (1280, 64, 64, 4, 3.0),
         (129, 7, 32, 2, 10.0),
+        (513, 5, 16, 2, 1.0),
+        (600, 33, 32, 2, 3.0),
         (30, 0, 8, 2, 1.0),
     ]
     .into_iter()

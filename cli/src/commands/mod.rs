@@ -171,7 +171,8 @@ fn default_weights() -> Result<PathBuf, Failure> {
     })
 }
 
-/// Writes `text` to `path` atomically (temp file + rename), or to stdout.
+/// Writes `text` to `path` atomically (temp file + rename), or to stdout;
+/// a `path` that is not a regular file (a device, a FIFO) is written in place.
 pub(crate) fn write_output(path: Option<&Path>, text: &str) -> Result<(), Failure> {
     use std::io::Write;
     match path {
@@ -180,6 +181,15 @@ pub(crate) fn write_output(path: Option<&Path>, text: &str) -> Result<(), Failur
             stdout
                 .write_all(text.as_bytes())
                 .and_then(|_| stdout.flush())?;
+        }
+        Some(path) if std::fs::metadata(path).is_ok_and(|m| !m.is_file() && !m.is_dir()) => {
+            // A device, FIFO or socket (`--output /dev/null`, a pipe): written
+            // in place; renaming a temporary file over it would replace it.
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open(path)
+                .and_then(|mut f| f.write_all(text.as_bytes()).and_then(|_| f.flush()))
+                .map_err(|e| format!("cannot write {}: {e}", path.display()))?;
         }
         Some(path) => {
             let name = path
