@@ -58,4 +58,39 @@ fn two_thread_predictions_do_not_allocate_on_any_thread() {
             );
         }
     }
+    a_group_parallel_batch_does_not_allocate_on_any_thread();
+}
+
+/// A batch of many groups runs group-parallel (each thread its own
+/// workspace, whole groups at a time): nothing allocates there either.
+/// (Called from the test above: the counter is process-wide, so one test.)
+fn a_group_parallel_batch_does_not_allocate_on_any_thread() {
+    let model = Model::load(fixtures_dir().join("jrdb-full.weights.safetensors")).unwrap();
+    let c = model.config().clone();
+    // Scenes of 40 agents: each a group of its own, six groups on two threads.
+    let scenes: Vec<Scene> = (0..6)
+        .map(|k| {
+            let mut scene = Scene::for_config(&c);
+            for a in 0..40 {
+                scene.add_agent(&a.to_string());
+                for t in 0..c.t_obs {
+                    let xy = [a as f64 * 0.7 + 0.4 * t as f64, 0.5 * a as f64 + k as f64];
+                    scene.set_position(a, t, xy).unwrap();
+                }
+            }
+            scene
+        })
+        .collect();
+    let mut session = model.session_with_threads(40, 2).unwrap();
+    let mut out = vec![[0f64; 2]; scenes.len() * c.t_pred];
+    session.predict_batch(&scenes, &mut out).unwrap(); // workers warm up
+    let before = COUNT.load(Ordering::SeqCst);
+    for _ in 0..3 {
+        session.predict_batch(&scenes, &mut out).unwrap();
+    }
+    assert_eq!(
+        COUNT.load(Ordering::SeqCst) - before,
+        0,
+        "group-parallel batch: allocations with 2 threads"
+    );
 }

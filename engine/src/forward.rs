@@ -65,7 +65,7 @@ pub(crate) struct Job<'s> {
 }
 
 /// The primaries of one forward call, in output order.
-pub(crate) trait Jobs {
+pub(crate) trait Jobs: Sync {
     fn len(&self) -> usize;
     fn get(&self, i: usize) -> Job<'_>;
 }
@@ -199,13 +199,21 @@ impl Workspace {
 /// alone (the kernels compute each row on its own; on the portable path,
 /// where that does not hold, each scene is a group of its own).
 ///
+/// How the threads share the work: a batch of at least as many groups as
+/// threads runs **group-parallel**, each thread taking whole groups, one at
+/// a time in order, on its own workspace (`ws[tid]`) with single-threaded
+/// kernels: no barrier inside a group. Otherwise (one scene, a few large
+/// ones) the groups run one after the other with every thread inside each
+/// layer, on `ws[0]`. Either way a group's arithmetic is the same (the
+/// kernels give the same bits on any thread count).
+///
 /// `tracer` and `maps` (made for this model, with room for the scene's
 /// agents) are for a single job: intermediates are handed to `tracer` only
 /// when there is one job, and `maps` gets the primary's attention
 /// probabilities.
 pub(crate) fn forward<T: Tracer>(
     model: &Model,
-    ws: &mut Workspace,
+    ws: &mut [Workspace],
     pool: Option<&Pool>,
     jobs: &impl Jobs,
     out: &mut [[f64; 2]],
@@ -218,31 +226,105 @@ pub(crate) fn forward<T: Tracer>(
     // count, so there each scene is a group of its own: the same bits as
     // alone, without the batching.
     let cap = if k::rows_independent_of_batch() {
-        ws.group_agents
+        ws[0].group_agents
     } else {
         0
     };
+    let threads = pool.map_or(1, Pool::threads).min(ws.len());
+    if threads > 1 && maps.is_none() && count_groups(jobs, cap, threads) >= threads {
+        return forward_group_parallel(model, &mut ws[..threads], pool, jobs, cap, out);
+    }
     let mut b0 = 0;
     while b0 < jobs.len() {
-        // The next group: as many jobs as fit in the workspace, at least one.
-        let (mut b1, mut agents) = (b0, 0);
-        while b1 < jobs.len() {
-            let n = jobs.get(b1).scene.agents();
-            if b1 > b0 && agents + n > cap {
-                break;
-            }
-            agents += n;
-            b1 += 1;
-        }
-        let group = Group {
-            jobs,
-            range: b0..b1,
-        };
-        let out = &mut out[b0 * t_pred..b1 * t_pred];
-        forward_group(model, ws, pool, &group, out, maps.as_deref_mut(), tracer)?;
-        b0 = b1;
+        let range = next_group(jobs, b0, cap);
+        let group = Group { jobs, range };
+        let out = &mut out[group.range.start * t_pred..group.range.end * t_pred];
+        forward_group(model, &mut ws[0], pool, &group, maps.as_deref_mut(), tracer)?;
+        group_to_world(&ws[0], &group, t_pred, out)?;
+        b0 = group.range.end;
     }
     Ok(())
+}
+
+/// The group starting at job `b0`: as many jobs as fit in `cap` agents
+/// together, at least one.
+fn next_group(jobs: &impl Jobs, b0: usize, cap: usize) -> std::ops::Range<usize> {
+    let (mut b1, mut agents) = (b0, 0);
+    while b1 < jobs.len() {
+        let n = jobs.get(b1).scene.agents();
+        if b1 > b0 && agents + n > cap {
+            break;
+        }
+        agents += n;
+        b1 += 1;
+    }
+    b0..b1
+}
+
+/// How many groups `jobs` make, counting no further than `enough`.
+fn count_groups(jobs: &impl Jobs, cap: usize, enough: usize) -> usize {
+    let (mut b0, mut groups) = (0, 0);
+    while b0 < jobs.len() && groups < enough {
+        b0 = next_group(jobs, b0, cap).end;
+        groups += 1;
+    }
+    groups
+}
+
+/// The group-parallel schedule of [`forward`]: each thread of `pool` takes
+/// the next group (the groups and their order are the sequential ones),
+/// computes it on its own workspace with single-threaded kernels, and writes
+/// its predictions into `out`. On a non-finite prediction, the error of the
+/// earliest job (as the sequential schedule reports). Does not allocate.
+fn forward_group_parallel(
+    model: &Model,
+    ws: &mut [Workspace],
+    pool: Option<&Pool>,
+    jobs: &impl Jobs,
+    cap: usize,
+    out: &mut [[f64; 2]],
+) -> Result<()> {
+    use std::sync::{Mutex, PoisonError};
+    let t_pred = model.config.t_pred;
+    let next = Mutex::new(0usize);
+    let out = Mutex::new(out);
+    let first_error: Mutex<Option<(usize, Error)>> = Mutex::new(None);
+    // One task per group, claimed by whichever threads are there (a worker
+    // still asleep when the batch starts joins when it wakes); each task
+    // takes the next group in order.
+    let groups = count_groups(jobs, cap, usize::MAX);
+    k::for_each_block(pool, ws, groups, [], |ws, _, []| {
+        let range = {
+            let mut b0 = next.lock().unwrap_or_else(PoisonError::into_inner);
+            let range = next_group(jobs, *b0, cap);
+            *b0 = range.end;
+            range
+        };
+        let group = Group { jobs, range };
+        let done = forward_group(model, ws, None, &group, None, &mut NoTrace).and_then(|()| {
+            let mut out = out.lock().unwrap_or_else(PoisonError::into_inner);
+            let r = &group.range;
+            group_to_world(
+                ws,
+                &group,
+                t_pred,
+                &mut out[r.start * t_pred..r.end * t_pred],
+            )
+        });
+        if let Err(e) = done {
+            let mut first = first_error.lock().unwrap_or_else(PoisonError::into_inner);
+            if first.as_ref().is_none_or(|(b, _)| group.range.start < *b) {
+                *first = Some((group.range.start, e));
+            }
+        }
+    });
+    match first_error
+        .into_inner()
+        .unwrap_or_else(PoisonError::into_inner)
+    {
+        Some((_, e)) => Err(e),
+        None => Ok(()),
+    }
 }
 
 /// Jobs `range` of `jobs`: one group of a forward call.
@@ -260,13 +342,14 @@ impl<J: Jobs> Group<'_, J> {
     }
 }
 
-/// One group's forward pass, top to bottom (docs/model.md §4-9).
+/// One group's forward pass, top to bottom (docs/model.md §4-9), up to the
+/// predictions in the normalised frame (`ws.prediction`, with the origins in
+/// `ws.origins`); [`group_to_world`] is the last step.
 fn forward_group<J: Jobs, T: Tracer>(
     model: &Model,
     ws: &mut Workspace,
     pool: Option<&Pool>,
     group: &Group<'_, J>,
-    out: &mut [[f64; 2]],
     mut maps: Option<&mut AttentionMaps>,
     tracer: &mut T,
 ) -> Result<()> {
@@ -377,7 +460,19 @@ fn forward_group<J: Jobs, T: Tracer>(
         tracer.record(TracePoint::PredictionNormalised, prediction);
     }
 
-    // 6. De-normalise (§9): add each primary's last position back, in float64.
+    Ok(())
+}
+
+/// Step 6, de-normalise (§9): each primary's prediction of the group just
+/// computed on `ws`, its last position added back in float64, into
+/// `out[group × T_pred]`.
+fn group_to_world<J: Jobs>(
+    ws: &Workspace,
+    group: &Group<'_, J>,
+    t_pred: usize,
+    out: &mut [[f64; 2]],
+) -> Result<()> {
+    let prediction = &ws.prediction[..group.len() * t_pred * 2];
     for (g, (out, pred)) in out
         .chunks_exact_mut(t_pred)
         .zip(prediction.chunks_exact(t_pred * 2))

@@ -39,7 +39,10 @@ impl std::ops::Deref for ModelRef<'_> {
 pub struct Session<'m> {
     model: ModelRef<'m>,
     pool: Option<Pool>,
-    ws: Workspace,
+    /// `ws[0]` for every call (with one encoder scratch per thread); with
+    /// several threads, `ws[1..]` for the other threads of a group-parallel
+    /// batch (`forward`).
+    ws: Vec<Workspace>,
 }
 
 impl Session<'static> {
@@ -113,7 +116,9 @@ impl<'m> Session<'m> {
             })?),
         };
         k::warm_up_thread();
-        let ws = Workspace::new(&model.config, max_agents, threads);
+        let ws = (0..threads)
+            .map(|t| Workspace::new(&model.config, max_agents, if t == 0 { threads } else { 1 }))
+            .collect();
         Ok(Session { model, pool, ws })
     }
 
@@ -127,7 +132,7 @@ impl<'m> Session<'m> {
     }
 
     pub fn max_agents(&self) -> usize {
-        self.ws.max_agents
+        self.ws[0].max_agents
     }
 
     /// Predicts the scene's primary agent: `out[T_pred]` world positions.
@@ -277,10 +282,10 @@ impl<'m> Session<'m> {
             return Err(Error::scene("agents", "the scene has no agents"));
         }
         c.check_person_rows(scene.agents())?;
-        if scene.agents() > self.ws.max_agents {
+        if scene.agents() > self.ws[0].max_agents {
             return Err(Error::TooManyAgents {
                 agents: scene.agents(),
-                max: self.ws.max_agents,
+                max: self.ws[0].max_agents,
                 limit: "session",
             });
         }
