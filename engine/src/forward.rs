@@ -118,14 +118,14 @@ impl Jobs for EveryAgent<'_> {
 pub(crate) const GROUP_AGENTS: usize = 64;
 
 /// Every buffer of a forward call: groups of up to `group_agents` agents
-/// (`max(max_agents, GROUP_AGENTS)`, so any one scene fits), each scene of up
+/// (`max(max_agents, GROUP_AGENTS)`: a group of scenes has at most
+/// `GROUP_AGENTS`, a larger scene is a group of its own), each scene of up
 /// to `max_agents` agents, on `threads` threads. `S` is the CMT sequence
 /// length, `T` the frames, `chunk = min(group_agents, AGENT_CHUNK)`; `A` is
 /// an agent's index in its group (scenes side by side, each in model order:
 /// its primary first).
 pub(crate) struct Workspace {
     pub max_agents: usize,
-    pub group_agents: usize,
     /// The normalised cues of the group's agents (`A` order).
     pub inputs: NormInputs,
     /// `[group_agents]` each agent's row of the person table: its index in
@@ -172,7 +172,6 @@ impl Workspace {
         let longest_sequence = s.max(max_agents * t);
         Workspace {
             max_agents,
-            group_agents,
             inputs: NormInputs::new(c, group_agents),
             person_rows: vec![0; group_agents],
             st_starts: vec![0; group_agents + 1],
@@ -226,7 +225,7 @@ pub(crate) fn forward<T: Tracer>(
     // count, so there each scene is a group of its own: the same bits as
     // alone, without the batching.
     let cap = if k::rows_independent_of_batch() {
-        ws[0].group_agents
+        GROUP_AGENTS
     } else {
         0
     };
