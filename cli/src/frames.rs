@@ -7,7 +7,7 @@
 
 use std::collections::HashMap;
 use std::path::Path;
-use transmotion::{Config, Cue};
+use transmotion::{Config, Cue, Observation};
 
 /// One track in one frame, as read.
 pub struct Track {
@@ -17,6 +17,20 @@ pub struct Track {
     pub box_2d: Option<[f64; 4]>,
     pub pose_3d: Option<Vec<Option<[f64; 3]>>>,
     pub pose_2d: Option<Vec<Option<[f64; 2]>>>,
+}
+
+impl Track {
+    /// The track as the tracker takes it.
+    pub fn observation(&self) -> Observation<'_> {
+        Observation {
+            id: self.id,
+            xy: self.xy,
+            box_3d: self.box_3d,
+            box_2d: self.box_2d,
+            pose_3d: self.pose_3d.as_deref(),
+            pose_2d: self.pose_2d.as_deref(),
+        }
+    }
 }
 
 /// One input frame: its (first) line, its label (`frame`), its time.

@@ -1163,14 +1163,7 @@ pub fn stream_frames(models: &[Model], bytes: &[u8]) {
             let obs: Vec<Observation> = f
                 .tracks
                 .iter()
-                .map(|t| Observation {
-                    id: t.id,
-                    xy: t.xy,
-                    box_3d: t.box_3d,
-                    box_2d: t.box_2d,
-                    pose_3d: t.pose_3d.as_deref(),
-                    pose_2d: t.pose_2d.as_deref(),
-                })
+                .map(transmotion_cli::frames::Track::observation)
                 .collect();
             if let Err(e) = tracker.observe(f.t, &obs) {
                 assert!(

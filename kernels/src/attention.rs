@@ -290,16 +290,7 @@ pub(crate) fn attention_head_on(
     if s <= ATTENTION_ONE_TILE_MAX {
         head_one_tile(path, ctx, keys, head, scratch, probs, bq);
     } else {
-        head_tiled(
-            path,
-            ctx,
-            keys,
-            head,
-            scratch,
-            probs,
-            bq,
-            ATTENTION_KEY_TILE,
-        );
+        head_tiled(path, ctx, keys, head, scratch, probs, bq);
     }
 }
 
@@ -365,8 +356,7 @@ fn head_one_tile(
 }
 
 /// [`attention_head_on`] for a sequence of several key tiles: the online
-/// softmax of [`attention_head`].
-#[allow(clippy::too_many_arguments)]
+/// softmax of [`attention_head`], in tiles of [`ATTENTION_KEY_TILE`] keys.
 fn head_tiled(
     path: Path,
     ctx: RowsMut<'_>,
@@ -375,8 +365,8 @@ fn head_tiled(
     scratch: &mut [f32],
     probs: Option<Probs<'_, '_>>,
     bq: usize,
-    key_tile: usize,
 ) {
+    let key_tile = ATTENTION_KEY_TILE;
     let (s, d, dh) = (keys.s, keys.d, keys.dh());
     let col = head * dh;
     let scale = 1.0 / (dh as f32).sqrt();

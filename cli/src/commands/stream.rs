@@ -127,7 +127,7 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
     let mut max_tracks = 0;
     for (i, frame) in data.frames.iter().enumerate() {
         observations.clear();
-        observations.extend(frame.tracks.iter().map(observation));
+        observations.extend(frame.tracks.iter().map(Track::observation));
         let start = Instant::now();
         tracker
             .observe(frame.t, &observations)
@@ -220,17 +220,6 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
         println!("{summary}");
     }
     Ok(())
-}
-
-fn observation(t: &Track) -> Observation<'_> {
-    Observation {
-        id: t.id,
-        xy: t.xy,
-        box_3d: t.box_3d,
-        box_2d: t.box_2d,
-        pose_3d: t.pose_3d.as_deref(),
-        pose_2d: t.pose_2d.as_deref(),
-    }
 }
 
 /// ETH-UCY rows, grouped into frames; the i-th frame at `i·dt`.
