@@ -12,7 +12,9 @@ What it does, in order:
    bench programs `engine_times` and `peak`);
 2. measures the machine's fp32 GEMM peak on 1 and 2 threads (`benches/peak.rs`:
    a 1536^3 GEMM through the engine's faer GEMM, and a register-only FMA loop;
-   plus `torch.mm` of the same size), at the start and at the end of the run;
+   plus `torch.mm` of the same size), at the start and at the end of the run, and a
+   quick sample (`peak --quick`, `torch.mm` best of 3) after every workload and every
+   all-agent job; the limit uses the median of these samples per thread count;
 3. for every workload (real-width fixture models, batch of one scene, every cue
    of the model, the synthetic scene of `transmotion bench`): checks that all
    three agree on the prediction (engine through the Rust API and through
@@ -370,12 +372,32 @@ def torch_gemm_gflops(threads: int, n: int = 1536, reps: int = 6) -> tuple[float
     return 2 * n ** 3 / best / 1e9, 2 * n ** 3 / best_cpu / 1e9
 
 
-def peak(exes: dict[str, Path]) -> dict[str, float]:
-    out = subprocess.run([str(exes["peak"])], capture_output=True, text=True, check=True).stdout
+def peak(exes: dict[str, Path], quick: bool = False) -> dict[str, float]:
+    """One peak sample: `peak` (with `--quick`: its GEMMs only, best of 3) and torch.mm (quick: best of 3)."""
+    cmd = [str(exes["peak"])] + (["--quick"] if quick else [])
+    out = subprocess.run(cmd, capture_output=True, text=True, check=True).stdout
     vals = {k: float(v) for k, v in re.findall(r"(\w+_gflops)=([\d.]+)", out.splitlines()[-1])}
-    vals["torch_1t_gflops"], vals["torch_1t_cpu_gflops"] = torch_gemm_gflops(1)
-    vals["torch_2t_gflops"], _ = torch_gemm_gflops(2)
+    reps = 3 if quick else 6
+    vals["torch_1t_gflops"], vals["torch_1t_cpu_gflops"] = torch_gemm_gflops(1, reps=reps)
+    vals["torch_2t_gflops"], _ = torch_gemm_gflops(2, reps=reps)
     return vals
+
+
+class PeakSamples:
+    """Every peak sample of a run, in order: the full ones at the start and the end, quick ones between
+    workloads. Each is the dict of `peak` plus `at` (what ran just before), `quick` and `t_s` (seconds since
+    the start of the run)."""
+
+    def __init__(self, exes: dict[str, Path]) -> None:
+        self.exes, self.t0, self.samples = exes, time.perf_counter(), []
+
+    def take(self, at: str, quick: bool = True) -> dict:
+        t_s = time.perf_counter() - self.t0
+        vals = peak(self.exes, quick)
+        self.samples.append({"at": at, "quick": quick, "t_s": round(t_s, 1), **vals})
+        print(f"  peak sample ({at}{', quick' if quick else ''}): 1t {sample_peak(vals, 1):.1f}, "
+              f"2t {sample_peak(vals, 2):.1f} GFLOPS", flush=True)
+        return vals
 
 
 # ---------------------------------------------------------------- one workload
@@ -510,7 +532,8 @@ class FrameRow:
     others_cores: float
 
 
-def measure_frames(args, exes: dict[str, Path], tmp: Path, jobs) -> tuple[list, list[FrameRow]] | None:
+def measure_frames(args, exes: dict[str, Path], tmp: Path, jobs,
+                   samples: PeakSamples | None = None) -> tuple[list, list[FrameRow]] | None:
     """Checks, then times, ONNX Runtime and the engine on each real frame's job (see FRAME_JOBS).
     Returns (checks, rows), or None after a numerical mismatch (printed)."""
     checks, prepared = [], []
@@ -597,6 +620,8 @@ def measure_frames(args, exes: dict[str, Path], tmp: Path, jobs) -> tuple[list, 
             print(f"  {row.job:14} t={threads}: ort {row.ort.median() / 1e3:9.1f} ms  engine "
                   f"{row.engine.median() / 1e3:9.1f} ms (ran {row.engine.threads_effective} thread(s))  "
                   f"iters {iters}  others {row.others_cores:.2f} cores", flush=True)
+        if samples is not None:
+            samples.take(job["label"])
     return checks, rows
 
 
@@ -616,7 +641,7 @@ def render_frames(frame_checks, frame_rows: list[FrameRow], peaks: dict) -> list
              "FLOPs: the sum of the FLOPs of each primary's forward (the formula above, per scene; "
              "ONNX Runtime computes more: no last-layer pruning). vs ORT = ORT median / engine median "
              "(> 1: the engine is faster). % peak: engine GFLOPS against the measured GEMM peak of the row's "
-             "thread count, and against the 2-thread peak.\n")
+             "thread count, and against the 2-thread peak (the medians of the peak samples).\n")
     L.append("Numerical agreement (every primary's world prediction, max abs diff in metres; tolerance "
              f"{TOLERANCE_M} m, the script aborts above it):\n")
     names = list(frame_checks[0][1])
@@ -675,14 +700,25 @@ def main() -> int:
         args.out = str(ROOT / ("BENCHMARKS-frames.md" if args.frames_only else "BENCHMARKS.md"))
     if args.render:
         saved = json.loads(Path(args.render).read_text())
+        if "peak_samples" not in saved and not ("peak_start" in saved and "peak_end" in saved):
+            raise SystemExit(f"{args.render}: neither peak_samples nor peak_start / peak_end: not a JSON "
+                             "written by compare.py")
         rows = [Row(**{**r, **{k: Times(**r[k]) for k in ("torch", "ort", "engine")}}) for r in saved["rows"]]
         frame_rows = [FrameRow(**{**r, **{k: Times(**r[k]) for k in ("ort", "engine")}})
                       for r in saved.get("frame_rows", [])]
         args.label = args.label or saved["label"]
+        if "peak_samples" in saved:
+            peak_samples = saved["peak_samples"]
+        else:
+            # The format before the peak samples: only the full peaks at the start and the end.
+            print(f"{args.render}: old format (peak_start / peak_end only, no peak_samples): the peak statistics "
+                  "are over those two samples", file=sys.stderr)
+            peak_samples = [{"at": "start", "quick": False, **saved["peak_start"]},
+                            {"at": "end", "quick": False, **saved["peak_end"]}]
         report = render(args, saved["command"], datetime.datetime.fromisoformat(saved["started"]),
                         datetime.datetime.fromisoformat(saved["finished"]), saved["machine"], saved["versions"],
-                        saved["peak_start"], saved["peak_end"], saved["checks"], rows, saved["others_run"],
-                        saved.get("frame_checks", []), frame_rows)
+                        peak_samples, saved["checks"], rows, saved["others_run"],
+                        saved.get("frame_checks", []), frame_rows, old_format="peak_samples" not in saved)
         Path(args.out).write_text(report)
         print(f"wrote {args.out} from {args.render}")
         return 0
@@ -706,7 +742,8 @@ def main() -> int:
     run_meter = LoadMeter()
     mach, vers = machine(), versions()
     print("peak (start) ...", flush=True)
-    peak_start = peak(exes)
+    samples = PeakSamples(exes)
+    peak_start = samples.take("start", quick=False)
     print("  ", peak_start, flush=True)
 
     tmp = Path(tempfile.mkdtemp(prefix="transmotion-compare-"))
@@ -802,21 +839,23 @@ def main() -> int:
             print(f"  {preset:4} N={n:<3} t={threads}: torch {row.torch.median():10.1f} us  ort {row.ort.median():10.1f}"
                   f" us  engine {row.engine.median():10.1f} us (ran {row.engine.threads_effective} thread(s))"
                   f"  iters {iters}  others {row.others_cores:.2f} cores", flush=True)
+        samples.take(f"{preset} N={n}")
 
     frame_checks, frame_rows = [], []
     if frame_jobs:
-        measured = measure_frames(args, exes, tmp, frame_jobs)
+        measured = measure_frames(args, exes, tmp, frame_jobs, samples)
         if measured is None:
             return 1
         frame_checks, frame_rows = measured
 
     print("peak (end) ...", flush=True)
-    peak_end = peak(exes)
+    peak_end = samples.take("end", quick=False)
     print("  ", peak_end, flush=True)
     finished = datetime.datetime.now(datetime.timezone.utc)
     others_run = run_meter.others_cores()
     saved = {"command": command, "label": args.label, "started": started.isoformat(), "finished": finished.isoformat(),
-             "machine": mach, "versions": vers, "peak_start": peak_start, "peak_end": peak_end, "checks": checks,
+             "machine": mach, "versions": vers, "peak_start": peak_start, "peak_end": peak_end,
+             "peak_samples": samples.samples, "peak_stats": peak_stats(samples.samples), "checks": checks,
              "rows": [dataclasses.asdict(r) for r in rows], "others_run": others_run,
              "frame_checks": frame_checks, "frame_rows": [dataclasses.asdict(r) for r in frame_rows]}
     json_path = Path(args.json) if args.json else Path(args.out).with_suffix(".json")
@@ -824,7 +863,7 @@ def main() -> int:
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     json_path.write_text(json.dumps(saved))
     print(f"wrote {json_path}")
-    report = render(args, command, started, finished, mach, vers, peak_start, peak_end, checks, rows, others_run,
+    report = render(args, command, started, finished, mach, vers, samples.samples, checks, rows, others_run,
                     frame_checks, frame_rows)
     Path(args.out).write_text(report)
     print(f"wrote {args.out}")
@@ -833,22 +872,34 @@ def main() -> int:
 
 # ---------------------------------------------------------------- the report
 
-def measured_peak(ps: dict, pe: dict, threads: int) -> float:
-    """The best fp32 GEMM rate measured on `threads` threads (faer or torch, start or end of the run)."""
-    keys = [f"gemm_{threads}t_gflops", f"torch_{threads}t_gflops"]
-    return max(p[k] for p in (ps, pe) for k in keys)
+def sample_peak(p: dict, threads: int) -> float:
+    """One sample's fp32 GEMM peak on `threads` threads: the faster of faer and torch.mm in that sample."""
+    return max(p[f"gemm_{threads}t_gflops"], p[f"torch_{threads}t_gflops"])
 
 
-def cpu_peak(ps: dict, pe: dict) -> float:
-    """The best 1-thread GEMM rate over on-CPU time (faer or torch, start or end)."""
-    return max(p.get(k, 0.0) for p in (ps, pe) for k in ("gemm_1t_cpu_gflops", "torch_1t_cpu_gflops"))
+def sample_cpu_peak(p: dict) -> float:
+    """One sample's 1-thread GEMM rate over on-CPU time (the faster of faer and torch.mm)."""
+    return max(p.get(k, 0.0) for k in ("gemm_1t_cpu_gflops", "torch_1t_cpu_gflops"))
 
 
-def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, others_run,
-           frame_checks=(), frame_rows=()) -> str:
-    peak1, peak2 = measured_peak(ps, pe, 1), measured_peak(ps, pe, 2)
+def spread(values: list[float]) -> dict:
+    return {"n": len(values), "min": min(values), "median": float(np.median(values)), "max": max(values)}
+
+
+def peak_stats(samples: list[dict]) -> dict:
+    """min / median / max / n over the samples: per thread count ("1t", "2t") and on-CPU ("1t_cpu").
+    The limit uses the median."""
+    return {"1t": spread([sample_peak(p, 1) for p in samples]), "2t": spread([sample_peak(p, 2) for p in samples]),
+            "1t_cpu": spread([sample_cpu_peak(p) for p in samples])}
+
+
+def render(args, command, started, finished, mach, vers, samples, checks, rows, others_run,
+           frame_checks=(), frame_rows=(), old_format=False) -> str:
+    ps, pe = samples[0], samples[-1]
+    stats = peak_stats(samples)
+    peak1, peak2 = stats["1t"]["median"], stats["2t"]["median"]
     peaks = {1: peak1, 2: peak2}
-    peak_cpu = cpu_peak(ps, pe)
+    peak_cpu = stats["1t_cpu"]["median"]
     wired = all(r.engine.threads_effective == r.threads for r in rows)
     L = []
     L.append("# Benchmarks: transmotion vs PyTorch eager vs ONNX Runtime\n" if rows else
@@ -904,11 +955,38 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
     for name, key in (("GEMM on-CPU time, faer", "gemm"), ("GEMM on-CPU time, torch.mm", "torch")):
         L.append(f"| {name} | {ps[f'{key}_1t_cpu_gflops']:.1f} | {pe[f'{key}_1t_cpu_gflops']:.1f} | — | — |")
     L.append("")
-    L.append(f"**Measured peak used below: {peak1:.1f} GFLOPS on 1 thread, {peak2:.1f} GFLOPS on 2 threads** "
-             "(the best wall-clock GEMM rate of the table for that thread count). Under the shared load these are "
-             "below the machine's undisturbed peak, so \"% of peak\" is relative to what the machine delivered "
-             "during this run.\n")
-    L.append(f"**On-CPU peak: {peak_cpu:.1f} GFLOPS on 1 thread**: the same GEMMs over the calling thread's "
+    L.append("The host's speed swings during a run, so the peak is sampled throughout it: the full measurement "
+             "above at the start and at the end, and between them a quick sample (`peak --quick`: faer best of 3 "
+             "on 1 and on 2 threads and over on-CPU time; `torch.mm` best of 3) after every workload (both thread "
+             "counts) and every all-agent job. A sample's peak for a thread count is the faster of faer and "
+             "`torch.mm` in that sample; the spread over the samples:\n")
+    if old_format:
+        L.append("*(Rendered from a JSON of the format before the peak samples: only the start and end samples "
+                 "exist, and the median is over those two.)*\n")
+    L.append("| peak samples, GFLOPS | samples | min | median | max | max / min |")
+    L.append("|---|---|---|---|---|---|")
+    for name, key in (("GEMM, 1 thread", "1t"), ("GEMM, 2 threads", "2t"), ("GEMM on-CPU time, 1 thread", "1t_cpu")):
+        st = stats[key]
+        L.append(f"| {name} | {st['n']} | {st['min']:.1f} | **{st['median']:.1f}** | {st['max']:.1f} | "
+                 f"{st['max'] / st['min']:.2f} |" if st["min"] > 0 else f"| {name} | {st['n']} | — | — | — | — |")
+    L.append("")
+    L.append("<details><summary>every sample</summary>\n")
+    L.append("| # | after | s into the run | kind | faer 1t | torch 1t | faer 2t | torch 2t | on-CPU 1t |")
+    L.append("|---|---|---|---|---|---|---|---|---|")
+    for i, p in enumerate(samples):
+        t_s = f"{p['t_s']:.0f}" if "t_s" in p else "—"
+        L.append(f"| {i + 1} | {p['at']} | {t_s} | {'quick' if p['quick'] else 'full'} | "
+                 f"{p['gemm_1t_gflops']:.1f} | {p['torch_1t_gflops']:.1f} | {p['gemm_2t_gflops']:.1f} | "
+                 f"{p['torch_2t_gflops']:.1f} | {sample_cpu_peak(p):.1f} |")
+    L.append("\n</details>\n")
+    L.append(f"**Measured peak used below: {peak1:.1f} GFLOPS on 1 thread, {peak2:.1f} GFLOPS on 2 threads**: "
+             f"the **median** over the {stats['1t']['n']} samples of that thread count (not the best one: a "
+             "limit from the single fastest sample is not repeatable on this host). \"% of peak\" and the "
+             "limit ratio use it. Under the shared load it is below the machine's undisturbed peak, so "
+             "\"% of peak\" is relative to what the machine typically delivered during this run; a row can exceed "
+             "100% when it ran in a faster spell than the median sample.\n")
+    L.append(f"**On-CPU peak: {peak_cpu:.1f} GFLOPS on 1 thread** (median of the samples): the same GEMMs over the "
+             "calling thread's "
              "on-CPU time (`CLOCK_THREAD_CPUTIME_ID`), which leaves out the time the thread waited for a core "
              "that another process held. It is the best estimate here of an undisturbed core, and the reference "
              "of the on-CPU table below.\n")
@@ -947,7 +1025,7 @@ def render(args, command, started, finished, mach, vers, ps, pe, checks, rows, o
         L.append("Median and p99 of single predictions (batch of one scene, every cue of the model), in µs. "
                  "Speed-up = other's median / engine's median (> 1: the engine is faster). GFLOPS = FLOPs / engine "
                  "median; % peak against the measured peak of that thread count; limit ratio = engine median / "
-                 "(FLOPs / peak) (goal ≤ 1.25). Jitter = engine p99 / median. Cores = CPU time / wall time of each "
+                 "(FLOPs / peak) (goal ≤ 1.25), peak = the median of the peak samples. Jitter = engine p99 / median. Cores = CPU time / wall time of each "
                  "implementation's chunks (the engine's includes its process start and warm-up). Iterations per "
                  "implementation in `iters` (torch/ort/engine); with few iterations p99 is close to the maximum.\n")
         for preset in dict.fromkeys(r.preset for r in rows):
@@ -1040,7 +1118,7 @@ def goals(rows: list[Row], peaks: dict, wired: bool, peak_cpu: float) -> list[st
     limits = [(r.engine.median() / (r.flops / peaks[r.threads] / 1e3), r) for r in rows]
     bad = sorted((x for x in limits if x[0] > 1.25), key=lambda x: -x[0])
     worst, wr = max(limits, key=lambda x: x[0])
-    out.append(f"- **Every workload within 1.25x of FLOPs / measured peak**: {len(limits) - len(bad)} of "
+    out.append(f"- **Every workload within 1.25x of FLOPs / measured peak** (median of the peak samples): {len(limits) - len(bad)} of "
                f"{len(limits)} within; {verdict(not bad)}. Worst: {wr.preset} N={wr.n} t={wr.threads} at "
                f"{worst:.2f}x" + (f" ({worst / 1.25:.2f}x over the goal)" if bad else "") + ". Misses: "
                + (", ".join(f"{r.preset} N={r.n} t={r.threads} {x:.2f}x" for x, r in bad) if bad else "none") + ".")

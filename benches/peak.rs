@@ -16,6 +16,11 @@
 //! Last line: `gemm_1t_gflops=<f> gemm_2t_gflops=<f> fma_1t_gflops=<f> fma_2t_gflops=<f>
 //! gemm_1t_cpu_gflops=<f>` (the last: 1-thread GEMM over the thread's on-CPU time,
 //! CLOCK_THREAD_CPUTIME_ID, which leaves out time spent waiting for a shared core).
+//!
+//! `--quick`: one short sample of the GEMM peak (best of `QUICK_REPS` GEMMs on 1 thread,
+//! on 2 threads, and over on-CPU time; about a second), for the samples compare.py
+//! takes between workloads. Last line: `gemm_1t_gflops=<f> gemm_2t_gflops=<f>
+//! gemm_1t_cpu_gflops=<f>` (no FMA loop, no whole-run wall time).
 
 use std::hint::black_box;
 
@@ -24,6 +29,8 @@ use std::time::Instant;
 
 const GEMM: usize = 1536;
 const GEMM_REPS: usize = 8;
+/// Repetitions of a `--quick` sample.
+const QUICK_REPS: usize = 3;
 
 fn values(len: usize, seed: u32) -> Vec<f32> {
     (0..len)
@@ -39,16 +46,16 @@ fn thread_cpu_s() -> Option<f64> {
     common::thread_cpu_ns().map(|ns| ns as f64 / 1e9)
 }
 
-/// Best GFLOP/s of `GEMM_REPS` square GEMMs on this thread, over on-CPU time
+/// Best GFLOP/s of `reps` square GEMMs on this thread, over on-CPU time
 /// (the time this thread actually held a core: on a shared machine, what an
 /// undisturbed core would give).
-fn gemm_cpu_gflops() -> f64 {
+fn gemm_cpu_gflops(reps: usize) -> f64 {
     let n = GEMM;
     let (a, w, b) = (values(n * n, 1), values(n * n, 2), values(n, 3));
     let mut out = vec![0.0f32; n * n];
     transmotion_kernels::linear(&mut out, &a, &w, &b, n, n, n); // warm-up
     let mut best = f64::INFINITY;
-    for _ in 0..GEMM_REPS {
+    for _ in 0..reps {
         let Some(c0) = thread_cpu_s() else { return 0.0 };
         transmotion_kernels::linear(&mut out, black_box(&a), &w, &b, n, n, n);
         best = best.min(thread_cpu_s().unwrap_or(f64::INFINITY) - c0);
@@ -57,15 +64,15 @@ fn gemm_cpu_gflops() -> f64 {
     2.0 * (n * n * n) as f64 / best / 1e9
 }
 
-/// Best GFLOP/s of `GEMM_REPS` square GEMMs on this thread.
-fn gemm_gflops() -> f64 {
+/// Best GFLOP/s of `reps` square GEMMs on this thread.
+fn gemm_gflops(reps: usize) -> f64 {
     let n = GEMM;
     let (a, w, b) = (values(n * n, 1), values(n * n, 2), values(n, 3));
     let mut out = vec![0.0f32; n * n];
     transmotion_kernels::warm_up_thread();
     transmotion_kernels::linear(&mut out, &a, &w, &b, n, n, n); // warm-up
     let mut best = f64::INFINITY;
-    for _ in 0..GEMM_REPS {
+    for _ in 0..reps {
         let t = Instant::now();
         transmotion_kernels::linear(&mut out, black_box(&a), &w, &b, n, n, n);
         best = best.min(t.elapsed().as_secs_f64());
@@ -145,9 +152,9 @@ fn fma_gflops() -> f64 {
 
 /// Runs `f` on `threads` threads at once; the sum of their results (each
 /// thread's best repetition, all repetitions overlapping in time).
-fn concurrently(threads: usize, f: fn() -> f64) -> f64 {
+fn concurrently(threads: usize, f: impl Fn() -> f64 + Sync) -> f64 {
     std::thread::scope(|s| {
-        let handles: Vec<_> = (0..threads).map(|_| s.spawn(f)).collect();
+        let handles: Vec<_> = (0..threads).map(|_| s.spawn(&f)).collect();
         handles.into_iter().map(|h| h.join().unwrap()).sum()
     })
 }
@@ -178,15 +185,23 @@ fn gemm_wall_gflops(threads: usize) -> f64 {
 }
 
 fn main() {
-    // `cargo bench` passes `--bench`; any other argument is ignored too.
+    // `cargo bench` passes `--bench`; any argument but `--quick` is ignored.
     let isa = if cfg!(target_arch = "x86_64") && std::arch::is_x86_feature_detected!("avx512f") {
         "avx512f"
     } else {
         "avx2"
     };
-    let gemm_1t = gemm_gflops();
-    let gemm_2t = concurrently(2, gemm_gflops);
-    let gemm_1t_cpu = gemm_cpu_gflops();
+    if std::env::args().any(|a| a == "--quick") {
+        let gemm_1t = gemm_gflops(QUICK_REPS);
+        let gemm_2t = concurrently(2, || gemm_gflops(QUICK_REPS));
+        let gemm_1t_cpu = gemm_cpu_gflops(QUICK_REPS);
+        println!("quick sample: gemm {GEMM}^3 fp32 through transmotion_kernels::linear, best of {QUICK_REPS}");
+        println!("gemm_1t_gflops={gemm_1t:.1} gemm_2t_gflops={gemm_2t:.1} gemm_1t_cpu_gflops={gemm_1t_cpu:.1}");
+        return;
+    }
+    let gemm_1t = gemm_gflops(GEMM_REPS);
+    let gemm_2t = concurrently(2, || gemm_gflops(GEMM_REPS));
+    let gemm_1t_cpu = gemm_cpu_gflops(GEMM_REPS);
     let gemm_1t_wall = gemm_wall_gflops(1);
     let gemm_2t_wall = gemm_wall_gflops(2);
     let fma_1t = fma_gflops();
