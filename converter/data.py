@@ -75,9 +75,13 @@ TrajNet++ ``.ndjson`` (the layout of the original JTA / JRDB data)
 One JSON object a line: ``{"track": {"f": frame, "p": ped, "x", "y", ...cues}}``
 or ``{"scene": {"id", "p": primary, "s": start, "e": end, ...}}``. Each scene
 row is one sample: its frames are the primary's frames with ids in
-``[s, e]`` (sorted); the first ``t_obs`` are observed and the next ``t_pred``
-the future (a scene with fewer than ``t_obs + t_pred`` such frames is skipped;
-frames past ``t_obs + t_pred`` are ignored). Neighbours and their order follow
+``[s, e]`` (sorted). The window is aligned to the scene's end, as TrajNet++
+defines it (9 observed + 12 predicted, the predicted always the last 12): the
+future is the scene's last ``t_pred`` frames and the observation the ``t_obs``
+frames just before them. So ``t_obs = 9`` on a 21-frame scene takes every
+frame, and ``t_obs = 8`` takes frames 1-8 and 9-20 (frame 0 unused). A scene
+with fewer than ``t_obs + t_pred`` such frames is skipped (no sample, no
+error); frames before the window are ignored. Neighbours and their order follow
 the same rules as above (any other pedestrian with a track row in an observed
 frame of the scene, ordered by id, missing frames masked). Cue fields, each
 optional per row (a missing key or a null value masks that frame / joint):
@@ -335,7 +339,7 @@ def load_ndjson(path: str, t_obs: int = 9, t_pred: int = 12,
                             and any(t["p"] == prim for t in tracks[fr]))
             if len(frames) < seq_len:
                 continue
-            frames = frames[:seq_len]
+            frames = frames[-seq_len:]   # end-aligned: the future is the scene's last t_pred frames
             rows = {}   # (frame index, ped) -> track
             for i, fr in enumerate(frames):
                 for t in tracks[fr]:

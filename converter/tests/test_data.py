@@ -197,7 +197,7 @@ def test_folder_sorted_and_non_integer_ids(tmp_path):
 
 def test_ndjson_reader_cues_and_masks(tmp_path):
     lines = [{"scene": {"id": 0, "p": 1, "s": 0, "e": 30}}]
-    for f in range(0, 25):
+    for f in range(0, 21):
         t = {"f": f, "p": 1, "x": 0.1 * f, "y": 0.0, "bb_left": 10.0 + f, "bb_top": 5.0, "bb_width": 2.0,
              "bb_height": 4.0, "h": 1.8, "w": 0.5, "l": 0.4, "rot_z": 0.1}
         for j in range(22):
@@ -233,7 +233,7 @@ def test_ndjson_caps(tmp_path):
     # primary 1 ends its observation at (0.8, 0); ped 8's last observed row (frame 4) is 1 m away,
     # ped 6's (frame 8) 2 m, ped 7's position is missing in its last row, so its frame 1 counts (3 m)
     lines = [{"scene": {"id": 0, "p": 1, "s": 0, "e": 30}}]
-    for f in range(25):
+    for f in range(21):
         lines.append({"track": {"f": f, "p": 1, "x": 0.1 * f, "y": 0.0}})
     lines += [{"track": {"f": 2, "p": 8, "x": 0.8, "y": 9.0}}, {"track": {"f": 4, "p": 8, "x": 0.8, "y": 1.0}},
               {"track": {"f": 8, "p": 6, "x": 0.8, "y": -2.0}},
@@ -247,3 +247,57 @@ def test_ndjson_caps(tmp_path):
     assert load(radius=2.0) == ["1", "6", "8"]
     assert load(neighbours=0) == ["1"]
     assert load(max_agents=3) == ["1", "6", "8"]
+
+
+def write_scene_ndjson(path, n_frames=21, first=0, scenes=None):
+    """Primary 1 at x = frame, y = 0 in frames ``first .. first + n_frames - 1``; neighbour 2 only in
+    the scene's first frame (seen by a start-aligned window, not by an end-aligned t_obs=8 one)."""
+    frames = list(range(first, first + n_frames))
+    lines = scenes or [{"scene": {"id": 0, "p": 1, "s": frames[0], "e": frames[-1]}}]
+    lines = list(lines)
+    for f in frames:
+        lines.append({"track": {"f": f, "p": 1, "x": float(f), "y": 0.0}})
+    lines.append({"track": {"f": frames[0], "p": 2, "x": 5.0, "y": 5.0}})
+    path.write_text("\n".join(json.dumps(l) for l in lines) + "\n")
+    return str(path)
+
+
+def test_ndjson_window_is_end_aligned_t_obs_8(tmp_path):
+    # TrajNet++: 9 observed + 12 predicted, the predicted always the scene's last 12 (frames 9-20)
+    p = write_scene_ndjson(tmp_path / "x.ndjson")
+    s = D.load_ndjson(p, t_obs=8, t_pred=12, cues=())
+    assert len(s) == 1
+    np.testing.assert_array_equal(s[0].future[:, 0], np.arange(9, 21))
+    np.testing.assert_array_equal(s[0].trajectory[0, :, 0], np.arange(1, 9))
+    assert s[0].trajectory_mask[0].all()
+    assert s[0].ids == ["1"]   # ped 2 is only in frame 0, outside the observation
+    # load_samples (evaluate.py's CV path, t_obs = 8 by default) takes the same window
+    np.testing.assert_array_equal(D.load_samples(p)[0].future[:, 0], np.arange(9, 21))
+
+
+def test_ndjson_window_t_obs_9_unchanged(tmp_path):
+    p = write_scene_ndjson(tmp_path / "x.ndjson")
+    s = D.load_ndjson(p, t_obs=9, t_pred=12, cues=())
+    assert len(s) == 1
+    np.testing.assert_array_equal(s[0].future[:, 0], np.arange(9, 21))
+    np.testing.assert_array_equal(s[0].trajectory[0, :, 0], np.arange(0, 9))
+    assert s[0].ids == ["1", "2"] and s[0].trajectory_mask[1].tolist() == [True] + [False] * 8
+
+
+def test_ndjson_longer_scene_uses_its_last_frames(tmp_path):
+    p = write_scene_ndjson(tmp_path / "x.ndjson", n_frames=25, first=100)
+    s = D.load_ndjson(p, t_obs=9, t_pred=12, cues=())
+    np.testing.assert_array_equal(s[0].future[:, 0], np.arange(113, 125))
+    np.testing.assert_array_equal(s[0].trajectory[0, :, 0], np.arange(104, 113))
+
+
+def test_ndjson_short_scene_is_skipped(tmp_path):
+    # 20 frames: enough for t_obs=8 (frames 0-7, future 8-19), too short for t_obs=9 -> no sample
+    scenes = [{"scene": {"id": 0, "p": 1, "s": 0, "e": 19}}, {"scene": {"id": 1, "p": 1, "s": 0, "e": 20}}]
+    p = write_scene_ndjson(tmp_path / "x.ndjson", scenes=scenes)
+    s9 = D.load_ndjson(p, t_obs=9, t_pred=12, cues=())
+    assert [x.source for x in s9] == ["x.ndjson:1"]
+    s8 = D.load_ndjson(p, t_obs=8, t_pred=12, cues=())
+    assert [x.source for x in s8] == ["x.ndjson:0", "x.ndjson:1"]
+    np.testing.assert_array_equal(s8[0].future[:, 0], np.arange(8, 20))
+    np.testing.assert_array_equal(s8[1].future[:, 0], np.arange(9, 21))
