@@ -18,3 +18,4 @@ pub mod frames;
 pub mod json;
 pub mod plot;
 pub mod synthetic;
+pub mod trajnet;

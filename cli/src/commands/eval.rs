@@ -3,11 +3,15 @@
 //! samples of `transmotion_cli::eth_ucy` (the Social-GAN windowing of
 //! `converter/data.py`), each primary's neighbours capped by `--neighbours`
 //! / `--radius` (`eth_ucy::select_neighbours` has the rule).
+//! `--data` may also be TrajNet++ ndjson (a `*.ndjson` file or a folder
+//! holding them): the samples of `transmotion_cli::trajnet`, end-aligned as
+//! `converter/data.py`'s `load_ndjson`.
 //! The last line is exactly `ade=<f> fde=<f> samples=<n>`.
 
 use super::{usage_error, Failure, Options};
 use transmotion::Scene;
 use transmotion_cli::eth_ucy::{self, NeighbourCaps, DEFAULT_T_OBS, DEFAULT_T_PRED};
+use transmotion_cli::trajnet;
 
 /// The common options, and `--neighbours K` / `--radius M` (eval's own).
 pub(crate) fn parse(args: &[String]) -> Result<(Options, NeighbourCaps), Failure> {
@@ -59,17 +63,24 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
     if let Some(m) = &model {
         if !baseline && m.config().cues.len() > 1 {
             eprintln!(
-                "note: the {} model has visual cues; ETH-UCY gives trajectories only, so they are absent",
+                "note: the {} model has visual cues; eval reads trajectories only, so they are absent",
                 m.config().preset
             );
         }
     }
-    let samples = eth_ucy::load_with(data, t_obs, t_pred, max_agents, caps)?;
+    let ndjson = trajnet::is_ndjson(data);
+    let samples = if ndjson {
+        trajnet::load_with(data, t_obs, t_pred, max_agents, caps)?
+    } else {
+        eth_ucy::load_with(data, t_obs, t_pred, max_agents, caps)?
+    };
     if samples.is_empty() {
         return Err(format!(
-            "{}: no evaluation windows (need {} consecutive frames)",
+            "{}: no evaluation {} (need {} {}frames)",
             data.display(),
-            t_obs + t_pred
+            if ndjson { "scenes" } else { "windows" },
+            t_obs + t_pred,
+            if ndjson { "" } else { "consecutive " }
         )
         .into());
     }
