@@ -163,6 +163,17 @@ impl<'a> Sequences<'a> {
         }
     }
 
+    /// The same sequences with other query rows: every row of each
+    /// (`None`), or rows `queries` of each (the checks of the constructors).
+    pub fn with_queries(self, queries: Option<Range<usize>>) -> Sequences<'a> {
+        match self.starts {
+            Starts::Uniform { count, len } => {
+                Sequences::uniform(count, len, queries.unwrap_or(0..len))
+            }
+            Starts::Stacked(starts) => Sequences::stacked(starts, queries),
+        }
+    }
+
     /// Number of sequences.
     pub fn count(&self) -> usize {
         match self.starts {
@@ -226,12 +237,9 @@ impl<'a> Sequences<'a> {
 
     /// The sequence of output row `c` and its index among that sequence's query rows.
     fn locate_query(&self, c: usize) -> (usize, usize) {
-        match (self.queries, self.starts) {
-            (Some((a, b)), _) => {
-                let q = b - a;
-                (c / q, c % q)
-            }
-            (None, _) => self.locate_row(c),
+        match self.queries {
+            Some((a, b)) => (c / (b - a), c % (b - a)),
+            None => self.locate_row(c),
         }
     }
 

@@ -3,11 +3,12 @@
 //! `h = CMT(x) · output_scale + x`. Only the first T tokens (trajectory and
 //! latent queries) go on, so the last layer computes only those rows.
 
-use super::encoder_layer::{EncoderStack, LayerRun, LayerShape, Layout};
+use super::encoder_layer::{EncoderStack, LayerRun, LayerShape};
 use super::outer_residual;
 use crate::config::Config;
 use crate::error::Result;
 use crate::weights::{Loader, Weights};
+use transmotion_kernels as k;
 
 #[derive(Debug, Clone)]
 pub(crate) struct Cmt {
@@ -58,13 +59,10 @@ impl Cmt {
         }
         let (x, tmp) = (&mut x[..agents * s * d], &mut tmp[..agents * s * d]);
         let probs = probs.map(|p| (p, self.t));
-        let layout = Layout::Uniform {
-            count: agents,
-            len: s,
-        };
+        let seq = k::Sequences::uniform(agents, s, 0..s);
         let out = self
             .stack
-            .forward(w, x, tmp, layout, 0..self.t, run, probs, on_layer);
+            .forward(w, x, tmp, seq, 0..self.t, run, probs, on_layer);
         outer_residual(h, out, self.output_scale);
     }
 }

@@ -112,7 +112,8 @@ impl EncoderStack {
         &self.layers
     }
 
-    /// Runs every layer on the sequences `layout` stacked in `a`,
+    /// Runs every layer on the sequences `seq` stacked in `a` (its query
+    /// rows are ignored: every row, the last layer `keep`),
     /// ping-ponging between `a` and `b`; the last layer computes only rows
     /// `keep` of each sequence (the exact pruning of docs/model.md §10).
     /// With `probs` (`[layers × heads × rows × s]`, `s` the first sequence's
@@ -128,7 +129,7 @@ impl EncoderStack {
         w: &Weights,
         a: &'a mut [f32],
         b: &'a mut [f32],
-        layout: Layout<'_>,
+        seq: k::Sequences<'_>,
         keep: Range<usize>,
         run: &mut LayerRun<'_>,
         mut probs: Option<(&mut [f32], usize)>,
@@ -150,17 +151,26 @@ impl EncoderStack {
                 if q.start > 0 || q.end < p.rows {
                     // The maps need rows the pruned layer skips: a pass over
                     // rows 0..rows for them alone (its output is overwritten).
-                    let seq = layout.sequences(Some(0..p.rows));
+                    let maps_seq = seq.with_queries(Some(0..p.rows));
                     let p = probe.take();
-                    k::encoder_layer(next, cur, &seq, &weights, run.ws, run.pool, run.scratch, p);
+                    k::encoder_layer(
+                        next,
+                        cur,
+                        &maps_seq,
+                        &weights,
+                        run.ws,
+                        run.pool,
+                        run.scratch,
+                        p,
+                    );
                 }
             }
-            let seq = layout.sequences(queries);
-            let rows = seq.total_queries();
+            let layer_seq = seq.with_queries(queries);
+            let rows = layer_seq.total_queries();
             k::encoder_layer(
                 next,
                 cur,
-                &seq,
+                &layer_seq,
                 &weights,
                 run.ws,
                 run.pool,
@@ -170,35 +180,6 @@ impl EncoderStack {
             on_layer(i, &next[..rows * self.d]);
             std::mem::swap(&mut cur, &mut next);
         }
-        &cur[..layout.count() * keep.len() * self.d]
-    }
-}
-
-/// How the input of an [`EncoderStack`] is cut into sequences.
-#[derive(Clone, Copy, Debug)]
-pub(crate) enum Layout<'a> {
-    /// `count` sequences of `len` rows (the CMT's agents).
-    Uniform { count: usize, len: usize },
-    /// Sequences starting at these rows, `count + 1` offsets (the ST of
-    /// each scene of a batch, one sequence per scene).
-    Stacked(&'a [usize]),
-}
-
-impl<'a> Layout<'a> {
-    /// The kernels' shape for one layer: every row of each sequence, or rows `queries`.
-    fn sequences(self, queries: Option<Range<usize>>) -> k::Sequences<'a> {
-        match self {
-            Layout::Uniform { count, len } => {
-                k::Sequences::uniform(count, len, queries.unwrap_or(0..len))
-            }
-            Layout::Stacked(starts) => k::Sequences::stacked(starts, queries),
-        }
-    }
-
-    fn count(self) -> usize {
-        match self {
-            Layout::Uniform { count, .. } => count,
-            Layout::Stacked(starts) => starts.len() - 1,
-        }
+        &cur[..seq.count() * keep.len() * self.d]
     }
 }

@@ -6,11 +6,12 @@
 //! stack computes the primary's other rows of that layer in a pass of their
 //! own).
 
-use super::encoder_layer::{EncoderStack, LayerRun, LayerShape, Layout};
+use super::encoder_layer::{EncoderStack, LayerRun, LayerShape};
 use super::outer_residual;
 use crate::config::Config;
 use crate::error::Result;
 use crate::weights::{Loader, Weights};
+use transmotion_kernels as k;
 
 #[derive(Debug, Clone)]
 pub(crate) struct St {
@@ -68,10 +69,10 @@ impl St {
         let rows = starts[scenes];
         let (h, tmp) = (&mut h[..rows * d], &mut tmp[..rows * d]);
         let probs = probs.map(|p| (p, self.t));
-        let layout = Layout::Stacked(starts);
+        let seq = k::Sequences::stacked(starts, None);
         let out = self
             .stack
-            .forward(w, h, tmp, layout, predicted, run, probs, on_layer);
+            .forward(w, h, tmp, seq, predicted, run, probs, on_layer);
         outer_residual(g, out, self.output_scale);
     }
 }
