@@ -17,29 +17,19 @@
 //!
 //! Errors are one-line messages naming `FILE:LINE`.
 
-use crate::eth_ucy::{select_neighbours, Candidate, NeighbourCaps, Sample};
+use crate::eth_ucy::{files_with_extension, select_neighbours, Candidate, NeighbourCaps, Sample};
 use serde_json::Value;
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 /// Whether `path` is TrajNet++ data: a `*.ndjson` file, or a folder holding one
 /// (as `converter/data.py`'s `load_samples` decides).
 pub fn is_ndjson(path: &Path) -> bool {
     if path.is_dir() {
-        ndjson_files(path).is_ok_and(|f| !f.is_empty())
+        files_with_extension(path, "ndjson").is_ok_and(|f| !f.is_empty())
     } else {
         path.extension().is_some_and(|e| e == "ndjson")
     }
-}
-
-fn ndjson_files(dir: &Path) -> Result<Vec<PathBuf>, String> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| format!("cannot list {}: {e}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|e| e == "ndjson"))
-        .collect();
-    files.sort();
-    Ok(files)
 }
 
 /// One track row: frame, pedestrian, position (None: missing or null).
@@ -123,7 +113,7 @@ pub fn load_with(
 ) -> Result<Vec<Sample>, String> {
     let caps = caps.within_table(max_agents);
     let files = if path.is_dir() {
-        ndjson_files(path)?
+        files_with_extension(path, "ndjson")?
     } else {
         vec![path.to_path_buf()]
     };
