@@ -11,6 +11,20 @@ if [ -x "$venv/bin/python" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want"
   exit 0
 fi
 python3 -m venv "$venv"
-"$venv/bin/python" -m pip install --quiet --upgrade pip
-"$venv/bin/python" -m pip install --quiet -r "$req"
+# The registry's connection sometimes drops in the middle of a large wheel (torch pulls in
+# several hundred MB of them): each download is resumed up to 20 times, and the whole install
+# is tried again, up to 4 times, keeping the wheels that did arrive in pip's cache.
+with_retries() {
+  local attempt
+  for attempt in 1 2 3 4; do
+    if "$@"; then
+      return 0
+    fi
+    echo "setup_venv: attempt $attempt of 4 failed: $*" >&2
+    sleep $((attempt * 10))
+  done
+  return 1
+}
+with_retries "$venv/bin/python" -m pip install --quiet --retries 10 --timeout 60 --upgrade pip==26.3.1
+with_retries "$venv/bin/python" -m pip install --quiet --retries 10 --timeout 60 --resume-retries 20 -r "$req"
 echo "$want" > "$stamp"
