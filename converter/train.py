@@ -30,7 +30,18 @@ the recipe of the shipped weights):
   inference only the primary's queries are read, so the model is the same; only
   the training signal per forward grows (~7 agents instead of 1).
 
-Each epoch: validation ADE/FDE on ``data.val`` (a fixed, evenly spaced subset
+Options measured for issue 16 (weights/README.md has what each did):
+
+* ``train.flip``: each training scene is also mirrored (y -> -y) with probability 1/2;
+* ``train.scale_range: [lo, hi]``: each training scene's positions are multiplied by one
+  factor, log-uniform in [lo, hi], about the primary's last observed position (the same
+  paths at another walking speed; trajectory-only models, whose inputs are positions);
+* ``train.final_loss_weight`` w: the loss adds w x the L2 distance at the final frame;
+* ``train.lr_schedule: cosine``: after the warm-up, the learning rate follows a cosine from
+  ``lr`` down to ``lr_min_factor`` x ``lr`` at the last step (instead of the x0.1 step).
+
+Each epoch logs its training seconds (``train_s``), its seconds with validation
+(``epoch_s``) and the run's total (``elapsed``, summed over resumes). Each epoch: validation ADE/FDE on ``data.val`` (a fixed, evenly spaced subset
 of ``train.max_val_samples`` samples when that is > 0), ``best.pt`` (lowest val
 ADE) and ``last.pt`` in ``--out``; ``last.pt`` is also written every
 ``train.ckpt_every_minutes`` and when ``train.time_budget_minutes`` runs out
@@ -72,7 +83,8 @@ DEFAULTS = {
               "val_batch_size": 64, "seed": 0, "time_budget_minutes": 0.0,
               "ckpt_every_minutes": 10.0, "threads": 1, "bf16": False, "bucket_batches": 32,
               "device": "auto", "warmup_steps": 0, "max_agents": 0, "freeze_person_rows": False,
-              "neighbour_loss_weight": 0.0, "one_primary_per_window": False},
+              "neighbour_loss_weight": 0.0, "one_primary_per_window": False, "flip": False,
+              "scale_range": None, "final_loss_weight": 0.0, "lr_schedule": "step", "lr_min_factor": 0.0},
     "data": {"root": "/work/shared/data/eth-ucy", "fold": None, "train": None, "val": None, "test": None},
 }
 
@@ -251,13 +263,28 @@ def make_batch(samples, idx, mcfg, rng, shuffle, max_agents=0, futures=None):
     return inputs, mask, (torch.from_numpy(tgt), torch.from_numpy(ok))
 
 
-def rotate_batch(inputs, target, gen):
-    """Rotate every scene of the batch by its own random angle about the (normalised) origin."""
+def rotate_batch(inputs, target, gen, flip=False, scale_range=None):
+    """Rotate every scene of the batch by its own random angle about the (normalised) origin.
+
+    With ``flip``, each scene is also mirrored (y -> -y, before the rotation) with probability
+    1/2; with ``scale_range = (lo, hi)``, all its positions are multiplied by one factor drawn
+    log-uniformly from [lo, hi] (about the origin, the primary's last observed position: the
+    same paths walked at another speed). The angles are drawn first, so a run without flip and
+    scale draws the same angles as before these options existed.
+    """
     import torch
     B = target.shape[0]
     ang = torch.rand(B, generator=gen, dtype=torch.float64) * (2 * math.pi)
     c, s = torch.cos(ang).float(), torch.sin(ang).float()
     rot = torch.stack([torch.stack([c, -s], -1), torch.stack([s, c], -1)], -2)   # [B,2,2]
+    if flip:
+        sign = torch.where(torch.rand(B, generator=gen, dtype=torch.float64) < 0.5, -1.0, 1.0).float()
+        rot = rot * torch.stack([torch.ones(B), sign], -1)[:, None, :]           # rot @ diag(1, sign)
+    if scale_range:
+        lo, hi = (float(v) for v in scale_range)
+        u = torch.rand(B, generator=gen, dtype=torch.float64)
+        factor = torch.exp(math.log(lo) + u * (math.log(hi) - math.log(lo))).float()
+        rot = rot * factor[:, None, None]
 
     def r(x):
         shp = x.shape
@@ -268,20 +295,24 @@ def rotate_batch(inputs, target, gen):
     return inputs, r(target)
 
 
-def l2_loss(pred, target):
+def l2_loss(pred, target, final_weight=0.0):
+    """Mean over the batch of the mean over frames of the L2 distance, plus ``final_weight`` x
+    the L2 distance at the last predicted frame (a loss on the final point)."""
     import torch
-    return torch.linalg.vector_norm(pred.float() - target, dim=-1).mean()
+    err = torch.linalg.vector_norm(pred.float() - target, dim=-1)             # [B, t_pred]
+    return (err.mean(-1) + final_weight * err[..., -1]).mean()
 
 
-def all_agent_loss(pred, target, known, weight):
+def all_agent_loss(pred, target, known, weight, final_weight=0.0):
     """Primary L2 loss plus ``weight`` x the neighbours' (those with a known future).
 
     pred, target [B, N, t_pred, 2], known [B, N]; the mean over agents of the
-    mean over frames of the L2 distance, the primaries weighing 1 and every
-    other known agent ``weight``.
+    mean over frames of the L2 distance (plus ``final_weight`` x the last frame's),
+    the primaries weighing 1 and every other known agent ``weight``.
     """
     import torch
-    err = torch.linalg.vector_norm(pred.float() - target, dim=-1).mean(-1)   # [B, N]
+    per_frame = torch.linalg.vector_norm(pred.float() - target, dim=-1)       # [B, N, t_pred]
+    err = per_frame.mean(-1) + final_weight * per_frame[..., -1]              # [B, N]
     w = known.to(err.dtype) * weight
     w[:, 0] = 1.0
     return (err * w).sum() / w.sum()
@@ -376,9 +407,24 @@ def main(argv=None):
     epochs = int(tc["epochs"])
     milestone = max(1, int(round(float(tc["lr_decay_at"]) * epochs)))
     warmup = int(tc.get("warmup_steps") or 0)
-    if warmup > 0:
+    schedule = str(tc.get("lr_schedule") or "step")
+    if schedule not in ("step", "cosine"):
+        raise SystemExit(f"train.lr_schedule must be step or cosine, not {schedule!r}")
+    steps_per_epoch = [0]
+    if schedule == "cosine":
+        # per-step: linear warm-up over `warmup` steps, then a cosine from 1 down to lr_min_factor
+        # at the last step of the last epoch
+        floor = float(tc.get("lr_min_factor") or 0.0)
+
+        def lr_factor(s):
+            if s < warmup:
+                return (s + 1) / warmup
+            total = max(epochs * steps_per_epoch[0], warmup + 1)
+            t = min(1.0, (s - warmup) / max(total - warmup, 1))
+            return floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * t))
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lr_factor)
+    elif warmup > 0:
         # per-step schedule: linear warm-up over `warmup` steps, x lr_decay from the milestone epoch on
-        steps_per_epoch = [0]
         decay = float(tc["lr_decay"])
 
         def lr_factor(s):
@@ -395,6 +441,8 @@ def main(argv=None):
     cap = int(tc["max_agents"] or 0)
     sizes = [min(s.num_agents, cap) if cap else s.num_agents for s in train_s]
     neighbour_w = float(tc["neighbour_loss_weight"] or 0.0)
+    final_w = float(tc.get("final_loss_weight") or 0.0)
+    per_step = warmup > 0 or schedule == "cosine"
     futures = future_table(train_s) if neighbour_w > 0 else None
     groups = window_groups(train_s) if tc["one_primary_per_window"] else None
     if groups is not None:
@@ -455,7 +503,7 @@ def main(argv=None):
         batches = epoch_batches(len(train_s), int(tc["max_samples_per_epoch"]), epoch, int(tc["seed"]),
                                 rank, world, int(tc["batch_size"]), int(tc["bucket_batches"]), sizes, groups)
         skip = epoch_step if epoch == start_epoch else 0
-        if warmup > 0:
+        if per_step:
             steps_per_epoch[0] = len(batches)
         net.train()
         bar = tqdm(total=len(batches), initial=skip, desc=f"epoch {epoch + 1}/{epochs}", disable=not main_proc,
@@ -469,20 +517,20 @@ def main(argv=None):
                 target, known = target
                 known = known.to(device)
             if tc["rotate"]:
-                inputs, target = rotate_batch(inputs, target, gen)
+                inputs, target = rotate_batch(inputs, target, gen, bool(tc.get("flip")), tc.get("scale_range"))
             inputs = {k: v.to(device) for k, v in inputs.items()}
             mask, target = mask.to(device), target.to(device)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
                 pred = net(inputs, mask, all_agents=known is not None)
             if known is None:
-                loss = l2_loss(pred, target)
+                loss = l2_loss(pred, target, final_w)
             else:
-                loss = all_agent_loss(pred, target, known, neighbour_w)
+                loss = all_agent_loss(pred, target, known, neighbour_w, final_w)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), float(tc["grad_clip"]))
             opt.step()
-            if warmup > 0:
+            if per_step:
                 sched.step()
             step += 1
             loss_sum += float(loss.detach()) * len(batches[bi])
@@ -507,11 +555,12 @@ def main(argv=None):
         bar.close()
         if stopped:
             break
-        if warmup <= 0:
+        if not per_step:
             sched.step()
         train_loss = loss_sum / max(n_seen, 1)
         sps = n_seen * world / max(time.time() - t_ep, 1e-9)
-        msg = f"epoch {epoch + 1}/{epochs} step {step} train_loss {train_loss:.4f} samples/s {sps:.1f}"
+        msg = (f"epoch {epoch + 1}/{epochs} step {step} train_loss {train_loss:.4f} samples/s {sps:.1f} "
+               f"train_s {time.time() - t_ep:.0f}")
         if val_s and main_proc:
             tv = time.time()
             preds = E.predict_model(model, mcfg, val_s, int(tc["val_batch_size"]), str(device))
@@ -523,7 +572,8 @@ def main(argv=None):
                 msg += " *best*"
         elif main_proc and not val_s:
             save(best_path, epoch + 1, 0, elapsed_before + time.time() - t_start)
-        msg += f" lr {opt.param_groups[0]['lr']:.2e} elapsed {elapsed_before + time.time() - t_start:.0f}s"
+        msg += (f" lr {opt.param_groups[0]['lr']:.2e} epoch_s {time.time() - t_ep:.0f}"
+                f" elapsed {elapsed_before + time.time() - t_start:.0f}s")
         log(msg)
         save(last_path, epoch + 1, 0, elapsed_before + time.time() - t_start)
         last_ckpt = time.time()

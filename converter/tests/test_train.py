@@ -188,3 +188,61 @@ def test_all_agent_targets_and_one_primary_per_window(tiny_data):
         chosen = sorted(i for b in batch for i in b)
         assert len(chosen) == len(groups)
         assert sorted(samples[i].source for i in chosen) == sorted(samples[g[0]].source for g in groups)
+
+
+def test_flip_and_scale_augmentation():
+    """Flip keeps distances to the origin and mirrors orientation; scale multiplies them by one
+    factor per scene, the same for inputs and targets, within the range; without either option
+    the angles drawn are those of a plain rotation."""
+    rng = np.random.default_rng(5)
+    B = 64
+    traj = torch.from_numpy(rng.normal(size=(B, 3, 8, 2)).astype(np.float32))
+    target = torch.from_numpy(rng.normal(size=(B, 12, 2)).astype(np.float32))
+    inputs = {"trajectory": traj}
+    plain_in, plain_t = T.rotate_batch(inputs, target, torch.Generator().manual_seed(1))
+    same_in, _ = T.rotate_batch(inputs, target, torch.Generator().manual_seed(1), False, None)
+    torch.testing.assert_close(same_in["trajectory"], plain_in["trajectory"], rtol=0, atol=0)
+
+    f_in, f_t = T.rotate_batch(inputs, target, torch.Generator().manual_seed(1), flip=True)
+    np.testing.assert_allclose(f_in["trajectory"].norm(dim=-1), traj.norm(dim=-1), rtol=1e-5)
+    np.testing.assert_allclose(f_t.norm(dim=-1), target.norm(dim=-1), rtol=1e-5)
+
+    def cross(x):   # orientation of the first two points of each scene's primary
+        a, b = x[:, 0, 0], x[:, 0, 1]
+        return torch.sign(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0])
+    kept = cross(f_in["trajectory"]) == cross(traj)
+    assert 0 < int(kept.sum()) < B, "about half of the scenes are mirrored"
+    assert bool((cross(plain_in["trajectory"]) == cross(traj)).all()), "a rotation alone mirrors nothing"
+
+    s_in, s_t = T.rotate_batch(inputs, target, torch.Generator().manual_seed(1), scale_range=(0.8, 1.25))
+    ratio_in = s_in["trajectory"].norm(dim=-1) / traj.norm(dim=-1)          # [B, 3, 8]
+    ratio_t = s_t.norm(dim=-1) / target.norm(dim=-1)                        # [B, 12]
+    per_scene = ratio_t[:, 0]
+    np.testing.assert_allclose(ratio_in, per_scene[:, None, None].expand_as(ratio_in), rtol=1e-4)
+    np.testing.assert_allclose(ratio_t, per_scene[:, None].expand_as(ratio_t), rtol=1e-4)
+    assert float(per_scene.min()) >= 0.8 - 1e-5 and float(per_scene.max()) <= 1.25 + 1e-5
+    assert float(per_scene.max() - per_scene.min()) > 0.2, "factors spread over the range"
+    # the angles are the plain rotation's: direction of each point unchanged by the scale
+    np.testing.assert_allclose(s_t / per_scene[:, None, None], plain_t, atol=1e-5)
+
+
+def test_final_point_loss():
+    pred = torch.zeros(2, 12, 2)
+    target = torch.zeros(2, 12, 2)
+    target[:, -1, 0] = 3.0                      # only the last frame is off, by 3 m
+    assert float(T.l2_loss(pred, target)) == pytest.approx(3.0 / 12)
+    assert float(T.l2_loss(pred, target, final_weight=0.5)) == pytest.approx(3.0 / 12 + 1.5)
+    known = torch.tensor([[True, False]])
+    p4, t4 = pred.reshape(1, 2, 12, 2), target.reshape(1, 2, 12, 2)
+    assert float(T.all_agent_loss(p4, t4, known, 1.0, final_weight=0.5)) == pytest.approx(3.0 / 12 + 1.5)
+
+
+def test_cosine_schedule(tmp_path, tiny_data):
+    run = run_train(tmp_path, tiny_data, "--epochs", "5", "--lr", "1e-3", "--set", "train.warmup_steps=2",
+                    "--set", "train.lr_schedule=cosine", "--set", "train.lr_min_factor=0.05")
+    ck = torch.load(run / "last.pt", weights_only=True)
+    # 3 steps per epoch, 15 steps: after the last one the cosine has reached its floor
+    assert ck["step"] == 15
+    assert ck["optimizer"]["param_groups"][0]["lr"] == pytest.approx(5e-5)
+    with pytest.raises(SystemExit):
+        run_train(tmp_path / "bad", tiny_data, "--epochs", "1", "--set", "train.lr_schedule=linear")
