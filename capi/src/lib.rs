@@ -186,7 +186,9 @@ impl From<Error> for Fail {
             Error::UnsupportedVersion { .. } => TM_ERR_UNSUPPORTED_VERSION,
             Error::Scene { .. } => TM_ERR_SCENE,
             Error::TooManyAgents { .. } => TM_ERR_TOO_MANY_AGENTS,
-            Error::InvalidArgument(_) | Error::Tracker(_) => TM_ERR_INVALID_ARGUMENT,
+            Error::InvalidArgument(_) | Error::Tracker(_) | Error::Plan { .. } => {
+                TM_ERR_INVALID_ARGUMENT
+            }
             Error::NonFiniteOutput { .. } => TM_ERR_NON_FINITE_OUTPUT,
         };
         Fail {

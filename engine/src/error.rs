@@ -50,6 +50,9 @@ pub enum Error {
     NonFiniteOutput { agent: usize },
     /// The tracker refused a frame or a request (it is unchanged).
     Tracker(crate::tracker::TrackerError),
+    /// A kernel plan file is malformed or was written for another CPU or
+    /// model (`line` 1-based; 0 for the file as a whole).
+    Plan { line: usize, problem: String },
 }
 
 impl Error {
@@ -138,6 +141,8 @@ impl fmt::Display for Message<'_> {
                 "prediction for agent {agent} is not finite (inputs of absurd magnitude?)"
             ),
             Error::Tracker(e) => write!(f, "tracker: {e}"),
+            Error::Plan { line: 0, problem } => write!(f, "kernel plan: {problem}"),
+            Error::Plan { line, problem } => write!(f, "kernel plan, line {line}: {problem}"),
         }
     }
 }

@@ -15,6 +15,7 @@ use crate::config::{Config, Cue};
 use crate::error::{Error, Result};
 use crate::model::Model;
 use crate::normalise::{to_world, NormInputs};
+use crate::plan::Plan;
 use crate::scene::Scene;
 use transmotion_kernels::{self as k, EncoderScratch, Pool};
 
@@ -156,6 +157,9 @@ pub(crate) struct Workspace {
     pub layer: Vec<f32>,
     /// One scratch per thread for the encoder layers.
     pub threads: Vec<EncoderScratch>,
+    /// The micro-kernel variant of each CMT and ST product (`crate::plan`;
+    /// the session's plan, the same bits on every plan).
+    pub plan: Plan,
 }
 
 impl Workspace {
@@ -186,6 +190,7 @@ impl Workspace {
             threads: (0..threads)
                 .map(|_| EncoderScratch::new(longest_sequence, d, f))
                 .collect(),
+            plan: Plan::FIXED,
         }
     }
 }
@@ -359,6 +364,7 @@ fn forward_group<J: Jobs, T: Tracer>(
         ws: &mut ws.layer,
         scratch: &mut ws.threads,
         pool,
+        plan: ws.plan.cmt,
     };
 
     // 1. Normalise (docs/model.md §4): each scene's positions relative to its
@@ -429,6 +435,7 @@ fn forward_group<J: Jobs, T: Tracer>(
     // all the group's scenes in one call per layer; each primary's
     // predicted-frame rows, with the outer residual, into `queries`.
     let probs = maps.as_deref_mut().map(|m| m.st_probs(agents));
+    run.plan = ws.plan.st;
     model.st.forward(
         w,
         &mut ws.queries,

@@ -8,6 +8,7 @@ use crate::forward::{
     forward, EachPrimary, EveryAgent, Job, Jobs, NoTrace, One, Tracer, Workspace,
 };
 use crate::model::Model;
+use crate::plan::{Plan, PlanReport};
 use crate::scene::Scene;
 use std::sync::Arc;
 use transmotion_kernels::{self as k, Pool};
@@ -120,6 +121,31 @@ impl<'m> Session<'m> {
             .map(|t| Workspace::new(&model.config, max_agents, if t == 0 { threads } else { 1 }))
             .collect();
         Ok(Session { model, pool, ws })
+    }
+
+    /// The kernel plan predictions run on: [`Plan::FIXED`] until
+    /// [`Session::set_plan`] or [`Session::measure_plan`] (`crate::plan`).
+    /// The plan changes no result, only the time.
+    pub fn plan(&self) -> Plan {
+        self.ws[0].plan
+    }
+
+    /// Runs every later prediction on `plan` (one measured by
+    /// [`Plan::measure`] or read by [`Plan::load`]). Results are the same
+    /// bits on every plan.
+    pub fn set_plan(&mut self, plan: Plan) {
+        for ws in &mut self.ws {
+            ws.plan = plan;
+        }
+    }
+
+    /// Measures a plan for this session's model and size
+    /// ([`Plan::measure`], about 40 ms on this thread) and runs on it from
+    /// now on; the report says what was timed and chosen.
+    pub fn measure_plan(&mut self) -> PlanReport {
+        let report = Plan::measure(&self.model.config, self.max_agents());
+        self.set_plan(report.plan);
+        report
     }
 
     /// Number of threads predictions run on.

@@ -5,6 +5,7 @@ use crate::exp::{exp_nonpositive, exp_nonpositive_fma};
 use crate::linear::{linear_t_on, panel_gemm, Fuse, PanelCols};
 use crate::microkernel::gemm_with;
 use crate::path::{selected, Path};
+use crate::plan::{Gemm, Kernels, Site};
 use crate::reduce;
 use crate::view::{RawRows, Rows, RowsMut, Shape};
 
@@ -84,9 +85,9 @@ pub fn attention_kv_t(kv: &mut [f32], x: &[f32], w: AttentionWeightsT<'_>, rows:
     attention_kv_t_on(selected(), kv, x, w, rows, d);
 }
 
-/// [`attention_kv_t`] on `path`.
+/// [`attention_kv_t`] on `g` (a path and variant).
 pub(crate) fn attention_kv_t_on(
-    path: Path,
+    g: impl Into<Gemm>,
     kv: &mut [f32], // [rows × 2d]
     x: &[f32],      // [rows × d]
     w: AttentionWeightsT<'_>,
@@ -100,6 +101,7 @@ pub(crate) fn attention_kv_t_on(
         kv.len(),
         x.len()
     );
+    let g: Gemm = g.into();
     let dd = d * d;
     let kv = RawRows::of(RowsMut::new(kv, 2 * d));
     for (i, col) in [(1, 0), (2, d)] {
@@ -113,7 +115,7 @@ pub(crate) fn attention_kv_t_on(
         };
         // SAFETY: `kv` is exclusively borrowed and holds rows × 2d (checked):
         // the rows × d block at column `col` with row stride 2d lies in it.
-        unsafe { panel_gemm(path, out, Rows::new(x, d), proj, Fuse::None, rows, d) };
+        unsafe { panel_gemm(g, out, Rows::new(x, d), proj, Fuse::None, rows, d) };
     }
 }
 
@@ -188,10 +190,11 @@ pub fn attention_block_residual_t(
     attention_block_residual_t_on(selected(), out, xq, keys, w, scratch, probs, bq);
 }
 
-/// [`attention_block_residual_t`] on `path`.
-#[allow(clippy::too_many_arguments)] // the public kernel's seven, and the path
+/// [`attention_block_residual_t`] on `k` (a path, and the variants of the
+/// `Queries`, `Scores`, `Context` and `OutProj` products).
+#[allow(clippy::too_many_arguments)] // the public kernel's seven, and the kernels
 pub(crate) fn attention_block_residual_t_on(
-    path: Path,
+    k: impl Into<Kernels>,
     out: &mut [f32], // [bq × d]
     xq: &[f32],      // [bq × d]
     keys: KeysValues<'_>,
@@ -200,6 +203,7 @@ pub(crate) fn attention_block_residual_t_on(
     probs: Option<Probs<'_, '_>>,
     bq: usize,
 ) {
+    let k: Kernels = k.into();
     let (s, d) = (keys.s, keys.d);
     keys.check();
     check_weights_t(&w, d);
@@ -209,7 +213,7 @@ pub(crate) fn attention_block_residual_t_on(
     }
     let (q, rest) = scratch.split_at_mut(bq * d);
     let wq = PanelCols::all(&w.in_proj_t[..d * d], &w.in_proj_bias[..d]);
-    linear_t_on(path, q, xq, wq, Fuse::None, bq, d);
+    linear_t_on(k.gemm(Site::Queries), q, xq, wq, Fuse::None, bq, d);
     let dh = keys.dh();
     let scores = &mut rest[..attention_head_scratch_len(s, bq, dh)];
     for h in 0..keys.heads {
@@ -218,10 +222,18 @@ pub(crate) fn attention_block_residual_t_on(
             ..p
         });
         let ctx = RowsMut::new(&mut q[h * dh..], d);
-        attention_head_on(path, ctx, keys, h, scores, probs, bq);
+        attention_head_on(k, ctx, keys, h, scores, probs, bq);
     }
     let wo = PanelCols::all(w.out_proj_t, w.out_proj_bias);
-    linear_t_on(path, out, q, wo, Fuse::Residual(Rows::new(xq, d)), bq, d);
+    linear_t_on(
+        k.gemm(Site::OutProj),
+        out,
+        q,
+        wo,
+        Fuse::Residual(Rows::new(xq, d)),
+        bq,
+        d,
+    );
 }
 
 /// One head `head` of one query block (`bq <= ATTENTION_QUERY_BLOCK` rows),
@@ -265,10 +277,11 @@ pub fn attention_head(
     attention_head_on(selected(), ctx, keys, head, scratch, probs, bq);
 }
 
-/// [`attention_head`] on `path`.
+/// [`attention_head`] on `k` (a path, and the variants of the `Scores` and
+/// `Context` products).
 #[inline]
 pub(crate) fn attention_head_on(
-    path: Path,
+    k: impl Into<Kernels>,
     ctx: RowsMut<'_>, // [bq × dh]
     keys: KeysValues<'_>,
     head: usize,
@@ -288,16 +301,16 @@ pub(crate) fn attention_head_on(
         keys.heads
     );
     if s <= ATTENTION_ONE_TILE_MAX {
-        head_one_tile(path, ctx, keys, head, scratch, probs, bq);
+        head_one_tile(k.into(), ctx, keys, head, scratch, probs, bq);
     } else {
-        head_tiled(path, ctx, keys, head, scratch, probs, bq);
+        head_tiled(k.into(), ctx, keys, head, scratch, probs, bq);
     }
 }
 
 /// [`attention_head_on`] for a sequence of one key tile: the whole softmax
 /// row at once.
 fn head_one_tile(
-    path: Path,
+    kern: Kernels,
     ctx: RowsMut<'_>,
     keys: KeysValues<'_>,
     head: usize,
@@ -314,7 +327,7 @@ fn head_one_tile(
     } = ctx;
     // scores = Q_h · Kᵀ_h (unscaled)
     gemm_with(
-        path,
+        kern.gemm(Site::Scores),
         RowsMut::new(scores, s),
         Rows::new(ctx, ctx_rs),
         Rows::new(&keys.kt[col * s..], s),
@@ -322,10 +335,16 @@ fn head_one_tile(
         false,
     );
     let mut row_sums = [0.0f32; ATTENTION_QUERY_BLOCK];
-    softmax_rows(path, &mut scores[..bq * s], s, scale, &mut row_sums[..bq]);
+    softmax_rows(
+        kern.path,
+        &mut scores[..bq * s],
+        s,
+        scale,
+        &mut row_sums[..bq],
+    );
     // ctx_h = exp(scores) · V_h, written over Q_h
     gemm_with(
-        path,
+        kern.gemm(Site::Context),
         RowsMut::new(ctx, ctx_rs),
         Rows::new(scores, s),
         Rows::new(&keys.kv[d + col..], 2 * d),
@@ -358,7 +377,7 @@ fn head_one_tile(
 /// [`attention_head_on`] for a sequence of several key tiles: the online
 /// softmax of [`attention_head`], in tiles of [`ATTENTION_KEY_TILE`] keys.
 fn head_tiled(
-    path: Path,
+    kern: Kernels,
     ctx: RowsMut<'_>,
     keys: KeysValues<'_>,
     head: usize,
@@ -370,7 +389,7 @@ fn head_tiled(
     let (s, d, dh) = (keys.s, keys.d, keys.dh());
     let col = head * dh;
     let scale = 1.0 / (dh as f32).sqrt();
-    let exp = scalar_exp(path);
+    let exp = scalar_exp(kern.path);
     let RowsMut {
         data: ctx,
         rs: ctx_rs,
@@ -384,7 +403,7 @@ fn head_tiled(
         let n = key_tile.min(s - j0);
         let tile = &mut scores[..bq * n];
         gemm_with(
-            path,
+            kern.gemm(Site::Scores),
             RowsMut::new(tile, n),
             Rows::new(ctx, ctx_rs),
             Rows::new(&keys.kt[col * s + j0..], s),
@@ -398,10 +417,10 @@ fn head_tiled(
             dh,
             first: j0 == 0,
         };
-        online_softmax_tile(path, tile, n, scale, rows);
+        online_softmax_tile(kern.path, tile, n, scale, rows);
         // acc (+)= exp(tile) · V_h of the tile's keys
         gemm_with(
-            path,
+            kern.gemm(Site::Context),
             RowsMut::new(acc, dh),
             Rows::new(tile, n),
             Rows::new(&keys.kv[j0 * 2 * d + d + col..], 2 * d),
@@ -417,7 +436,7 @@ fn head_tiled(
         // SAFETY: `Probs`' contract: these rows of `p.buf` are this call's alone.
         let dst = unsafe { p.buf.slice_mut(p.start, rows * s) };
         gemm_with(
-            path,
+            kern.gemm(Site::Scores),
             RowsMut::new(dst, s),
             Rows::new(ctx, ctx_rs),
             Rows::new(&keys.kt[col * s..], s),

@@ -38,6 +38,7 @@ use crate::linear::{linear_t_block_on, linear_t_on, Fuse, OutBlock, PanelCols};
 use crate::mlp::mlp_residual_t_on;
 use crate::norm::layer_norm_on;
 use crate::path::{selected, Path};
+use crate::plan::{Kernels, LayerPlan, Site};
 use crate::pool::{for_each_block, run_team, Pool, Team};
 use crate::shared::SharedMut;
 use crate::view::{Rows, RowsMut};
@@ -294,8 +295,9 @@ pub struct AttentionProbe<'p> {
 /// `out[queries × D]` holds the query rows of each sequence, sequence after
 /// sequence ([`Sequences`]). `ws` is the shared workspace
 /// ([`encoder_workspace_len`]), `scratch` one [`EncoderScratch`] per thread
-/// of `pool`. Schedules: module docs.
-#[allow(clippy::too_many_arguments)] // the engine's call: output, input, shape, weights, buffers
+/// of `pool`. Schedules: module docs. `plan` picks the micro-kernel variant
+/// of each product ([`LayerPlan`]; every variant gives the same bits).
+#[allow(clippy::too_many_arguments)] // the engine's call: output, input, shape, weights, buffers, plan
 pub fn encoder_layer(
     out: &mut [f32],
     x: &[f32],
@@ -305,9 +307,13 @@ pub fn encoder_layer(
     pool: Option<&Pool>,
     scratch: &mut [EncoderScratch],
     probe: Option<AttentionProbe<'_>>,
+    plan: &LayerPlan,
 ) {
     let call = Call {
-        path: selected(),
+        kern: Kernels {
+            path: selected(),
+            plan: *plan,
+        },
         schedule: Schedule::for_rows(seq.total_queries()),
         x,
         seq,
@@ -337,10 +343,10 @@ impl Schedule {
     }
 }
 
-/// One call of the layer: the kernel path and schedule it runs on, its
-/// input, shape and weights.
+/// One call of the layer: the kernel path (with its plan) and schedule it
+/// runs on, its input, shape and weights.
 pub(crate) struct Call<'c, 'w> {
-    pub(crate) path: Path,
+    pub(crate) kern: Kernels,
     pub(crate) schedule: Schedule,
     pub(crate) x: &'c [f32],
     pub(crate) seq: &'c Sequences<'c>,
@@ -422,7 +428,8 @@ impl Call<'_, '_> {
         scratch: &mut [EncoderScratch],
         probe: Option<Probs<'_, '_>>,
     ) {
-        let (path, x, seq, w) = (self.path, self.x, self.seq, self.w);
+        let (kern, x, seq, w) = (self.kern, self.x, self.seq, self.w);
+        let path = kern.path;
         let (d, f) = w.dims();
         let rows_in = seq.total_rows();
         let (kv, kt, _) = split_kv(ws, rows_in, d);
@@ -439,7 +446,14 @@ impl Call<'_, '_> {
                 |_, b, [kv_b]| {
                     let (r0, rows) = (b * kv_block, kv_b.len() / (2 * d));
                     let x_rows = &x[r0 * d..(r0 + rows) * d];
-                    attention_kv_t_on(path, kv_b, x_rows, w.attention, rows, d);
+                    attention_kv_t_on(
+                        kern.gemm(Site::KeysValues),
+                        kv_b,
+                        x_rows,
+                        w.attention,
+                        rows,
+                        d,
+                    );
                     let keys = Rows::new(kv_b, 2 * d);
                     // SAFETY: the keys of rows r0..r0 + rows are this block's
                     // alone (each row is in exactly one block).
@@ -471,7 +485,7 @@ impl Call<'_, '_> {
                         ..p
                     });
                     attention_block_residual_t_on(
-                        path,
+                        kern,
                         &mut scr.mid[(c - c0) * d..(c - c0 + len) * d],
                         &x[r * d..(r + len) * d],
                         self.keys(kv, kt, m),
@@ -485,7 +499,7 @@ impl Call<'_, '_> {
                 let mid = &mut scr.mid[..rows * d];
                 layer_norm_on(path, mid, w.norm1.0, w.norm1.1, rows, d, w.eps);
                 let hidden = &mut scr.hidden[..rows * f];
-                mlp_residual_t_on(path, out_b, mid, w.ff1(), w.ff2(), hidden, rows);
+                mlp_residual_t_on(kern, out_b, mid, w.ff1(), w.ff2(), hidden, rows);
                 layer_norm_on(path, out_b, w.norm2.0, w.norm2.1, rows, d, w.eps);
             },
         );
@@ -501,7 +515,8 @@ impl Call<'_, '_> {
         scratch: &mut [EncoderScratch],
         probe: Option<Probs<'_, '_>>,
     ) {
-        let (path, x, seq, w) = (self.path, self.x, self.seq, self.w);
+        let (kern, x, seq, w) = (self.kern, self.x, self.seq, self.w);
+        let path = kern.path;
         let (d, f) = w.dims();
         let (seqs, rows_in, nq) = (seq.count(), seq.total_rows(), seq.total_queries());
         let in_t = w.attention.in_proj_t;
@@ -543,7 +558,15 @@ impl Call<'_, '_> {
                         let keys = cols(&in_t[d * d..2 * d * d], &in_b[d..2 * d], j * TILE_COLS);
                         let (c0, nc) = (keys.c0, keys.n);
                         let kb = &mut scr.mid[..rows * nc];
-                        linear_t_on(path, kb, x_rows, keys, Fuse::None, rows, d);
+                        linear_t_on(
+                            kern.gemm(Site::KeysValues),
+                            kb,
+                            x_rows,
+                            keys,
+                            Fuse::None,
+                            rows,
+                            d,
+                        );
                         // SAFETY: features c0..c0 + nc of rows r0.. are this
                         // task's alone in this step.
                         unsafe {
@@ -562,7 +585,7 @@ impl Call<'_, '_> {
                     // task alone in this step; `x` and the weights are other buffers.
                     unsafe {
                         linear_t_block_on(
-                            path,
+                            kern.gemm(Site::KeysValues),
                             dst,
                             Rows::new(x_rows, d),
                             values,
@@ -582,7 +605,15 @@ impl Call<'_, '_> {
                     // SAFETY: rows m·q.., columns c0.. of the queries belong to
                     // this task alone in this step.
                     unsafe {
-                        linear_t_block_on(path, dst, Rows::new(xq(m), d), queries, Fuse::None, q, d)
+                        linear_t_block_on(
+                            kern.gemm(Site::Queries),
+                            dst,
+                            Rows::new(xq(m), d),
+                            queries,
+                            Fuse::None,
+                            q,
+                            d,
+                        )
                     };
                 }
             }
@@ -616,7 +647,7 @@ impl Call<'_, '_> {
                     start: head * p.head_stride,
                     ..p
                 });
-                attention_head_on(path, RowsMut::new(qh, dh), keys, head, scores, probs, q);
+                attention_head_on(kern, RowsMut::new(qh, dh), keys, head, scores, probs, q);
                 for (i, row) in qh.chunks_exact(dh).take(q).enumerate() {
                     // SAFETY: as for the reads above.
                     unsafe { qb.slice_mut((o0 + i) * d + col, dh) }.copy_from_slice(row);
@@ -638,7 +669,15 @@ impl Call<'_, '_> {
                 // `mid` is this task's alone.
                 unsafe {
                     let ctx = qb.slice(o0 * d, q * d);
-                    linear_t_block_on(path, dst, Rows::new(ctx, d), proj, residual, q, d)
+                    linear_t_block_on(
+                        kern.gemm(Site::OutProj),
+                        dst,
+                        Rows::new(ctx, d),
+                        proj,
+                        residual,
+                        q,
+                        d,
+                    )
                 };
             }
             team.barrier();
@@ -665,7 +704,17 @@ impl Call<'_, '_> {
                     rs: f,
                 };
                 // SAFETY: the column block of `hidden` is this task's alone.
-                unsafe { linear_t_block_on(path, dst, Rows::new(mid, d), ff1, Fuse::Relu, nq, d) };
+                unsafe {
+                    linear_t_block_on(
+                        kern.gemm(Site::Ff1),
+                        dst,
+                        Rows::new(mid, d),
+                        ff1,
+                        Fuse::Relu,
+                        nq,
+                        d,
+                    )
+                };
             }
             team.barrier();
 
@@ -680,7 +729,17 @@ impl Call<'_, '_> {
                 };
                 let residual = Fuse::Residual(Rows::new(&mid[ff2.c0..], d));
                 // SAFETY: the column block of `out` is this task's alone.
-                unsafe { linear_t_block_on(path, dst, Rows::new(hid, f), ff2, residual, nq, f) };
+                unsafe {
+                    linear_t_block_on(
+                        kern.gemm(Site::Ff2),
+                        dst,
+                        Rows::new(hid, f),
+                        ff2,
+                        residual,
+                        nq,
+                        f,
+                    )
+                };
             }
             team.barrier();
 

@@ -45,13 +45,15 @@
 //!
 //! Each module uses only the ones above it in this list:
 //!
-//! 1. `path` (which [`Path`] runs), `view` ([`Rows`], [`RowsMut`] and the
+//! 1. `path` (which [`Path`] runs), `plan` (the micro-kernel's [`Variant`]s
+//!    and the [`LayerPlan`] of an encoder layer), `view` ([`Rows`], [`RowsMut`] and the
 //!    crate's raw-row and shape views), `shared` ([`SharedMut`]), `reduce`
 //!    (lane-parallel sums), `exp` (the softmax's exponential): no imports;
 //! 2. `gemm`: faer's GEMM (the PyTorch-layout [`linear()`], the portable path,
 //!    [`warm_up_thread`]);
 //! 3. `pool`: the thread pool ([`Pool`]; each worker warms up its GEMM);
-//! 4. `microkernel`: the AVX-512 / AVX2 micro-kernels and their dispatch;
+//! 4. `microkernel`: the AVX-512 / AVX2 micro-kernels and their dispatch,
+//!    then `timing` (one product on one variant, [`time_variant`]);
 //! 5. `linear`, `norm`, then `attention` (which uses `linear`) and `mlp`;
 //! 6. `encoder`: the encoder layer and its thread schedules;
 //! 7. `naive`: the scalar twins (they share only the views, the weight
@@ -60,6 +62,7 @@
 
 mod exp;
 mod path;
+mod plan;
 mod reduce;
 mod shared;
 mod view;
@@ -69,6 +72,7 @@ mod gemm;
 mod pool;
 
 mod microkernel;
+mod timing;
 
 mod attention;
 mod linear;
@@ -101,10 +105,14 @@ pub use linear::{
 pub use mlp::mlp_residual_t;
 pub use norm::layer_norm;
 pub use path::{Path, PATH_ENV};
+pub use plan::{
+    tile_shape, Gemm, Kernels, LayerPlan, Site, Variant, DEFAULT_PREFETCH, PREFETCH_CHOICES, TILES,
+};
 pub use pool::{
     allowed_cpus, for_each_block, pin_current_thread, run_team, Pool, Team, TEAM_STEPS,
 };
 pub use shared::SharedMut;
+pub use timing::{time_variant, ProductShape, TimingBuffers};
 pub use view::{Rows, RowsMut};
 
 /// The kernel path this process runs: `"avx512"`, `"avx2"` or `"portable"`

@@ -10,7 +10,8 @@
 
 use crate::gemm::gemm_nt;
 use crate::microkernel::{gemm_raw_epilogue, Epilogue};
-use crate::path::{selected, Path};
+use crate::path::selected;
+use crate::plan::Gemm;
 use crate::view::{RawRows, Rows, RowsMut, Shape};
 
 #[inline]
@@ -160,11 +161,11 @@ pub fn linear_residual_t(
     linear_t_on(selected(), out, a, w, fuse, m, k);
 }
 
-/// The `_t` kernels on `path`: `out[m × w.n] = fuse(bias + a · w)`, all
-/// contiguous.
+/// The `_t` kernels on `g` (a path and variant): `out[m × w.n] = fuse(bias
+/// + a · w)`, all contiguous.
 #[inline]
 pub(crate) fn linear_t_on(
-    path: Path,
+    g: impl Into<Gemm>,
     out: &mut [f32], // [m × n]
     a: &[f32],       // [m × k]
     w: PanelCols<'_>,
@@ -191,7 +192,7 @@ pub(crate) fn linear_t_on(
     // (checked), so it is valid, exclusive and disjoint from the inputs.
     unsafe {
         panel_gemm(
-            path,
+            g,
             RawRows::of(RowsMut::new(out, n)),
             Rows::new(a, k),
             w,
@@ -223,13 +224,13 @@ pub unsafe fn linear_t_block(
     unsafe { linear_t_block_on(selected(), out, a, w, fuse, m, k) }
 }
 
-/// [`linear_t_block`] on `path`.
+/// [`linear_t_block`] on `g` (a path and variant).
 ///
 /// # Safety
 ///
 /// As [`linear_t_block`].
 pub(crate) unsafe fn linear_t_block_on(
-    path: Path,
+    g: impl Into<Gemm>,
     out: OutBlock<'_, '_>,
     a: Rows<'_>,
     w: PanelCols<'_>,
@@ -260,10 +261,10 @@ pub(crate) unsafe fn linear_t_block_on(
     let ptr = unsafe { out.buf.ptr_for(out.start, (m - 1) * out.rs + n) };
     // SAFETY: the block lies in `out` (checked just above), is this call's
     // alone and overlaps no input (the caller's contract).
-    unsafe { panel_gemm(path, RawRows { ptr, rs: out.rs }, a, w, fuse, m, k) };
+    unsafe { panel_gemm(g, RawRows { ptr, rs: out.rs }, a, w, fuse, m, k) };
 }
 
-/// `out[m × w.n] = fuse(bias + a · w)` on `path` (`a` of `m` rows and `k`
+/// `out[m × w.n] = fuse(bias + a · w)` on `g` (`a` of `m` rows and `k`
 /// columns): one micro-kernel call per panel the columns touch, each
 /// reading its panel's contiguous `k × width` rows. Every element gets the
 /// arithmetic of one call over the whole row-major matrix.
@@ -273,7 +274,7 @@ pub(crate) unsafe fn linear_t_block_on(
 /// For i < m, j < w.n, `out.ptr + i·out.rs + j` is valid, accessed by no
 /// other thread during the call, and overlaps no input.
 pub(crate) unsafe fn panel_gemm(
-    path: Path,
+    g: impl Into<Gemm>,
     out: RawRows,
     a: Rows<'_>,
     w: PanelCols<'_>,
@@ -281,6 +282,7 @@ pub(crate) unsafe fn panel_gemm(
     m: usize,
     k: usize,
 ) {
+    let g: Gemm = g.into();
     let PanelCols {
         wt,
         n_total: n,
@@ -319,7 +321,7 @@ pub(crate) unsafe fn panel_gemm(
         };
         // SAFETY: columns j..j + len of the caller's block (its contract);
         // `gemm_raw_epilogue` checks `a`, the panel and the epilogue slices.
-        unsafe { gemm_raw_epilogue(path, block, a, panel, shape, ep) };
+        unsafe { gemm_raw_epilogue(g, block, a, panel, shape, ep) };
         c += len;
     }
 }

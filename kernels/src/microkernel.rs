@@ -9,8 +9,8 @@
 //! one row segment `b[k, j..j + NR]` (contiguous) and broadcasts `a[i, k]`
 //! for each of the `MR` rows. Column strips of `b` are the outer loop, so a
 //! `k × NR` strip is read from memory once, by the first row tile, which
-//! also prefetches it `PF_DIST` (24) rows ahead (the weights of one layer
-//! after another come from L3 or DRAM); the other row tiles find it in
+//! also prefetches it a few rows ahead (24 by default, the variant's
+//! distance; the weights of one layer after another come from L3 or DRAM); the other row tiles find it in
 //! L1/L2. The epilogue ([`Epilogue`]: bias, residual, ReLU) is applied in
 //! the tile's stores. No packing buffer, no allocation, no per-call set-up
 //! beyond a few comparisons.
@@ -18,12 +18,17 @@
 //! Every entry point takes the [`Path`] to run (the caller passes
 //! [`crate::path::selected`], the tests each path in turn):
 //!
-//! - [`Path::Avx512`]: 64-column strips in tiles of 6 rows (24 zmm
-//!   accumulators); a strip of at most 32 columns (n = 32, or the tail) in
-//!   tiles of 8 rows (16 accumulators); the last vector of a row uses masked
-//!   loads/stores when n is not a multiple of 16.
-//! - [`Path::Avx2Fma`]: 16-column strips in tiles of 6 rows (12 ymm
-//!   accumulators); the column tail uses `vmaskmovps`.
+//! - [`Path::Avx512`]: by default 64-column strips in tiles of 6 rows (24
+//!   zmm accumulators); a strip of at most 32 columns (n = 32, or the tail)
+//!   in tiles of 8 rows (16 accumulators); the last vector of a row uses
+//!   masked loads/stores when n is not a multiple of 16.
+//! - [`Path::Avx2Fma`]: by default 16-column strips in tiles of 6 rows (12
+//!   ymm accumulators); the column tail uses `vmaskmovps`.
+//!
+//! Each SIMD path has three tile shapes and any prefetch distance, picked
+//! per call by a [`Variant`] (`crate::plan`; the default is the shape above
+//! and 24 rows). They group the same per-element arithmetic differently, so
+//! every variant gives the same bits.
 //! - [`Path::Faer`]: faer's GEMM (`Par::Seq`), for machines without
 //!   AVX2+FMA and every non-x86-64 target.
 //!
@@ -42,6 +47,9 @@
 //! give the same bits, and so does any split of the rows over threads.
 
 use crate::path::Path;
+use crate::plan::Gemm;
+#[cfg(doc)]
+use crate::plan::Variant;
 use crate::view::{RawRows, Rows, RowsMut, Shape};
 
 #[cfg(test)]
@@ -64,7 +72,7 @@ fn span(rows: usize, rs: usize, cols: usize) -> Option<usize> {
 /// its dimensions and stride (or a stride is narrower than its row).
 #[inline]
 pub(crate) fn gemm_with(
-    path: Path,
+    g: impl Into<Gemm>,
     out: RowsMut<'_>,
     a: Rows<'_>,
     b: Rows<'_>,
@@ -95,7 +103,7 @@ pub(crate) fn gemm_with(
     };
     // SAFETY: the span of `out` was checked above and `out` is exclusively
     // borrowed, so it is valid, exclusive and disjoint from `a` and `b`.
-    unsafe { gemm_raw_epilogue(path, RawRows::of(out), a, b, shape, ep) }
+    unsafe { gemm_raw_epilogue(g, RawRows::of(out), a, b, shape, ep) }
 }
 
 /// What [`gemm_raw_epilogue`] stores for each element's sum `acc` of
@@ -129,16 +137,17 @@ pub(crate) enum Epilogue<'a> {
 /// writes, no other thread accesses those elements during the call, and
 /// they overlap none of the slices passed.
 pub(crate) unsafe fn gemm_raw_epilogue(
-    path: Path,
+    g: impl Into<Gemm>,
     out: RawRows,
     a: Rows<'_>,
     b: Rows<'_>,
     shape: Shape,
     ep: Epilogue<'_>,
 ) {
+    let Gemm { path, variant } = g.into();
     assert!(
-        path.is_supported(),
-        "gemm: path {path:?} not supported here"
+        path.is_supported() && variant.is_valid(),
+        "gemm: path {path:?} not supported here, or variant {variant:?} unknown"
     );
     let Shape { m, k, n } = shape;
     let (out_rs, a_rs, b_rs) = (out.rs, a.rs, b.rs);
@@ -210,6 +219,7 @@ pub(crate) unsafe fn gemm_raw_epilogue(
             res: residual.map_or(std::ptr::null(), |(r, _)| r.as_ptr()),
             res_rs: residual.map_or(0, |(_, rs)| rs),
             relu,
+            pf: usize::from(variant.prefetch),
         };
         match path {
             Path::Faer => {
@@ -224,12 +234,28 @@ pub(crate) unsafe fn gemm_raw_epilogue(
             // (residual) are within their slices; `out`'s block is valid and
             // exclusive by the caller's contract.
             Path::Avx512 => unsafe {
-                avx512::gemm(out.ptr, a.data.as_ptr(), b.data.as_ptr(), m, n, &dims)
+                avx512::gemm(
+                    variant,
+                    out.ptr,
+                    a.data.as_ptr(),
+                    b.data.as_ptr(),
+                    m,
+                    n,
+                    &dims,
+                )
             },
             #[cfg(target_arch = "x86_64")]
             // SAFETY: as for AVX-512, with AVX2 and FMA detected.
             Path::Avx2Fma => unsafe {
-                avx2::gemm(out.ptr, a.data.as_ptr(), b.data.as_ptr(), m, n, &dims)
+                avx2::gemm(
+                    variant,
+                    out.ptr,
+                    a.data.as_ptr(),
+                    b.data.as_ptr(),
+                    m,
+                    n,
+                    &dims,
+                )
             },
             #[cfg(not(target_arch = "x86_64"))]
             _ => unreachable!("only Faer is supported off x86-64"),
@@ -262,6 +288,19 @@ struct Dims {
     res_rs: usize,
     /// `out = max(out, 0)` (NaN kept) after the rest of the epilogue.
     relu: bool,
+    /// Rows of `b` prefetched ahead ([`Variant::prefetch`]; 0: none).
+    pf: usize,
+}
+
+/// Whether one tile prefetches `b` ahead of its loads (the first row tile
+/// of a strip, when the variant prefetches), whether its strip is the
+/// call's last, and the strip's width in columns (`prefetch_ahead`).
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct TilePrefetch {
+    on: bool,
+    last_strip: bool,
+    strip: usize,
 }
 
 /// The epilogue pointers of one tile (at row `i0`, column `j0` of the call),
@@ -285,15 +324,15 @@ impl TileEpilogue {
     }
 }
 
-/// Rows of `b` the first row tile of each column strip prefetches ahead of
-/// its loads. That tile is the first to read the strip, usually from L3 or
-/// memory (the weights of one layer after another); the rows of a strip are
-/// `b_rs` apart, which the hardware prefetchers do not follow.
-#[cfg(target_arch = "x86_64")]
-const PF_DIST: usize = 24;
-
-/// Prefetches (into L1) row `p + PF_DIST` of the `width`-column strip at
-/// `b`. Once that is past the depth: row `p + PF_DIST - k` of the next
+/// The first row tile of each column strip prefetches `b` [`Dims::pf`]
+/// rows ahead of its loads (the variant's distance; the default is
+/// [`crate::plan::DEFAULT_PREFETCH`], 24). That tile is the first to read the
+/// strip, usually from L3 or memory (the weights of one layer after
+/// another); the rows of a strip are `b_rs` apart, which the hardware
+/// prefetchers do not follow.
+///
+/// Prefetches (into L1) row `p + pf` of the `width`-column strip at
+/// `b`. Once that is past the depth: row `p + pf - k` of the next
 /// strip, so the stream runs on from one strip into the next; or, in the
 /// call's last strip (`last`), row `p + PF_DIST` all the same, the memory
 /// right below the strip. For a weight panel (`b_rs` = its width) that is
@@ -302,7 +341,7 @@ const PF_DIST: usize = 24;
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn prefetch_ahead(b: *const f32, p: usize, d: &Dims, width: usize, last: bool) {
-    let q = p + PF_DIST;
+    let q = p + d.pf;
     let ahead = if q < d.k || last {
         b.wrapping_add(q * d.b_rs)
     } else {
@@ -332,11 +371,11 @@ fn prefetch_row(row: *const f32, width: usize) {
     }
 }
 
-/// Prefetches the first `PF_DIST` rows of the first strip, before its loop.
+/// Prefetches the first `pf` rows of the first strip, before its loop.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
 fn prefetch_start(b: *const f32, d: &Dims, width: usize) {
-    for q in 0..PF_DIST.min(d.k) {
+    for q in 0..d.pf.min(d.k) {
         prefetch_row(b.wrapping_add(q * d.b_rs), width);
     }
 }
@@ -356,22 +395,22 @@ macro_rules! by_rows {
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use super::Dims;
+    use crate::plan::Variant;
     use core::arch::x86_64::*;
 
-    /// Rows per tile of the 64-column strips (24 zmm accumulators, 4 for
-    /// the row of `b`, one broadcast).
-    const MR: usize = 6;
-    /// Rows per tile of a strip of at most 32 columns (16 accumulators).
-    const MR_NARROW: usize = 8;
     /// Lanes per vector.
     const L: usize = 16;
-    /// Vectors (of 16 columns) per tile row.
-    const NV: usize = 4;
 
-    /// The whole product: column strips of 64 (the last one 1..64 wide),
-    /// each swept by row tiles of 6 (8 for a strip of at most 32 columns),
-    /// the last tile taking the 1..MR remaining rows, so one `k × 64` strip
-    /// of `b` serves every row tile while it is in cache.
+    /// The whole product on the variant's tiles ([`crate::plan::tile_shape`]):
+    /// column strips of `NV · 16` (the last one narrower), each swept by row
+    /// tiles of `MR` rows (`MR_NARROW` for a strip of at most 32 columns),
+    /// the last tile taking the remaining rows, so one `k × strip` block of
+    /// `b` serves every row tile while it is in cache.
+    ///
+    /// - tile 0 (the default): 6 × 64, 8 rows for a strip of ≤ 32 columns
+    ///   (24 and 16 zmm accumulators);
+    /// - tile 1: 12 × 32 (24 accumulators);
+    /// - tile 2: 8 × 48 (24 accumulators).
     ///
     /// # Safety
     ///
@@ -380,6 +419,7 @@ mod avx512 {
     /// of their allocations (m, n, k ≥ 1); `out` does not overlap `a`, `b`.
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn gemm(
+        v: Variant,
         out: *mut f32,
         a: *const f32,
         b: *const f32,
@@ -387,10 +427,38 @@ mod avx512 {
         n: usize,
         d: &Dims,
     ) {
-        super::prefetch_start(b, d, NV * L);
+        // SAFETY: this function's contract.
+        unsafe {
+            match v.tile {
+                0 => strips::<4, 6, 8>(out, a, b, m, n, d),
+                1 => strips::<2, 12, 12>(out, a, b, m, n, d),
+                _ => strips::<3, 8, 8>(out, a, b, m, n, d),
+            }
+        }
+    }
+
+    /// [`gemm`] on strips of `NV` vectors and tiles of `MR` rows
+    /// (`MR_NARROW` in strips of at most 2 vectors).
+    ///
+    /// # Safety
+    ///
+    /// As [`gemm`].
+    #[target_feature(enable = "avx512f")]
+    unsafe fn strips<const NV: usize, const MR: usize, const MR_NARROW: usize>(
+        out: *mut f32,
+        a: *const f32,
+        b: *const f32,
+        m: usize,
+        n: usize,
+        d: &Dims,
+    ) {
+        let strip = NV * L;
+        if d.pf > 0 {
+            super::prefetch_start(b, d, strip);
+        }
         let mut j0 = 0;
         while j0 < n {
-            let cols = (n - j0).min(NV * L);
+            let cols = (n - j0).min(strip);
             // Lanes of the last vector that are columns < n.
             let last = cols - (cols - 1) / L * L;
             let mask: __mmask16 = if last == L { !0 } else { (1u16 << last) - 1 };
@@ -406,9 +474,13 @@ mod avx512 {
                     let ap = a.add(i0 * d.a_rs);
                     let bp = b.add(j0);
                     // The strip's first tile prefetches (see `prefetch_ahead`).
-                    let pf = (i0 == 0, j0 + cols >= n);
+                    let pf = super::TilePrefetch {
+                        on: i0 == 0 && d.pf > 0,
+                        last_strip: j0 + cols >= n,
+                        strip,
+                    };
                     let ep = super::TileEpilogue::at(d, i0, j0);
-                    // The tile for this strip width (in vectors) and tail.
+                    // The tile for this height, strip width (in vectors) and tail.
                     macro_rules! go {
                         ($rows:tt, $v:literal, $masked:literal) => {
                             by_rows!(
@@ -421,12 +493,12 @@ mod avx512 {
                         };
                     }
                     match (cols.div_ceil(L), mask == !0) {
-                        (1, true) => go!([1 2 3 4 5 6 7 8], 1, false),
-                        (1, false) => go!([1 2 3 4 5 6 7 8], 1, true),
-                        (2, true) => go!([1 2 3 4 5 6 7 8], 2, false),
-                        (2, false) => go!([1 2 3 4 5 6 7 8], 2, true),
-                        (3, true) => go!([1 2 3 4 5 6], 3, false),
-                        (3, false) => go!([1 2 3 4 5 6], 3, true),
+                        (1, true) => go!([1 2 3 4 5 6 7 8 9 10 11 12], 1, false),
+                        (1, false) => go!([1 2 3 4 5 6 7 8 9 10 11 12], 1, true),
+                        (2, true) => go!([1 2 3 4 5 6 7 8 9 10 11 12], 2, false),
+                        (2, false) => go!([1 2 3 4 5 6 7 8 9 10 11 12], 2, true),
+                        (3, true) => go!([1 2 3 4 5 6 7 8], 3, false),
+                        (3, false) => go!([1 2 3 4 5 6 7 8], 3, true),
                         (4, true) => go!([1 2 3 4 5 6], 4, false),
                         (_, _) => go!([1 2 3 4 5 6], 4, true),
                     }
@@ -456,13 +528,13 @@ mod avx512 {
         b: *const f32,
         d: &Dims,
         mask: __mmask16,
-        (prefetch, last_strip): (bool, bool),
+        pf: super::TilePrefetch,
         ep: super::TileEpilogue,
     ) {
         let mut acc = [[_mm512_setzero_ps(); V]; R];
         for p in 0..d.k {
-            if prefetch {
-                super::prefetch_ahead(b, p, d, NV * L, last_strip);
+            if pf.on {
+                super::prefetch_ahead(b, p, d, pf.strip, pf.last_strip);
             }
             // SAFETY: p < k; the offsets are of in-bounds elements (see the
             // contract); masked-off lanes are not accessed (AVX-512 masked
@@ -530,22 +602,22 @@ mod avx512 {
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use super::Dims;
+    use crate::plan::Variant;
     use core::arch::x86_64::*;
 
-    /// Rows per tile (12 ymm accumulators, 2 for `b`, 1 broadcast).
-    const MR: usize = 6;
     /// Lanes per vector.
     const L: usize = 8;
-    /// Vectors (of 8 columns) per tile row.
-    const NV: usize = 2;
 
-    /// As `avx512::gemm`, with 6 × 16 tiles.
+    /// As `avx512::gemm`, on the variant's tiles: tile 0 (the default)
+    /// 6 × 16, tile 1 4 × 24, tile 2 5 × 16 (12, 12 and 10 ymm
+    /// accumulators).
     ///
     /// # Safety
     ///
     /// AVX2 and FMA available; otherwise as `avx512::gemm`.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn gemm(
+        v: Variant,
         out: *mut f32,
         a: *const f32,
         b: *const f32,
@@ -553,10 +625,37 @@ mod avx2 {
         n: usize,
         d: &Dims,
     ) {
-        super::prefetch_start(b, d, NV * L);
+        // SAFETY: this function's contract.
+        unsafe {
+            match v.tile {
+                0 => strips::<2, 6>(out, a, b, m, n, d),
+                1 => strips::<3, 4>(out, a, b, m, n, d),
+                _ => strips::<2, 5>(out, a, b, m, n, d),
+            }
+        }
+    }
+
+    /// [`gemm`] on strips of `NV` vectors and tiles of `MR` rows.
+    ///
+    /// # Safety
+    ///
+    /// As [`gemm`].
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn strips<const NV: usize, const MR: usize>(
+        out: *mut f32,
+        a: *const f32,
+        b: *const f32,
+        m: usize,
+        n: usize,
+        d: &Dims,
+    ) {
+        let strip = NV * L;
+        if d.pf > 0 {
+            super::prefetch_start(b, d, strip);
+        }
         let mut j0 = 0;
         while j0 < n {
-            let cols = (n - j0).min(NV * L);
+            let cols = (n - j0).min(strip);
             let last = cols - (cols - 1) / L * L;
             // Lane l of the last vector is loaded/stored iff its sign bit is set.
             let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
@@ -570,13 +669,17 @@ mod avx2 {
                     let o = out.add(i0 * d.out_rs + j0);
                     let ap = a.add(i0 * d.a_rs);
                     let bp = b.add(j0);
-                    let pf = i0 == 0;
+                    let pf = super::TilePrefetch {
+                        on: i0 == 0 && d.pf > 0,
+                        last_strip: false,
+                        strip,
+                    };
                     let ep = super::TileEpilogue::at(d, i0, j0);
                     macro_rules! go {
-                        ($v:literal, $masked:literal) => {
+                        ($rows:tt, $v:literal, $masked:literal) => {
                             by_rows!(
                                 rows,
-                                [1 2 3 4 5 6],
+                                $rows,
                                 tile,
                                 [$v, $masked],
                                 (o, ap, bp, d, mask, pf, ep)
@@ -584,10 +687,12 @@ mod avx2 {
                         };
                     }
                     match (cols.div_ceil(L), last == L) {
-                        (1, true) => go!(1, false),
-                        (1, false) => go!(1, true),
-                        (_, true) => go!(2, false),
-                        (_, false) => go!(2, true),
+                        (1, true) => go!([1 2 3 4 5 6], 1, false),
+                        (1, false) => go!([1 2 3 4 5 6], 1, true),
+                        (2, true) => go!([1 2 3 4 5 6], 2, false),
+                        (2, false) => go!([1 2 3 4 5 6], 2, true),
+                        (_, true) => go!([1 2 3 4], 3, false),
+                        (_, false) => go!([1 2 3 4], 3, true),
                     }
                 }
                 i0 += rows;
@@ -610,13 +715,13 @@ mod avx2 {
         b: *const f32,
         d: &Dims,
         mask: __m256i,
-        prefetch: bool,
+        pf: super::TilePrefetch,
         ep: super::TileEpilogue,
     ) {
         let mut acc = [[_mm256_setzero_ps(); V]; R];
         for p in 0..d.k {
-            if prefetch {
-                super::prefetch_ahead(b, p, d, NV * L, false);
+            if pf.on {
+                super::prefetch_ahead(b, p, d, pf.strip, pf.last_strip);
             }
             // SAFETY: p < k; in-bounds offsets per the contract; `vmaskmovps`
             // does not access (or fault on) masked-off lanes.

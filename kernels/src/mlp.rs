@@ -1,7 +1,8 @@
 //! The feed-forward block of a transformer encoder layer, residual fused.
 
 use crate::linear::{linear_t_on, Fuse, PanelCols};
-use crate::path::{selected, Path};
+use crate::path::selected;
+use crate::plan::{Kernels, Site};
 use crate::view::Rows;
 
 /// `out[rows×d] = x + relu(x · w1ᵀ + b1) · w2ᵀ + b2`, both weights
@@ -22,9 +23,9 @@ pub fn mlp_residual_t(
     mlp_residual_t_on(selected(), out, x, ff1, ff2, hidden, rows);
 }
 
-/// [`mlp_residual_t`] on `path`.
+/// [`mlp_residual_t`] on `k` (a path, and the variants of `Ff1` and `Ff2`).
 pub(crate) fn mlp_residual_t_on(
-    path: Path,
+    k: impl Into<Kernels>,
     out: &mut [f32], // [rows × d]
     x: &[f32],       // [rows × d]
     ff1: PanelCols<'_>,
@@ -32,6 +33,7 @@ pub(crate) fn mlp_residual_t_on(
     hidden: &mut [f32], // >= [rows × f]
     rows: usize,
 ) {
+    let k: Kernels = k.into();
     let (d, f) = (ff2.n, ff1.n);
     assert!(
         hidden.len() >= rows * f,
@@ -40,9 +42,9 @@ pub(crate) fn mlp_residual_t_on(
         rows * f
     );
     let hidden = &mut hidden[..rows * f];
-    linear_t_on(path, hidden, x, ff1, Fuse::Relu, rows, d);
+    linear_t_on(k.gemm(Site::Ff1), hidden, x, ff1, Fuse::Relu, rows, d);
     linear_t_on(
-        path,
+        k.gemm(Site::Ff2),
         out,
         hidden,
         ff2,

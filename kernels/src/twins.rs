@@ -20,6 +20,7 @@ use crate::mlp::mlp_residual_t_on;
 use crate::naive;
 use crate::norm::layer_norm_on;
 use crate::path::Path;
+use crate::plan::{Kernels, LayerPlan, Site, Variant};
 use crate::pool::Pool;
 use crate::shared::SharedMut;
 use crate::testing::*;
@@ -787,7 +788,7 @@ impl LayerCase {
 
     /// The layer on `path` with `schedule` and `pool`: its output, then the
     /// probe's probabilities (none when the queries do not start at row 0).
-    fn run(&self, path: Path, schedule: Schedule, pool: Option<&Pool>) -> Vec<f32> {
+    fn run(&self, path: impl Into<Kernels>, schedule: Schedule, pool: Option<&Pool>) -> Vec<f32> {
         let (d, f, seq) = (self.d, self.f, self.seq());
         let w = self.weights();
         let threads = pool.map_or(1, Pool::threads);
@@ -803,7 +804,7 @@ impl LayerCase {
             rows: self.probe_rows,
         });
         let call = Call {
-            path,
+            kern: path.into(),
             schedule,
             x: &self.x,
             seq: &seq,
@@ -942,6 +943,42 @@ fn stacked_sequences_have_the_bits_of_each_sequence_alone() {
                     assert!(
                         same_bits(got, &alone[..q * c.d]),
                         "{path:?} {label}: sequence {m} stacked differs from alone"
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// The plan changes no bits: on each micro-kernel path, every layer case
+/// run with every variant on every site (one variant for all), and with
+/// plans that give each site another variant, on one thread and two, equals
+/// the default plan's output bit for bit, probabilities included.
+#[test]
+fn every_plan_gives_the_default_plans_bits() {
+    let pool = Pool::new(2).expect("a pool of 2 threads");
+    for path in [Path::Avx512, Path::Avx2Fma]
+        .into_iter()
+        .filter(|p| p.is_supported())
+    {
+        let variants = Variant::candidates(path);
+        let mut plans: Vec<LayerPlan> = variants.iter().map(|&v| LayerPlan::uniform(v)).collect();
+        for shift in 1..variants.len() {
+            let mut mixed = LayerPlan::DEFAULT;
+            for (i, site) in Site::ALL.into_iter().enumerate() {
+                mixed.set(site, variants[(i + shift) % variants.len()]);
+            }
+            plans.push(mixed);
+        }
+        for (label, c) in layer_cases() {
+            let schedule = Schedule::for_rows(c.seq().total_queries());
+            let want = c.run(path, schedule, None);
+            for plan in &plans {
+                for p in [None, Some(&pool)] {
+                    let got = c.run(Kernels { path, plan: *plan }, schedule, p);
+                    assert!(
+                        same_bits(&got, &want),
+                        "{path:?} {label}: plan {plan:?} differs from the default plan"
                     );
                 }
             }

@@ -233,6 +233,7 @@ impl Layer {
                 None,
                 &mut self.enc,
                 None,
+                &k::LayerPlan::DEFAULT,
             );
         }
     }

@@ -315,6 +315,7 @@ impl Layer {
             None,
             &mut scratch,
             None,
+            &k::LayerPlan::DEFAULT,
         );
         out
     }

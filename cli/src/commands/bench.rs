@@ -32,7 +32,9 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
         }
     };
     let scene = transmotion_cli::synthetic::scene(c, n, &cues)?;
+    let (plan, origin) = super::planning::decide(&model, n)?;
     let mut session = model.session_with_threads(n, o.threads)?;
+    session.set_plan(plan);
     let mut future = vec![[0f64; 2]; c.t_pred];
     let warmup = (o.iters / 10).clamp(3, 50);
     for _ in 0..warmup {
@@ -56,6 +58,7 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
         o.iters,
         warmup
     );
+    print!("{}", super::planning::describe(&plan, &origin));
     println!(
         "min_us={:.1} mean_us={:.1} max_us={:.1}",
         times[0],

@@ -96,7 +96,7 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
         }
         (Some(model), false) => {
             let most = samples.iter().map(|s| s.agents).max().unwrap_or(1);
-            let mut session = model.session_with_threads(most, o.threads)?;
+            let mut session = super::planning::session(model, most, o.threads)?;
             let mut scene = Scene::for_config(model.config());
             for s in &samples {
                 s.fill_scene(&mut scene)?;

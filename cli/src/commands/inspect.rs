@@ -58,6 +58,10 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
         model.copied_tensors(),
         model.transposed_bytes() as f64 / 1e6
     );
+    // The plan sessions of this model run on here, measured for 16 agents
+    // unless TRANSMOTION_PLAN says otherwise.
+    let (plan, origin) = super::planning::decide(&model, 16)?;
+    out.push_str(&super::planning::describe(&plan, &origin));
     outln!(out, "metadata:");
     for (k, v) in &c.raw {
         outln!(out, "  {k} = {v}");

@@ -6,6 +6,7 @@
 mod bench;
 mod eval;
 mod inspect;
+mod planning;
 mod plot;
 mod predict;
 mod stream;

@@ -97,7 +97,7 @@ impl<'m> Predictor<'m> {
         json::parse_scene(text, config, &mut self.scene)?;
         let n = self.scene.agents();
         if self.session.as_ref().is_none_or(|s| s.max_agents() < n) {
-            self.session = Some(self.model.session_with_threads(n, self.threads)?);
+            self.session = Some(super::planning::session(self.model, n, self.threads)?);
         }
         if attention.is_some() && self.maps.as_ref().is_none_or(|m| m.max_agents() < n) {
             self.maps = Some(AttentionMaps::new(self.model, n)?);

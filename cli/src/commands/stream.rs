@@ -109,7 +109,7 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
         .map(|_| Scene::for_config(config))
         .collect();
     let max_agents = capacity.tracks.min(config.person_rows).max(1);
-    let mut session = model.session_with_threads(max_agents, o.threads)?;
+    let mut session = super::planning::session(&model, max_agents, o.threads)?;
     let table = caps.within_table(config.person_rows);
     let neighbours = Neighbours {
         nearest: table.nearest.map(|k| k.min(max_agents - 1)),

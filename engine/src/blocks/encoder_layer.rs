@@ -84,6 +84,9 @@ pub(crate) struct LayerRun<'a> {
     pub ws: &'a mut [f32],
     pub scratch: &'a mut [EncoderScratch],
     pub pool: Option<&'a Pool>,
+    /// The micro-kernel variant of each product (`crate::plan`; the same
+    /// bits on every plan).
+    pub plan: k::LayerPlan,
 }
 
 /// The encoder layers of one transformer (`{prefix}.layers.{i}`).
@@ -162,6 +165,7 @@ impl EncoderStack {
                         run.pool,
                         run.scratch,
                         p,
+                        &run.plan,
                     );
                 }
             }
@@ -176,6 +180,7 @@ impl EncoderStack {
                 run.pool,
                 run.scratch,
                 probe,
+                &run.plan,
             );
             on_layer(i, &next[..rows * self.d]);
             std::mem::swap(&mut cur, &mut next);

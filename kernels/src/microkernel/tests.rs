@@ -5,6 +5,7 @@
 
 use super::{gemm_raw_epilogue, gemm_with, Epilogue};
 use crate::path::{selected, Path};
+use crate::plan::{Gemm, Variant};
 use crate::testing::{assert_close, Rng};
 use crate::view::{RawRows, Rows, RowsMut, Shape};
 
@@ -79,7 +80,7 @@ impl Case {
         want
     }
 
-    fn run(&self, path: Path, accumulate: bool) -> Vec<f32> {
+    fn run(&self, path: impl Into<Gemm>, accumulate: bool) -> Vec<f32> {
         let mut out = self.out.clone();
         gemm_with(
             path,
@@ -477,4 +478,83 @@ fn time_paths_at_engine_shapes() {
         }
         println!("{line}");
     }
+}
+
+/// Every variant (tile shape × prefetch distance) of every SIMD path gives
+/// the default variant's bits, padding untouched, on every row tail of
+/// every tile height (1..=26 rows: two tiles of 12 and a tail), column
+/// tails, depths from 1 to past the prefetch distances, accumulate, replace
+/// and the fused epilogues.
+#[test]
+fn every_variant_gives_the_default_variants_bits() {
+    let simd: Vec<Path> = paths().into_iter().filter(|&p| p != Path::Faer).collect();
+    let mut rng = Rng::new(909);
+    let same = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits());
+    let mut checked = 0;
+    for &path in &simd {
+        let variants = Variant::candidates(path);
+        assert_eq!(variants[0], Variant::DEFAULT, "the default comes first");
+        assert!(variants.len() > 1, "{path:?} has variants to choose from");
+        for m in 1..=26 {
+            for &n in &TAIL_N {
+                let k = [1, 5, 33, 100][m % 4];
+                let case = Case::new(&mut rng, m, k, n, 2);
+                let bias = rng.vec(n, 1.0);
+                let res_rs = n + 3;
+                let residual = rng.vec(m * res_rs, 1.0);
+                let default = Gemm {
+                    path,
+                    variant: Variant::DEFAULT,
+                };
+                let want = [case.run(default, true), case.run(default, false)];
+                let want_ep = fused(&case, default, &bias, Some((&residual, res_rs)), m % 2 == 0);
+                for &variant in &variants[1..] {
+                    let g = Gemm { path, variant };
+                    let label = format!("{path:?} {variant:?} m={m} k={k} n={n}");
+                    assert!(same(&case.run(g, true), &want[0]), "{label}: accumulate");
+                    assert!(same(&case.run(g, false), &want[1]), "{label}: replace");
+                    let got = fused(&case, g, &bias, Some((&residual, res_rs)), m % 2 == 0);
+                    assert!(same(&got, &want_ep), "{label}: bias + residual epilogue");
+                    checked += 1;
+                }
+            }
+        }
+    }
+    println!("{checked} (variant, shape) pairs checked");
+}
+
+/// `out = relu?((residual + bias) + a · b)` in one call on `g`.
+fn fused(
+    case: &Case,
+    g: Gemm,
+    bias: &[f32],
+    residual: Option<(&[f32], usize)>,
+    relu: bool,
+) -> Vec<f32> {
+    let mut out = case.out.clone();
+    let ep = Epilogue::Bias {
+        bias,
+        residual: residual.map(|(r, rs)| Rows::new(r, rs)),
+        relu,
+    };
+    // SAFETY: the m × n block with row stride out_rs lies inside `out`
+    // (Case::new sizes it so), exclusively borrowed here.
+    unsafe {
+        gemm_raw_epilogue(
+            g,
+            RawRows {
+                ptr: out.as_mut_ptr(),
+                rs: case.out_rs,
+            },
+            Rows::new(&case.a, case.a_rs),
+            Rows::new(&case.b, case.b_rs),
+            Shape {
+                m: case.m,
+                k: case.k,
+                n: case.n,
+            },
+            ep,
+        )
+    };
+    out
 }

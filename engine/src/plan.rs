@@ -1,0 +1,545 @@
+//! The kernel planner: which micro-kernel variant each product of the CMT
+//! and of the Social Transformer runs on, chosen by timing them, FFTW-style.
+//!
+//! - [`Plan::FIXED`]: the default variant everywhere (the shapes the kernels
+//!   were tuned with); no timing at all. Every [`crate::Session`] starts on it.
+//! - [`Plan::measure`]: times every variant ([`k::Variant::candidates`]) on
+//!   the products this model and session size run, once, bounded
+//!   ([`MEASURE_BUDGET`]), and keeps for each product the fastest, but only
+//!   where it beats the default by [`MARGIN`] ([`choose`]): the plan never
+//!   picks a variant measured slower than the default.
+//! - [`Plan::save`] / [`Plan::load`]: a small text file keyed by the CPU and
+//!   the model's shape, so that a vehicle can use the same plan on every boot
+//!   ([`PlanKey`]; a plan for another CPU or model is refused).
+//!
+//! Every variant computes every element in the same order, so **a plan
+//! changes no result, only the time**: the bits are the same on every plan
+//! (`tests/plans.rs` runs the golden fixtures on each).
+
+use std::fmt::Write as _;
+use std::path::Path as FsPath;
+use std::time::{Duration, Instant};
+
+use transmotion_kernels as k;
+
+use crate::config::Config;
+use crate::error::{Error, Result};
+
+/// The longest a [`Plan::measure`] aims to take (the timing loops stop
+/// short of it; set-up and the first call of each product add a little).
+pub const MEASURE_BUDGET: Duration = Duration::from_millis(40);
+
+/// A variant replaces the default only when measured at least this much
+/// faster (a fraction of the default's time): below it the difference is
+/// within this host's noise, and the default is kept.
+pub const MARGIN: f64 = 0.03;
+
+/// Rows of one linear-layer call (the encoder's row blocks and tiles).
+const BLOCK_ROWS: usize = 64;
+/// Columns of one weight panel (`k::PANEL`).
+const PANEL: usize = 64;
+/// Keys of one attention tile beyond a whole row (`k::ATTENTION_KEY_TILE`).
+const KEY_TILE: usize = 256;
+
+/// The two encoder stacks a plan covers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Stack {
+    /// The Cross-Modality Transformer (per agent).
+    Cmt,
+    /// The Social Transformer (per scene).
+    St,
+}
+
+impl Stack {
+    pub const ALL: [Stack; 2] = [Stack::Cmt, Stack::St];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Stack::Cmt => "cmt",
+            Stack::St => "st",
+        }
+    }
+}
+
+/// The micro-kernel variant of every product of the CMT's and the ST's
+/// layers (all layers of a stack share one [`k::LayerPlan`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Plan {
+    pub cmt: k::LayerPlan,
+    pub st: k::LayerPlan,
+}
+
+impl Default for Plan {
+    fn default() -> Self {
+        Plan::FIXED
+    }
+}
+
+/// What a plan is valid for: the CPU (model name, family / model / stepping,
+/// the kernel path) and the model's shape. [`Plan::load`] refuses a file
+/// written for another key.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct PlanKey {
+    pub cpu: String,
+    pub path: &'static str,
+    pub model: String,
+}
+
+impl PlanKey {
+    /// The key of this machine and `config`.
+    pub fn here(config: &Config) -> PlanKey {
+        PlanKey {
+            cpu: cpu_name(),
+            path: k::kernel_path(),
+            model: format!(
+                "d_model={} heads={} ff={} seq={} frames={} cmt_layers={} st_layers={}",
+                config.d_model,
+                config.num_heads,
+                config.dim_feedforward,
+                config.seq_len(),
+                config.t_total(),
+                config.num_layers_local,
+                config.num_layers_global
+            ),
+        }
+    }
+}
+
+/// One timed product of [`Plan::measure`].
+#[derive(Clone, Debug)]
+pub struct SiteTiming {
+    pub stack: Stack,
+    pub site: k::Site,
+    pub shape: k::ProductShape,
+    /// Seconds per call of the default variant, and of the chosen one.
+    pub default_s: f64,
+    pub chosen: k::Variant,
+    pub chosen_s: f64,
+    /// Every candidate's seconds per call, the default first.
+    pub candidates: Vec<(k::Variant, f64)>,
+}
+
+/// A measured plan and how it was chosen.
+#[derive(Clone, Debug)]
+pub struct PlanReport {
+    pub plan: Plan,
+    pub sites: Vec<SiteTiming>,
+    /// Wall time of the measurement.
+    pub elapsed: Duration,
+}
+
+impl Plan {
+    /// The default variant on every product: no timing.
+    pub const FIXED: Plan = Plan {
+        cmt: k::LayerPlan::DEFAULT,
+        st: k::LayerPlan::DEFAULT,
+    };
+
+    /// The layer plan of `stack`.
+    pub fn layer(&self, stack: Stack) -> &k::LayerPlan {
+        match stack {
+            Stack::Cmt => &self.cmt,
+            Stack::St => &self.st,
+        }
+    }
+
+    fn layer_mut(&mut self, stack: Stack) -> &mut k::LayerPlan {
+        match stack {
+            Stack::Cmt => &mut self.cmt,
+            Stack::St => &mut self.st,
+        }
+    }
+
+    /// Times every variant on the products a session of `config` for
+    /// scenes of up to `max_agents` agents runs, once each shape, and keeps
+    /// the fastest per product where it beats the default by [`MARGIN`]
+    /// ([`choose`]). Runs on the calling thread, in about
+    /// [`MEASURE_BUDGET`]. On the portable kernel path there is nothing to
+    /// choose: the fixed plan, untimed.
+    pub fn measure(config: &Config, max_agents: usize) -> PlanReport {
+        let start = Instant::now();
+        let path = selected_path();
+        let candidates = k::Variant::candidates(path);
+        let products = products(config, max_agents.max(1));
+        let mut plan = Plan::FIXED;
+        if candidates.len() < 2 {
+            return PlanReport {
+                plan,
+                sites: Vec::new(),
+                elapsed: start.elapsed(),
+            };
+        }
+        let shapes: Vec<k::ProductShape> = products.iter().map(|p| p.2).collect();
+        let mut bufs = k::TimingBuffers::for_shapes(&shapes);
+        // Distinct shapes are timed once, the budget shared among them.
+        let mut unique: Vec<k::ProductShape> = Vec::new();
+        for s in &shapes {
+            if !unique.contains(s) {
+                unique.push(*s);
+            }
+        }
+        let per_pair = MEASURE_BUDGET.as_secs_f64() / (unique.len() * candidates.len()) as f64;
+        let mut timed: Vec<(k::ProductShape, Vec<(k::Variant, f64)>)> = Vec::new();
+        for &shape in &unique {
+            // The candidates in rounds, so that a slow spell of the host
+            // falls on all of them rather than on one.
+            let probe = k::time_variant(
+                k::Gemm {
+                    path,
+                    variant: k::Variant::DEFAULT,
+                },
+                shape,
+                &mut bufs,
+                1,
+            );
+            let reps = ((per_pair / probe.max(1e-7)) as usize / 2).clamp(2, 200);
+            let mut best = vec![f64::INFINITY; candidates.len()];
+            for _round in 0..2 {
+                for (i, &variant) in candidates.iter().enumerate() {
+                    let t = k::time_variant(k::Gemm { path, variant }, shape, &mut bufs, reps);
+                    best[i] = best[i].min(t);
+                }
+            }
+            timed.push((shape, candidates.iter().copied().zip(best).collect()));
+        }
+        let mut sites = Vec::with_capacity(products.len());
+        for (stack, site, shape) in products {
+            let times = &timed
+                .iter()
+                .find(|(s, _)| *s == shape)
+                .expect("timed above")
+                .1;
+            let chosen = choose(times);
+            plan.layer_mut(stack).set(site, chosen);
+            let time_of = |v: k::Variant| {
+                times
+                    .iter()
+                    .find(|(c, _)| *c == v)
+                    .map_or(f64::NAN, |c| c.1)
+            };
+            sites.push(SiteTiming {
+                stack,
+                site,
+                shape,
+                default_s: time_of(k::Variant::DEFAULT),
+                chosen,
+                chosen_s: time_of(chosen),
+                candidates: times.clone(),
+            });
+        }
+        PlanReport {
+            plan,
+            sites,
+            elapsed: start.elapsed(),
+        }
+    }
+
+    /// The plan as the text [`Plan::load`] reads, for `key`.
+    pub fn to_text(&self, key: &PlanKey) -> String {
+        let mut s = String::new();
+        let _ = writeln!(
+            s,
+            "# transmotion kernel plan (every plan gives the same bits; only speed differs)"
+        );
+        let _ = writeln!(s, "cpu {}", key.cpu);
+        let _ = writeln!(s, "path {}", key.path);
+        let _ = writeln!(s, "model {}", key.model);
+        for stack in Stack::ALL {
+            for site in k::Site::ALL {
+                let v = self.layer(stack).get(site);
+                let _ = writeln!(
+                    s,
+                    "{}.{} tile={} prefetch={}",
+                    stack.name(),
+                    site.name(),
+                    v.tile,
+                    v.prefetch
+                );
+            }
+        }
+        s
+    }
+
+    /// Parses [`Plan::to_text`]'s output, refusing a plan written for
+    /// another key (CPU, kernel path or model shape) or holding an unknown
+    /// variant. Sites the text does not name keep the default.
+    pub fn from_text(text: &str, key: &PlanKey) -> Result<Plan> {
+        let bad = |line: usize, problem: String| Error::Plan { line, problem };
+        let mut plan = Plan::FIXED;
+        let (mut cpu, mut path, mut model) = (None, None, None);
+        for (i, raw) in text.lines().enumerate() {
+            let n = i + 1;
+            let line = raw.trim();
+            if line.is_empty() || line.starts_with('#') {
+                continue;
+            }
+            let (word, rest) = line.split_once(' ').unwrap_or((line, ""));
+            match word {
+                "cpu" => cpu = Some(rest.trim().to_string()),
+                "path" => path = Some(rest.trim().to_string()),
+                "model" => model = Some(rest.trim().to_string()),
+                _ => {
+                    let (stack, site) = word
+                        .split_once('.')
+                        .ok_or_else(|| bad(n, format!("unknown line `{word}`")))?;
+                    let stack = Stack::ALL
+                        .into_iter()
+                        .find(|s| s.name() == stack)
+                        .ok_or_else(|| bad(n, format!("unknown stack `{stack}`")))?;
+                    let site = k::Site::from_name(site)
+                        .ok_or_else(|| bad(n, format!("unknown product `{site}`")))?;
+                    let mut v = k::Variant::DEFAULT;
+                    let (mut tile, mut prefetch) = (false, false);
+                    for field in rest.split_whitespace() {
+                        let (name, value) = field
+                            .split_once('=')
+                            .ok_or_else(|| bad(n, format!("expected name=value, got `{field}`")))?;
+                        let value: u8 = value
+                            .parse()
+                            .map_err(|_| bad(n, format!("`{name}` is not a number 0..=255")))?;
+                        match name {
+                            "tile" => (v.tile, tile) = (value, true),
+                            "prefetch" => (v.prefetch, prefetch) = (value, true),
+                            _ => return Err(bad(n, format!("unknown field `{name}`"))),
+                        }
+                    }
+                    if !(tile && prefetch && v.is_valid()) {
+                        return Err(bad(
+                            n,
+                            format!("needs tile=0..{} and prefetch=N", k::TILES - 1),
+                        ));
+                    }
+                    plan.layer_mut(stack).set(site, v);
+                }
+            }
+        }
+        let check = |what: &str, got: Option<String>, want: &str| match got {
+            Some(g) if g == want => Ok(()),
+            Some(g) => Err(bad(
+                0,
+                format!("written for {what} `{g}`, this is `{want}`"),
+            )),
+            None => Err(bad(0, format!("no `{what}` line"))),
+        };
+        check("cpu", cpu, &key.cpu)?;
+        check("path", path, key.path)?;
+        check("model", model, &key.model)?;
+        Ok(plan)
+    }
+
+    /// Writes the plan for `config` on this machine to `file`.
+    pub fn save(&self, file: impl AsRef<FsPath>, config: &Config) -> Result<()> {
+        let file = file.as_ref();
+        std::fs::write(file, self.to_text(&PlanKey::here(config))).map_err(|source| Error::Io {
+            path: file.to_path_buf(),
+            source,
+        })
+    }
+
+    /// Reads a plan [`Plan::save`] wrote for `config` on this machine (an
+    /// error for a plan of another CPU, kernel path or model).
+    pub fn load(file: impl AsRef<FsPath>, config: &Config) -> Result<Plan> {
+        let file = file.as_ref();
+        let text = std::fs::read_to_string(file).map_err(|source| Error::Io {
+            path: file.to_path_buf(),
+            source,
+        })?;
+        Plan::from_text(&text, &PlanKey::here(config))
+    }
+
+    /// One line per stack, each product's variant on this machine's path:
+    /// `cmt: kv 6x16/pf24, q 6x16/pf24, ...`.
+    pub fn describe(&self) -> String {
+        let path = selected_path();
+        Stack::ALL
+            .iter()
+            .map(|&stack| {
+                let sites: Vec<String> = k::Site::ALL
+                    .iter()
+                    .map(|&site| {
+                        format!(
+                            "{} {}",
+                            site.name(),
+                            self.layer(stack).get(site).describe(path)
+                        )
+                    })
+                    .collect();
+                format!("{}: {}", stack.name(), sites.join(", "))
+            })
+            .collect::<Vec<_>>()
+            .join("\n")
+    }
+}
+
+/// The variant to keep from `times` (`(variant, seconds per call)`, the
+/// default first): the fastest, if it is at least [`MARGIN`] faster than
+/// the default; otherwise the default. Never one measured slower than the
+/// default.
+pub fn choose(times: &[(k::Variant, f64)]) -> k::Variant {
+    let default = times
+        .iter()
+        .find(|(v, _)| *v == k::Variant::DEFAULT)
+        .map_or(f64::INFINITY, |t| t.1);
+    let best = times
+        .iter()
+        .filter(|(_, t)| t.is_finite())
+        .min_by(|a, b| a.1.total_cmp(&b.1));
+    match best {
+        Some(&(v, t)) if t < default * (1.0 - MARGIN) => v,
+        _ => k::Variant::DEFAULT,
+    }
+}
+
+/// The products a session of `config` for up to `max_agents` agents runs,
+/// one per (stack, site), at the size of one kernel call:
+///
+/// - linear layers: a row block (at most 64 rows: a CMT chunk's rows, or
+///   the ST's `max_agents · frames`) times one 64-column weight panel;
+/// - attention: a query block against one sequence's keys: the CMT's
+///   `seq` tokens, the ST's `max_agents · frames` (in tiles of 256 past
+///   512 keys).
+fn products(c: &Config, max_agents: usize) -> Vec<(Stack, k::Site, k::ProductShape)> {
+    let (d, f, dh) = (c.d_model, c.dim_feedforward, c.d_model / c.num_heads.max(1));
+    let panel = |n: usize| n.min(PANEL);
+    let mut out = Vec::new();
+    for stack in Stack::ALL {
+        let (rows, keys) = match stack {
+            Stack::Cmt => (c.seq_len() * max_agents.min(64), c.seq_len()),
+            Stack::St => (c.t_total() * max_agents, c.t_total() * max_agents),
+        };
+        let m = rows.clamp(1, BLOCK_ROWS);
+        let bq = keys.clamp(1, BLOCK_ROWS).min(m);
+        let keys = if keys > 512 { KEY_TILE } else { keys.max(1) };
+        for site in k::Site::ALL {
+            let shape = |m: usize, k: usize, n: usize, b_rs: usize| k::ProductShape {
+                m,
+                k,
+                n,
+                b_rs,
+                // Weights come from further away than the keys and values just computed.
+                cold: !matches!(site, k::Site::Scores | k::Site::Context),
+            };
+            let s = match site {
+                k::Site::KeysValues | k::Site::Queries | k::Site::OutProj => {
+                    shape(m, d, panel(d), panel(d))
+                }
+                k::Site::Ff1 => shape(m, d, panel(f), panel(f)),
+                k::Site::Ff2 => shape(m, f, panel(d), panel(d)),
+                k::Site::Scores => shape(bq, dh, keys, keys),
+                k::Site::Context => shape(bq, keys, dh, 2 * d),
+            };
+            out.push((stack, site, s));
+        }
+    }
+    out
+}
+
+/// The kernel path this process runs.
+fn selected_path() -> k::Path {
+    match k::kernel_path() {
+        "avx512" => k::Path::Avx512,
+        "avx2" => k::Path::Avx2Fma,
+        _ => k::Path::Faer,
+    }
+}
+
+/// `"AMD EPYC (family 25 model 1 stepping 1)"`: the first CPU's model name
+/// and numbers from `/proc/cpuinfo`, or the architecture where there is none.
+fn cpu_name() -> String {
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |name: &str| {
+        info.lines()
+            .find(|l| l.split(':').next().is_some_and(|k| k.trim() == name))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_string())
+    };
+    match field("model name") {
+        Some(name) => format!(
+            "{name} (family {} model {} stepping {})",
+            field("cpu family").unwrap_or_default(),
+            field("model").unwrap_or_default(),
+            field("stepping").unwrap_or_default()
+        ),
+        None => std::env::consts::ARCH.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn v(tile: u8, prefetch: u8) -> k::Variant {
+        k::Variant { tile, prefetch }
+    }
+
+    #[test]
+    fn choose_keeps_the_default_unless_clearly_faster() {
+        let d = k::Variant::DEFAULT;
+        // Faster by more than the margin: taken.
+        assert_eq!(
+            choose(&[(d, 1.0), (v(1, 24), 0.9), (v(2, 0), 0.95)]),
+            v(1, 24)
+        );
+        // Faster by less than the margin: the default stays.
+        assert_eq!(choose(&[(d, 1.0), (v(1, 24), 0.99)]), d);
+        // Slower: the default stays.
+        assert_eq!(choose(&[(d, 1.0), (v(1, 24), 1.5)]), d);
+        // Never a variant slower than the default, whatever the order.
+        for times in [
+            vec![(v(2, 48), 0.5), (d, 0.4), (v(1, 0), 0.6)],
+            vec![(d, 2.0), (v(1, 0), f64::NAN), (v(2, 0), 1.0)],
+        ] {
+            let c = choose(&times);
+            let t = |x: k::Variant| times.iter().find(|p| p.0 == x).unwrap().1;
+            assert!(c == d || t(c) < t(d), "{c:?} chosen from {times:?}");
+        }
+    }
+
+    #[test]
+    fn plan_text_round_trips_and_refuses_other_keys() {
+        let key = PlanKey {
+            cpu: "Some CPU (family 1 model 2 stepping 3)".into(),
+            path: "avx2",
+            model: "d_model=64".into(),
+        };
+        let mut plan = Plan::FIXED;
+        plan.cmt.set(k::Site::Ff1, v(1, 0));
+        plan.st.set(k::Site::Context, v(2, 48));
+        let text = plan.to_text(&key);
+        assert_eq!(Plan::from_text(&text, &key).unwrap(), plan);
+        for other in [
+            PlanKey {
+                cpu: "Another CPU".into(),
+                ..key.clone()
+            },
+            PlanKey {
+                path: "avx512",
+                ..key.clone()
+            },
+            PlanKey {
+                model: "d_model=128".into(),
+                ..key.clone()
+            },
+        ] {
+            let e = Plan::from_text(&text, &other).unwrap_err().to_string();
+            assert!(e.contains("written for"), "{e}");
+        }
+        for (bad, says) in [
+            (
+                text.replace("st.context tile=2", "st.context tile=9"),
+                "needs tile",
+            ),
+            (
+                text.replace("cmt.ff1 tile=1 prefetch=0", "cmt.ff1 tile=1"),
+                "needs tile",
+            ),
+            (text.replace("cmt.kv", "cmt.kw"), "unknown product `kw`"),
+            (text.replace("st.q ", "xt.q "), "unknown stack `xt`"),
+            (text.replace("prefetch=0", "prefetch=-1"), "not a number"),
+            (text.replace("cpu ", "# cpu "), "no `cpu` line"),
+        ] {
+            let e = Plan::from_text(&bad, &key).unwrap_err().to_string();
+            assert!(e.contains(says), "{says}: got {e}");
+        }
+    }
+}

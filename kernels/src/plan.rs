@@ -1,0 +1,223 @@
+//! Kernel variants, and plans that pick one per product of an encoder layer.
+//!
+//! A [`Variant`] is one way to run the register-tiled micro-kernel: its tile
+//! shape ([`Variant::tile`], an index into the path's table of shapes,
+//! [`tile_shape`]) and how far ahead it prefetches `b`
+//! ([`Variant::prefetch`], in rows of `b`; 0 = none). Every variant computes
+//! every element in the same order (`acc = 0; for p in 0..k { acc =
+//! fma(a[i,p], b[p,j], acc) }`, then the epilogue), so **every variant gives
+//! the same bits**; they differ only in how the elements are grouped into
+//! tiles and what is prefetched, i.e. in speed. On the portable path the
+//! variant is ignored (faer's GEMM runs).
+//!
+//! A [`LayerPlan`] holds one variant for each product ([`Site`]) of an
+//! encoder layer; [`Kernels`] is a path with a layer plan, what the encoder
+//! layer runs on. Choosing the variants (by timing them) is the engine's
+//! planner (`transmotion::plan`); the kernels crate only runs them and
+//! times one product (`timing`: [`crate::time_variant`]).
+
+use crate::path::Path;
+
+/// Rows of `b` prefetched ahead, as the fixed default uses.
+pub const DEFAULT_PREFETCH: u8 = 24;
+
+/// The prefetch distances a planner tries (rows of `b`; 0 = no prefetch).
+pub const PREFETCH_CHOICES: [u8; 3] = [DEFAULT_PREFETCH, 0, 48];
+
+/// Tile shapes per SIMD path (index = [`Variant::tile`]).
+pub const TILES: usize = 3;
+
+/// One way of running the micro-kernel: a tile shape and a prefetch
+/// distance. Bit-identical to every other variant (module docs).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Variant {
+    /// Index into the path's tile shapes ([`tile_shape`]), `< TILES`.
+    pub tile: u8,
+    /// Rows of `b` the first row tile of a strip prefetches ahead of its
+    /// loads (0: none).
+    pub prefetch: u8,
+}
+
+impl Variant {
+    /// The fixed default: the tile shape and prefetch distance the kernels
+    /// were tuned with (on Zen 4).
+    pub const DEFAULT: Variant = Variant {
+        tile: 0,
+        prefetch: DEFAULT_PREFETCH,
+    };
+
+    /// Every variant a planner tries on a path: the default first.
+    pub fn candidates(path: Path) -> Vec<Variant> {
+        if path == Path::Faer {
+            return vec![Variant::DEFAULT];
+        }
+        let mut all = Vec::with_capacity(TILES * PREFETCH_CHOICES.len());
+        for tile in 0..TILES as u8 {
+            for prefetch in PREFETCH_CHOICES {
+                all.push(Variant { tile, prefetch });
+            }
+        }
+        all
+    }
+
+    /// Whether this variant exists (a tile index in range).
+    pub fn is_valid(self) -> bool {
+        (self.tile as usize) < TILES
+    }
+
+    /// `"6x16/pf24"`: the tile's rows × columns on `path`, and the prefetch.
+    pub fn describe(self, path: Path) -> String {
+        let (r, c) = tile_shape(path, self.tile);
+        format!("{r}x{c}/pf{}", self.prefetch)
+    }
+}
+
+impl Default for Variant {
+    fn default() -> Self {
+        Variant::DEFAULT
+    }
+}
+
+/// `(rows, columns)` of the tile `tile` on `path` (the full-width tile; a
+/// strip of at most 32 columns of AVX-512's 6 × 64 uses 8 rows). The
+/// portable path has no tiles: `(0, 0)`.
+pub fn tile_shape(path: Path, tile: u8) -> (usize, usize) {
+    match (path, tile) {
+        (Path::Avx512, 0) => (6, 64),
+        (Path::Avx512, 1) => (12, 32),
+        (Path::Avx512, _) => (8, 48),
+        (Path::Avx2Fma, 0) => (6, 16),
+        (Path::Avx2Fma, 1) => (4, 24),
+        (Path::Avx2Fma, _) => (5, 16),
+        (Path::Faer, _) => (0, 0),
+    }
+}
+
+/// The products of one encoder layer, each of which a plan gives a variant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Site {
+    /// Keys and values: `x · [Wkᵀ | Wvᵀ]` (k = D, n = D each).
+    KeysValues,
+    /// Queries: `x · Wqᵀ` (k = D, n = D).
+    Queries,
+    /// Attention scores `Q_h · K_hᵀ` (k = D / heads, n = keys).
+    Scores,
+    /// Attention context `P · V_h` (k = keys, n = D / heads).
+    Context,
+    /// Out-projection with the residual (k = D, n = D).
+    OutProj,
+    /// Feed-forward `linear1` with ReLU (k = D, n = F).
+    Ff1,
+    /// Feed-forward `linear2` with the residual (k = F, n = D).
+    Ff2,
+}
+
+impl Site {
+    /// Every site, in the order of a layer's computation.
+    pub const ALL: [Site; 7] = [
+        Site::KeysValues,
+        Site::Queries,
+        Site::Scores,
+        Site::Context,
+        Site::OutProj,
+        Site::Ff1,
+        Site::Ff2,
+    ];
+
+    /// Short name (plan files, `inspect`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Site::KeysValues => "kv",
+            Site::Queries => "q",
+            Site::Scores => "scores",
+            Site::Context => "context",
+            Site::OutProj => "out",
+            Site::Ff1 => "ff1",
+            Site::Ff2 => "ff2",
+        }
+    }
+
+    /// The site named `name` ([`Site::name`]).
+    pub fn from_name(name: &str) -> Option<Site> {
+        Site::ALL.into_iter().find(|s| s.name() == name)
+    }
+
+    fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// One variant per [`Site`] of an encoder layer.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub struct LayerPlan {
+    variants: [Variant; 7],
+}
+
+impl LayerPlan {
+    /// Every site on the default variant.
+    pub const DEFAULT: LayerPlan = LayerPlan {
+        variants: [Variant::DEFAULT; 7],
+    };
+
+    /// Every site on `v`.
+    pub fn uniform(v: Variant) -> LayerPlan {
+        LayerPlan { variants: [v; 7] }
+    }
+
+    /// The variant of `site`.
+    #[inline]
+    pub fn get(&self, site: Site) -> Variant {
+        self.variants[site.index()]
+    }
+
+    /// Sets the variant of `site`.
+    pub fn set(&mut self, site: Site, v: Variant) {
+        self.variants[site.index()] = v;
+    }
+}
+
+/// A kernel path with the variant to run each product of a layer on: what
+/// the encoder layer and the attention and feed-forward kernels take. A
+/// bare [`Path`] converts to it with the default plan.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Kernels {
+    pub path: Path,
+    pub plan: LayerPlan,
+}
+
+impl Kernels {
+    /// The micro-kernel call of `site`.
+    #[inline]
+    pub fn gemm(&self, site: Site) -> Gemm {
+        Gemm {
+            path: self.path,
+            variant: self.plan.get(site),
+        }
+    }
+}
+
+impl From<Path> for Kernels {
+    fn from(path: Path) -> Self {
+        Kernels {
+            path,
+            plan: LayerPlan::DEFAULT,
+        }
+    }
+}
+
+/// One micro-kernel call's path and variant. A bare [`Path`] converts to it
+/// with the default variant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Gemm {
+    pub path: Path,
+    pub variant: Variant,
+}
+
+impl From<Path> for Gemm {
+    fn from(path: Path) -> Self {
+        Gemm {
+            path,
+            variant: Variant::DEFAULT,
+        }
+    }
+}

@@ -1,0 +1,160 @@
+//! Kernel plans change no bits: every golden fixture case, predicted on every
+//! plan (each micro-kernel variant on every product, plans mixing variants
+//! across products, and one measured on this machine), gives exactly the
+//! fixed plan's output, which is itself within the golden tolerance of the
+//! PyTorch reference. One and two threads; `predict` and `predict_all`.
+
+mod common;
+
+use common::*;
+use transmotion::plan::Stack;
+use transmotion::{Model, Plan};
+use transmotion_kernels::{LayerPlan, Path, Site, Variant};
+
+fn selected_path() -> Path {
+    match transmotion_kernels::kernel_path() {
+        "avx512" => Path::Avx512,
+        "avx2" => Path::Avx2Fma,
+        _ => Path::Faer,
+    }
+}
+
+/// The plans to run: each variant everywhere, then plans giving each
+/// product of each stack a different variant.
+fn plans(path: Path) -> Vec<(String, Plan)> {
+    let variants = Variant::candidates(path);
+    let mut out: Vec<(String, Plan)> = variants
+        .iter()
+        .map(|&v| {
+            let layer = LayerPlan::uniform(v);
+            (
+                v.describe(path),
+                Plan {
+                    cmt: layer,
+                    st: layer,
+                },
+            )
+        })
+        .collect();
+    for shift in 1..variants.len() {
+        let mut plan = Plan::FIXED;
+        for (s, stack) in Stack::ALL.into_iter().enumerate() {
+            for (i, site) in Site::ALL.into_iter().enumerate() {
+                let v = variants[(i + s + shift) % variants.len()];
+                match stack {
+                    Stack::Cmt => plan.cmt.set(site, v),
+                    Stack::St => plan.st.set(site, v),
+                }
+            }
+        }
+        out.push((format!("mixed {shift}"), plan));
+    }
+    out
+}
+
+#[test]
+fn every_plan_gives_the_fixed_plans_bits_on_the_golden_fixtures() {
+    let path = selected_path();
+    let plans = plans(path);
+    println!("kernel path {path:?}: {} plans", plans.len());
+    let mut checked = 0;
+    for file in case_files(|name| !name.contains("-orig.")) {
+        let f = CaseFile::read(&file);
+        let model = Model::load(fixtures_dir().join(f.weights_name())).unwrap();
+        let config = model.config().clone();
+        let cases = f.cases();
+        let max_n = cases.iter().map(|c| c.agents).max().unwrap_or(1);
+        let mut measured = model.session(max_n).unwrap();
+        let report = measured.measure_plan();
+        let mut all_plans = plans.clone();
+        all_plans.push(("measured".into(), report.plan));
+        for threads in [1, 2] {
+            let mut session = model.session_with_threads(max_n, threads).unwrap();
+            for case in &cases {
+                let scene = f.scene(case, &config);
+                let run = |session: &mut transmotion::Session<'_>| {
+                    let mut one = vec![[0f64; 2]; config.t_pred];
+                    session
+                        .predict_agent(&scene, case.primary, &mut one)
+                        .unwrap();
+                    let mut all = vec![[0f64; 2]; case.agents * config.t_pred];
+                    if case.all {
+                        session.predict_all(&scene, &mut all).unwrap();
+                    }
+                    (one, all)
+                };
+                session.set_plan(Plan::FIXED);
+                let want = run(&mut session);
+                // The fixed plan is the reference's prediction.
+                let name = format!("{}.prediction", case.name);
+                compare(&name, &flatten(&want.0), &f.expect(&name).1, PREDICTION_M).unwrap();
+                for (label, plan) in &all_plans {
+                    session.set_plan(*plan);
+                    assert_eq!(session.plan(), *plan);
+                    let got = run(&mut session);
+                    assert!(
+                        got == want,
+                        "{}: plan {label} ({threads} threads) differs from the fixed plan",
+                        case.name
+                    );
+                    checked += 1;
+                }
+            }
+        }
+    }
+    assert!(checked > 0, "no fixture case was run");
+    println!("{checked} (case, plan, threads) runs, all bit-identical");
+}
+
+#[test]
+fn a_measured_plan_is_bounded_reported_and_saved() {
+    let file = case_files(|name| !name.contains("-orig."))
+        .into_iter()
+        .next()
+        .expect("a fixture file");
+    let f = CaseFile::read(&file);
+    let model = Model::load(fixtures_dir().join(f.weights_name())).unwrap();
+    let config = model.config();
+    let report = Plan::measure(config, 16);
+    println!(
+        "measured in {:?}:\n{}",
+        report.elapsed,
+        report.plan.describe()
+    );
+    if selected_path() == Path::Faer {
+        assert!(report.sites.is_empty() && report.plan == Plan::FIXED);
+        return;
+    }
+    // Every product of both stacks timed, the default among the candidates,
+    // and no choice measured slower than the default.
+    assert_eq!(report.sites.len(), 2 * Site::ALL.len());
+    for s in &report.sites {
+        assert_eq!(s.candidates[0].0, Variant::DEFAULT);
+        assert!(s.candidates.len() > 1);
+        assert!(
+            s.chosen == Variant::DEFAULT || s.chosen_s < s.default_s,
+            "{:?} {:?}: chose {:?} at {} s over the default's {} s",
+            s.stack,
+            s.site,
+            s.chosen,
+            s.chosen_s,
+            s.default_s
+        );
+        assert_eq!(report.plan.layer(s.stack).get(s.site), s.chosen);
+    }
+    // Saved and loaded: the same plan; refused for another model's shape.
+    let dir = std::env::temp_dir().join(format!("transmotion-plan-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("plan.txt");
+    report.plan.save(&path, config).unwrap();
+    assert_eq!(Plan::load(&path, config).unwrap(), report.plan);
+    let mut other = config.clone();
+    other.dim_feedforward += 1;
+    let e = Plan::load(&path, &other).unwrap_err().to_string();
+    assert!(e.contains("written for model"), "{e}");
+    let e = Plan::load(dir.join("missing.txt"), config)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("missing.txt"), "{e}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
