@@ -985,6 +985,20 @@ def render(args, command, started, finished, mach, vers, samples, checks, rows, 
              "limit ratio use it. Under the shared load it is below the machine's undisturbed peak, so "
              "\"% of peak\" is relative to what the machine typically delivered during this run; a row can exceed "
              "100% when it ran in a faster spell than the median sample.\n")
+    # Which of the two peak lines is the limit here: the GEMM is the achievable rate (it is what the limit
+    # ratio uses); the register-only FMA loop says whether that GEMM is held back by the FMA ports or by
+    # the loads and caches on this CPU.
+    fma1 = max(ps["fma_1t_gflops"], pe["fma_1t_gflops"])
+    gemm_share = max(ps["gemm_1t_gflops"], pe["gemm_1t_gflops"], ps["torch_1t_gflops"], pe["torch_1t_gflops"]) / fma1 \
+        if fma1 > 0 else float("nan")
+    bound = ("the FMA ports: a large GEMM keeps them nearly as busy as a loop with no loads at all"
+             if gemm_share >= 0.85 else
+             "the loads and caches rather than the FMA ports: no GEMM here keeps the FMA units as busy as the "
+             "register-only loop")
+    L.append(f"**Which line is the limit on this CPU:** the GEMM peak (above, median of the samples). The best "
+             f"1-thread GEMM sample reaches {100 * gemm_share:.0f}% of the register-only FMA loop "
+             f"({fma1:.1f} GFLOPS), so what bounds a large product here is {bound}. The FMA loop is an upper "
+             "bound no product with operands in memory reaches; the limit ratios use the GEMM.\n")
     L.append(f"**On-CPU peak: {peak_cpu:.1f} GFLOPS on 1 thread** (median of the samples): the same GEMMs over the "
              "calling thread's "
              "on-CPU time (`CLOCK_THREAD_CPUTIME_ID`), which leaves out the time the thread waited for a core "

@@ -6,8 +6,12 @@
 //!
 //! ```sh
 //! cargo bench --bench engine_times -- --weights W --agents N [--threads T] [--iters K] [--warmup W]
-//!                                      [--gap-ms G] [--pin C0,C1,...]
+//!                                      [--gap-ms G] [--pin C0,C1,...] [--plan measure|fixed|FILE]
 //! ```
+//!
+//! `--plan` is the kernel plan the session runs on (`transmotion::plan`):
+//! measured when the session is made (the default, as the CLI does), the
+//! fixed default, or read from a plan file.
 //!
 //! `--gap-ms G` sleeps G ms before each timed call (predictions spaced out,
 //! as every frame of a live system, instead of back to back: the pool's
@@ -16,7 +20,7 @@
 //! the first); `--threads` is then the number of CPUs given.
 //!
 //! Output lines:
-//! `threads_effective=<t>` (`Session::threads()`),
+//! `threads_effective=<t>` (`Session::threads()`), `plan=<variants per stack>`,
 //! `prediction=x,y;x,y;...` (the primary's world-coordinate prediction, shortest
 //! round-trip f32), `times_us=<t1>,<t2>,...` (wall clock per call) and, on Linux,
 //! `cpu_us=...`: the calling thread's on-CPU time per call (CLOCK_THREAD_CPUTIME_ID), which on a
@@ -34,7 +38,7 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let (mut weights, mut agents, mut threads, mut iters, mut warmup) =
         (None, 1usize, 1usize, 100usize, None);
-    let (mut gap_ms, mut pin) = (0u64, None::<Vec<usize>>);
+    let (mut gap_ms, mut pin, mut plan) = (0u64, None::<Vec<usize>>, "measure".to_string());
     while let Some(a) = args.next() {
         let mut value = || args.next().unwrap_or_else(|| panic!("{a} needs a value"));
         match a.as_str() {
@@ -44,6 +48,7 @@ fn main() {
             "--iters" => iters = value().parse().expect("--iters K"),
             "--warmup" => warmup = Some(value().parse().expect("--warmup W")),
             "--gap-ms" => gap_ms = value().parse().expect("--gap-ms G"),
+            "--plan" => plan = value(),
             "--pin" => {
                 pin = Some(
                     value()
@@ -69,6 +74,7 @@ fn main() {
                 .unwrap_or_else(|e| panic!("--pin: {e}"))
         }
     };
+    let plan = common::apply_plan(&mut session, &plan, &model);
     let effective = session.threads();
     let mut future = vec![[0f64; 2]; c.t_pred];
     // The printed prediction: always computed, also with --iters 0 --warmup 0.
@@ -93,6 +99,7 @@ fn main() {
         black_box(&future);
     }
     println!("threads_effective={effective}");
+    println!("plan={plan}");
     let pred: Vec<String> = future
         .iter()
         .map(|p| format!("{:?},{:?}", p[0], p[1]))

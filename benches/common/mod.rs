@@ -15,6 +15,23 @@ pub fn session(model: &Model, n: usize, threads: usize) -> Session<'_> {
         .unwrap_or_else(|e| panic!("session for {n} agents on {threads} threads: {e}"))
 }
 
+/// Puts `session` on the kernel plan `how` names: `measure` (timed now,
+/// `Session::measure_plan`), `fixed` (the fixed default) or a plan file
+/// (`Plan::load`); returns the plan's one-line description.
+pub fn apply_plan(session: &mut Session<'_>, how: &str, model: &Model) -> String {
+    match how {
+        "measure" => {
+            session.measure_plan();
+        }
+        "fixed" => session.set_plan(transmotion::Plan::FIXED),
+        file => session.set_plan(
+            transmotion::Plan::load(file, model.config())
+                .unwrap_or_else(|e| panic!("--plan {file}: {e}")),
+        ),
+    }
+    session.plan().describe().replace('\n', "; ")
+}
+
 /// N agents with every cue of the model present: `transmotion_cli::synthetic::scene`,
 /// exactly `transmotion bench`'s scene, which benches/compare.py also rebuilds
 /// for PyTorch and ONNX Runtime.
