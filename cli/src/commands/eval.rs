@@ -97,11 +97,23 @@ pub(crate) fn run(o: &Options, caps: NeighbourCaps) -> Result<(), Failure> {
         (Some(model), false) => {
             let most = samples.iter().map(|s| s.agents).max().unwrap_or(1);
             let mut session = super::planning::session(model, most, o.threads)?;
-            let mut scene = Scene::for_config(model.config());
-            for s in &samples {
-                s.fill_scene(&mut scene)?;
-                session.predict(&scene, &mut pred)?;
-                eth_ucy::accumulate(&pred, &s.future, &mut ade, &mut fde);
+            // Samples in batches (`predict_batch`: one forward over many scenes,
+            // group-parallel on several threads); each prediction is bit for bit
+            // the scene's alone, and the sums run in sample order as before.
+            const BATCH: usize = 64;
+            let mut scenes: Vec<Scene> = (0..BATCH.min(samples.len()))
+                .map(|_| Scene::for_config(model.config()))
+                .collect();
+            let mut preds = vec![[0f64; 2]; scenes.len() * t_pred];
+            for chunk in samples.chunks(BATCH) {
+                for (s, scene) in chunk.iter().zip(&mut scenes) {
+                    s.fill_scene(scene)?;
+                }
+                let out = &mut preds[..chunk.len() * t_pred];
+                session.predict_batch(&scenes[..chunk.len()], out)?;
+                for (s, pred) in chunk.iter().zip(out.chunks_exact(t_pred)) {
+                    eth_ucy::accumulate(pred, &s.future, &mut ade, &mut fde);
+                }
             }
         }
         (None, false) => unreachable!("a model is loaded unless --baseline is given"),
