@@ -6,18 +6,21 @@
 //!
 //! ```sh
 //! cargo bench --bench frame_times -- --frame univ|zara2 [--cap K] [--threads T] [--iters K] [--warmup W] [--no-check]
+//!                                     [--weights FILE] [--plan measure|fixed|FILE]
 //! cargo bench --bench frame_times -- --synthetic jrdb --agents N [...]
 //! ```
 //!
 //! `--frame` takes the densest frame of that fold's test file with its shipped
 //! weights (uncapped, or `--cap K` nearest neighbours); `--synthetic P
 //! --agents N` the synthetic N-agent scene of `tests/fixtures/P-full` with
-//! every agent a primary. Before timing, `predict_batch` is checked against
+//! every agent a primary; `--weights` runs the frame with another model of
+//! the same preset (another fold's, a larger one); `--plan` is the kernel
+//! plan (`transmotion::plan`; measured by default, as the CLI). Before timing, `predict_batch` is checked against
 //! `predict` of each scene, bit for bit (`--no-check` skips it).
 //!
 //! Output lines: `job=`, `file=`, `frame=` (the end-of-observation frame id),
 //! `peds=` (the primaries' ids, in scene order), `agents=` (agents per scene),
-//! `flops=` (the job's, `frames::job_flops`), `threads_effective=`,
+//! `flops=` (the job's, `frames::job_flops`), `threads_effective=`, `plan=`,
 //! `predictions=x,y;x,y;...|...` (each scene's world-coordinate prediction,
 //! shortest round-trip, scenes separated by `|`), `times_us=` (wall clock per
 //! job) and, on Linux, `cpu_us=` (the calling thread's on-CPU time per job).
@@ -34,6 +37,7 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let (mut frame, mut synthetic, mut agents, mut cap) = (None, None, 16usize, None);
     let (mut threads, mut iters, mut warmup, mut check) = (1usize, 20usize, None, true);
+    let (mut weights_arg, mut plan) = (None::<String>, "measure".to_string());
     while let Some(a) = args.next() {
         let mut value = || args.next().unwrap_or_else(|| panic!("{a} needs a value"));
         match a.as_str() {
@@ -45,11 +49,14 @@ fn main() {
             "--iters" => iters = value().parse().expect("--iters K"),
             "--warmup" => warmup = Some(value().parse().expect("--warmup W")),
             "--no-check" => check = false,
+            "--weights" => weights_arg = Some(value()),
+            "--plan" => plan = value(),
             "--bench" => {} // passed by `cargo bench`
             other => panic!("unknown argument {other}"),
         }
     }
     let weights = match (&frame, &synthetic) {
+        _ if weights_arg.is_some() => PathBuf::from(weights_arg.clone().unwrap()),
         (Some(name), None) => frames::weights_path(&frames::spec(name)),
         (None, Some(preset)) => PathBuf::from(env!("CARGO_MANIFEST_DIR"))
             .join(format!("tests/fixtures/{preset}-full.weights.safetensors")),
@@ -63,6 +70,7 @@ fn main() {
         _ => unreachable!(),
     };
     let mut session = session(&model, job.max_agents(), threads);
+    let plan = common::apply_plan(&mut session, &plan, &model);
     if check {
         frames::check_batch_equals_single(&mut session, &job);
     }
@@ -102,6 +110,7 @@ fn main() {
     );
     println!("flops={}", job.flops(c));
     println!("threads_effective={effective}");
+    println!("plan={plan}");
     let scenes: Vec<String> = out
         .chunks_exact(c.t_pred)
         .map(|s| {
