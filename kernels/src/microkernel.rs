@@ -532,10 +532,7 @@ mod avx512 {
         ep: super::TileEpilogue,
     ) {
         let mut acc = [[_mm512_setzero_ps(); V]; R];
-        for p in 0..d.k {
-            if pf.on {
-                super::prefetch_ahead(b, p, d, pf.strip, pf.last_strip);
-            }
+        let mut step = |p: usize| {
             // SAFETY: p < k; the offsets are of in-bounds elements (see the
             // contract); masked-off lanes are not accessed (AVX-512 masked
             // loads suppress faults).
@@ -555,6 +552,19 @@ mod avx512 {
                         *acc_rv = _mm512_fmadd_ps(av, bvv, *acc_rv);
                     }
                 }
+            }
+        };
+        // The same steps in the same order either way; only the first row
+        // tile of a strip also prefetches, in a loop of its own, so that the
+        // other tiles' loop has no prefetch test in it.
+        if pf.on {
+            for p in 0..d.k {
+                super::prefetch_ahead(b, p, d, pf.strip, pf.last_strip);
+                step(p);
+            }
+        } else {
+            for p in 0..d.k {
+                step(p);
             }
         }
         for (r, acc_r) in acc.iter().enumerate() {
@@ -719,10 +729,7 @@ mod avx2 {
         ep: super::TileEpilogue,
     ) {
         let mut acc = [[_mm256_setzero_ps(); V]; R];
-        for p in 0..d.k {
-            if pf.on {
-                super::prefetch_ahead(b, p, d, pf.strip, pf.last_strip);
-            }
+        let mut step = |p: usize| {
             // SAFETY: p < k; in-bounds offsets per the contract; `vmaskmovps`
             // does not access (or fault on) masked-off lanes.
             unsafe {
@@ -741,6 +748,19 @@ mod avx2 {
                         *acc_rv = _mm256_fmadd_ps(av, bvv, *acc_rv);
                     }
                 }
+            }
+        };
+        // The same steps in the same order either way; only the first row
+        // tile of a strip also prefetches, in a loop of its own, so that the
+        // other tiles' loop has no prefetch test in it.
+        if pf.on {
+            for p in 0..d.k {
+                super::prefetch_ahead(b, p, d, pf.strip, pf.last_strip);
+                step(p);
+            }
+        } else {
+            for p in 0..d.k {
+                step(p);
             }
         }
         for (r, acc_r) in acc.iter().enumerate() {
