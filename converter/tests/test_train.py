@@ -246,3 +246,14 @@ def test_cosine_schedule(tmp_path, tiny_data):
     assert ck["optimizer"]["param_groups"][0]["lr"] == pytest.approx(5e-5)
     with pytest.raises(SystemExit):
         run_train(tmp_path / "bad", tiny_data, "--epochs", "1", "--set", "train.lr_schedule=linear")
+
+
+def test_the_aug_config_is_the_recipe_the_shipped_runs_used():
+    """converter/configs/eth-ucy-aug.yaml (weights/README.md's one command per fold) is exactly
+    eth-ucy-fast.yaml with the overrides the issue-16 runs were started with."""
+    configs = CONVERTER / "configs"
+    _, aug = T.build_config(["--config", str(configs / "eth-ucy-aug.yaml"), "--out", "x", "--fold", "eth"])
+    _, run = T.build_config(["--config", str(configs / "eth-ucy-fast.yaml"), "--out", "x", "--fold", "eth",
+                             "--epochs", "60", "--set", "train.flip=true", "--set", "train.scale_range=[0.75,1.33]",
+                             "--set", "train.lr_schedule=cosine", "--set", "train.lr_min_factor=0.01"])
+    assert aug == run
