@@ -1286,6 +1286,12 @@ fn every_bad_request_is_refused_with_its_error_and_changes_nothing() {
             TrackerCapacity { tracks: 1 << 40, history: 1 << 20 },
             "invalid argument: tracker capacity of 1099511627776 tracks × 1048576 observations is too large",
         ),
+        (
+            // Past the limit (a stream with frames microseconds apart once asked for 54 GB and aborted).
+            TrackerCapacity { tracks: 1024, history: 3_300_000 },
+            "invalid argument: tracker capacity of 1024 tracks × 3300000 observations needs about 3274218 MiB, \
+             more than the 4096 MiB a tracker may hold",
+        ),
     ] {
         let e = Tracker::new(&c, capacity).unwrap_err();
         assert!(matches!(e, Error::InvalidArgument(_)), "{e}");

@@ -383,3 +383,48 @@ fn bad_lines_are_one_error_naming_the_line() {
     let out = run(&["stream"]);
     assert_eq!(out.status.code(), Some(2));
 }
+
+/// A stream whose frames come microseconds apart would need a history of
+/// thousands of observations per track; with a thousand tracks and every cue
+/// of jta that is gigabytes. It is one clear error line, not an aborted
+/// allocation (it once asked for 54 GB and the process died).
+#[test]
+fn a_stream_needing_a_huge_tracker_is_refused_cleanly() {
+    let weights = root().join("tests/fixtures/jta-tiny.weights.safetensors");
+    let mut text = String::new();
+    let ids: Vec<String> = (0..1024)
+        .map(|i| format!(r#"{{"id": "{i}", "xy": [{i}, 0]}}"#))
+        .collect();
+    text.push_str(&format!(r#"{{"t": 0.0, "tracks": [{}]}}"#, ids.join(", ")));
+    text.push('\n');
+    for k in 1..6000 {
+        text.push_str(&format!(
+            r#"{{"t": {}, "tracks": [{{"id": "0", "xy": [0, 0]}}]}}"#,
+            k as f64 * 1e-4
+        ));
+        text.push('\n');
+    }
+    let input = tmp("huge.jsonl");
+    std::fs::write(&input, text).unwrap();
+    let out = run(&[
+        "stream",
+        "--weights",
+        weights.to_str().unwrap(),
+        "--input",
+        input.to_str().unwrap(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "refused");
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "an error exit, not a crash: {stderr}"
+    );
+    assert_eq!(stderr.lines().count(), 1, "one line: {stderr}");
+    assert!(
+        stderr.contains("tracker capacity of 1024 tracks")
+            && stderr.contains("more than the 4096 MiB"),
+        "{stderr}"
+    );
+    assert!(out.stdout.is_empty(), "nothing written");
+}

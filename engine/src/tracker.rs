@@ -438,6 +438,11 @@ pub struct Tracker {
     near: Mutex<Vec<(f64, u64, usize)>>,
 }
 
+/// The most memory [`Tracker::new`] allocates (an upper estimate of its
+/// history buffers: 8 bytes per stored value): 4 GiB, for example 4096
+/// tracks × 16 384 observations of a trajectory-only model.
+pub const MAX_TRACKER_BYTES: usize = 4 << 30;
+
 impl Tracker {
     /// A tracker for `config`'s model (its `T_obs`, joints, cues and `dt`)
     /// holding `capacity`; every buffer it will use is allocated here.
@@ -459,11 +464,21 @@ impl Tracker {
             ))
         };
         let observations = tracks.checked_mul(history).ok_or_else(too_big)?;
-        observations
+        let bytes = observations
             .checked_mul(per_observation)
             .and_then(|n| n.checked_mul(8))
             .filter(|&n| n <= isize::MAX as usize)
             .ok_or_else(too_big)?;
+        // Refused rather than attempted: an allocation that large aborts the
+        // process instead of failing (a capacity sized from hostile input, say).
+        if bytes > MAX_TRACKER_BYTES {
+            return Err(Error::InvalidArgument(format!(
+                "tracker capacity of {tracks} tracks × {history} observations needs about {} MiB, \
+                 more than the {} MiB a tracker may hold",
+                bytes >> 20,
+                MAX_TRACKER_BYTES >> 20
+            )));
+        }
         tracks.checked_mul(config.t_obs).ok_or_else(too_big)?;
         let cues = config
             .cues
