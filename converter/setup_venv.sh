@@ -10,6 +10,12 @@ want=$(sha256sum "$req" | cut -d' ' -f1)
 if [ -x "$venv/bin/python" ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ]; then
   exit 0
 fi
+# torch from PyPI and its CUDA libraries take about 5.5 GB: on a fuller disk the downloads are cut
+# short and pip reports them as interrupted connections, so say so first.
+avail_kb=$(df -Pk "$root" | awk 'NR == 2 { print $4 }')
+if [ -n "$avail_kb" ] && [ "$avail_kb" -lt $((7 * 1024 * 1024)) ]; then
+  echo "setup_venv: warning: only $((avail_kb / 1024)) MiB free on $(df -P "$root" | awk 'NR == 2 { print $6 }'); the venv needs about 6 GiB" >&2
+fi
 python3 -m venv "$venv"
 # The registry's connection sometimes drops in the middle of a large wheel (torch pulls in
 # several hundred MB of them): each download is resumed up to 20 times, and the whole install
