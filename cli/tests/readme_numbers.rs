@@ -27,8 +27,16 @@ fn cell(text: &str) -> (f64, f64) {
     (a.trim().parse().unwrap(), f.trim().parse().unwrap())
 }
 
-/// The rows of the README's first accuracy table: (fold, model, cv).
-fn readme_table() -> Vec<(String, (f64, f64), (f64, f64))> {
+/// One row of the README's accuracy table: the fold, the model's and
+/// constant velocity's (ADE, FDE).
+struct Row {
+    fold: String,
+    model: (f64, f64),
+    cv: (f64, f64),
+}
+
+/// The rows of the README's first accuracy table.
+fn readme_table() -> Vec<Row> {
     let readme = std::fs::read_to_string(root().join("README.md")).unwrap();
     let section = readme
         .split("## Accuracy on ETH-UCY")
@@ -45,9 +53,18 @@ fn readme_table() -> Vec<(String, (f64, f64), (f64, f64))> {
         }
         let cols: Vec<&str> = line.trim_matches('|').split('|').map(str::trim).collect();
         assert!(cols.len() >= 4, "table row {line:?}");
-        rows.push((cols[0].to_lowercase(), cell(cols[1]), cell(cols[3])));
+        rows.push(Row {
+            fold: cols[0].to_lowercase(),
+            model: cell(cols[1]),
+            cv: cell(cols[3]),
+        });
     }
-    assert_eq!(rows.len(), 6, "five folds and the average: {rows:?}");
+    assert_eq!(
+        rows.len(),
+        6,
+        "five folds and the average, got {} rows",
+        rows.len()
+    );
     rows
 }
 
@@ -96,7 +113,7 @@ fn the_readme_accuracy_table_is_what_eval_prints() {
     let rows = readme_table();
     let (mut sum_model, mut sum_cv) = ((0.0, 0.0), (0.0, 0.0));
     let mut failures = Vec::new();
-    for (fold, model, cv) in &rows[..5] {
+    for Row { fold, model, cv } in &rows[..5] {
         let got = eval(fold, false);
         let got_cv = eval(fold, true);
         for (what, table, run) in [("model", model, got), ("cv", cv, got_cv)] {
@@ -111,7 +128,7 @@ fn the_readme_accuracy_table_is_what_eval_prints() {
         sum_cv = (sum_cv.0 + got_cv.0, sum_cv.1 + got_cv.1);
     }
     let (avg_row, avg_model, avg_cv) = (
-        &rows[5].1,
+        &rows[5].model,
         (sum_model.0 / 5.0, sum_model.1 / 5.0),
         (sum_cv.0 / 5.0, sum_cv.1 / 5.0),
     );
@@ -120,7 +137,7 @@ fn the_readme_accuracy_table_is_what_eval_prints() {
             "average: README {avg_row:?}, mean of the folds {avg_model:?}"
         ));
     }
-    let avg_cv_row = &rows[5].2;
+    let avg_cv_row = &rows[5].cv;
     if (printed(avg_cv_row.0), printed(avg_cv_row.1)) != (printed(avg_cv.0), printed(avg_cv.1)) {
         failures.push(format!(
             "average cv: README {avg_cv_row:?}, mean of the folds {avg_cv:?}"
