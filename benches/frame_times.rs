@@ -56,12 +56,12 @@ fn main() {
         }
     }
     let weights = match (&frame, &synthetic) {
-        _ if weights_arg.is_some() => PathBuf::from(weights_arg.clone().unwrap()),
         (Some(name), None) => frames::weights_path(&frames::spec(name)),
         (None, Some(preset)) => PathBuf::from(env!("CARGO_MANIFEST_DIR"))
             .join(format!("tests/fixtures/{preset}-full.weights.safetensors")),
         _ => panic!("give one of --frame NAME, --synthetic PRESET"),
     };
+    let weights = weights_arg.map_or(weights, PathBuf::from);
     let model = Model::load(&weights).unwrap_or_else(|e| panic!("{}: {e}", weights.display()));
     let c = model.config();
     let job = match (&frame, &synthetic) {

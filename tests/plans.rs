@@ -9,15 +9,7 @@ mod common;
 use common::*;
 use transmotion::plan::Stack;
 use transmotion::{Model, Plan};
-use transmotion_kernels::{LayerPlan, Path, Site, Variant};
-
-fn selected_path() -> Path {
-    match transmotion_kernels::kernel_path() {
-        "avx512" => Path::Avx512,
-        "avx2" => Path::Avx2Fma,
-        _ => Path::Faer,
-    }
-}
+use transmotion_kernels::{selected_path, LayerPlan, Path, Site, Variant};
 
 /// The plans to run: each variant everywhere, then plans giving each
 /// product of each stack a different variant.
@@ -107,7 +99,7 @@ fn every_plan_gives_the_fixed_plans_bits_on_the_golden_fixtures() {
 }
 
 #[test]
-fn a_measured_plan_is_bounded_reported_and_saved() {
+fn a_measured_plan_is_reported_and_saved() {
     let file = case_files(|name| !name.contains("-orig."))
         .into_iter()
         .next()

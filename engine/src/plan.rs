@@ -34,13 +34,6 @@ pub const MEASURE_BUDGET: Duration = Duration::from_millis(40);
 /// within this host's noise, and the default is kept.
 pub const MARGIN: f64 = 0.03;
 
-/// Rows of one linear-layer call (the encoder's row blocks and tiles).
-const BLOCK_ROWS: usize = 64;
-/// Columns of one weight panel (`k::PANEL`).
-const PANEL: usize = 64;
-/// Keys of one attention tile beyond a whole row (`k::ATTENTION_KEY_TILE`).
-const KEY_TILE: usize = 256;
-
 /// The two encoder stacks a plan covers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Stack {
@@ -158,7 +151,7 @@ impl Plan {
     /// choose: the fixed plan, untimed.
     pub fn measure(config: &Config, max_agents: usize) -> PlanReport {
         let start = Instant::now();
-        let path = selected_path();
+        let path = k::selected_path();
         let candidates = k::Variant::candidates(path);
         let products = products(config, max_agents.max(1));
         let mut plan = Plan::FIXED;
@@ -350,7 +343,7 @@ impl Plan {
     /// One line per stack, each product's variant on this machine's path:
     /// `cmt: kv 6x16/pf24, q 6x16/pf24, ...`.
     pub fn describe(&self) -> String {
-        let path = selected_path();
+        let path = k::selected_path();
         Stack::ALL
             .iter()
             .map(|&stack| {
@@ -400,16 +393,25 @@ pub fn choose(times: &[(k::Variant, f64)]) -> k::Variant {
 ///   512 keys).
 fn products(c: &Config, max_agents: usize) -> Vec<(Stack, k::Site, k::ProductShape)> {
     let (d, f, dh) = (c.d_model, c.dim_feedforward, c.d_model / c.num_heads.max(1));
-    let panel = |n: usize| n.min(PANEL);
+    // One call's rows: a row block or a tile (`k::TILE_MAX_ROWS`); one
+    // call's columns: a weight panel (`k::PANEL`).
+    let panel = |n: usize| n.min(k::PANEL);
     let mut out = Vec::new();
     for stack in Stack::ALL {
         let (rows, keys) = match stack {
-            Stack::Cmt => (c.seq_len() * max_agents.min(64), c.seq_len()),
-            Stack::St => (c.t_total() * max_agents, c.t_total() * max_agents),
+            Stack::Cmt => (c.seq_len().saturating_mul(max_agents), c.seq_len()),
+            Stack::St => {
+                let rows = c.t_total().saturating_mul(max_agents);
+                (rows, rows)
+            }
         };
-        let m = rows.clamp(1, BLOCK_ROWS);
-        let bq = keys.clamp(1, BLOCK_ROWS).min(m);
-        let keys = if keys > 512 { KEY_TILE } else { keys.max(1) };
+        let m = rows.clamp(1, k::TILE_MAX_ROWS);
+        let bq = keys.clamp(1, k::TILE_MAX_ROWS).min(m);
+        let keys = if keys > k::ATTENTION_ONE_TILE_MAX {
+            k::ATTENTION_KEY_TILE
+        } else {
+            keys.max(1)
+        };
         for site in k::Site::ALL {
             let shape = |m: usize, k: usize, n: usize, b_rs: usize| k::ProductShape {
                 m,
@@ -432,15 +434,6 @@ fn products(c: &Config, max_agents: usize) -> Vec<(Stack, k::Site, k::ProductSha
         }
     }
     out
-}
-
-/// The kernel path this process runs.
-fn selected_path() -> k::Path {
-    match k::kernel_path() {
-        "avx512" => k::Path::Avx512,
-        "avx2" => k::Path::Avx2Fma,
-        _ => k::Path::Faer,
-    }
 }
 
 /// `"AMD EPYC (family 25 model 1 stepping 1)"`: the first CPU's model name

@@ -23,6 +23,7 @@ use transmotion::{
     json, Config, Cue, Error, LoadMode, Model, Neighbours, Observation, Scene, Tracker,
     TrackerCapacity, TrackerError,
 };
+use transmotion_cli::frames::Track;
 
 /// Every error must be one clear line.
 pub fn check_error(e: &Error) {
@@ -798,29 +799,6 @@ fn frame_time(r: &mut Reader, last: Option<f64>, dt: f64) -> Option<f64> {
     })
 }
 
-/// One observation, owning its poses.
-struct Given {
-    id: u64,
-    xy: [f64; 2],
-    box_3d: Option<[f64; 4]>,
-    box_2d: Option<[f64; 4]>,
-    pose_3d: Option<Vec<Option<[f64; 3]>>>,
-    pose_2d: Option<Vec<Option<[f64; 2]>>>,
-}
-
-impl Given {
-    fn observation(&self) -> Observation<'_> {
-        Observation {
-            id: self.id,
-            xy: self.xy,
-            box_3d: self.box_3d,
-            box_2d: self.box_2d,
-            pose_3d: self.pose_3d.as_deref(),
-            pose_2d: self.pose_2d.as_deref(),
-        }
-    }
-}
-
 fn values<const N: usize>(r: &mut Reader) -> Option<[f64; N]> {
     let mut v = [0.0; N];
     for x in &mut v {
@@ -865,7 +843,8 @@ fn pose<const N: usize>(r: &mut Reader, joints: usize) -> Option<Vec<Option<[f64
     })
 }
 
-fn given(r: &mut Reader, joints: usize) -> Option<Given> {
+/// One observation, owning its poses (stream's own type for a track of a frame).
+fn given(r: &mut Reader, joints: usize) -> Option<Track> {
     let b = r.byte()?;
     let id = match b {
         0..=239 => (b % 10) as u64,
@@ -880,7 +859,7 @@ fn given(r: &mut Reader, joints: usize) -> Option<Given> {
     };
     let xy = values(r)?;
     let cues = r.byte()?;
-    Some(Given {
+    Some(Track {
         id,
         xy,
         box_3d: if cues & 1 != 0 {
@@ -953,7 +932,7 @@ pub fn tracker_calls(models: &[Model], bytes: &[u8]) {
                     };
                     frame.push(g);
                 }
-                let obs: Vec<Observation> = frame.iter().map(Given::observation).collect();
+                let obs: Vec<Observation> = frame.iter().map(Track::observation).collect();
                 let last = tracker.time();
                 match tracker.observe(t, &obs) {
                     Ok(()) => {
@@ -1160,11 +1139,7 @@ pub fn stream_frames(models: &[Model], bytes: &[u8]) {
         let limit = MAX_TIME_STEPS * c.dt;
         let mut budget = 4;
         for f in &input.frames {
-            let obs: Vec<Observation> = f
-                .tracks
-                .iter()
-                .map(transmotion_cli::frames::Track::observation)
-                .collect();
+            let obs: Vec<Observation> = f.tracks.iter().map(Track::observation).collect();
             if let Err(e) = tracker.observe(f.t, &obs) {
                 assert!(
                     matches!(e, TrackerError::BadTime { t, .. } if t.abs() > limit)

@@ -122,6 +122,11 @@ pub fn kernel_path() -> &'static str {
     path::selected().name()
 }
 
+/// The [`Path`] this process runs ([`kernel_path`] names it).
+pub fn selected_path() -> Path {
+    path::selected()
+}
+
 /// Whether every kernel of the path this process runs computes each row of
 /// a product independently of how many rows share the call: true on the
 /// micro-kernel paths (AVX-512, AVX2), false on the portable path, where
