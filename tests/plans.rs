@@ -1,6 +1,7 @@
 //! Kernel plans change no bits: every golden fixture case, predicted on every
 //! plan (each micro-kernel variant on every product, plans mixing variants
-//! across products, and one measured on this machine), gives exactly the
+//! across products and splits of short layers across stacks, and one
+//! measured on this machine), gives exactly the
 //! fixed plan's output, which is itself within the golden tolerance of the
 //! PyTorch reference. One and two threads; `predict` and `predict_all`.
 
@@ -9,10 +10,12 @@ mod common;
 use common::*;
 use transmotion::plan::Stack;
 use transmotion::{Model, Plan};
-use transmotion_kernels::{selected_path, LayerPlan, Path, Site, Variant};
+use transmotion_kernels::{selected_path, LayerPlan, Path, Site, Split, Variant};
 
-/// The plans to run: each variant everywhere, then plans giving each
-/// product of each stack a different variant.
+/// The plans to run: each variant everywhere, the default variant with
+/// short layers split by rows everywhere, then plans giving each product
+/// of each stack a different variant, and the CMT or the ST (alternately)
+/// the rows split.
 fn plans(path: Path) -> Vec<(String, Plan)> {
     let variants = Variant::candidates(path);
     let mut out: Vec<(String, Plan)> = variants
@@ -28,8 +31,20 @@ fn plans(path: Path) -> Vec<(String, Plan)> {
             )
         })
         .collect();
+    let rows = LayerPlan::DEFAULT.with_split(Split::Rows);
+    out.push((
+        "split rows".into(),
+        Plan {
+            cmt: rows,
+            st: rows,
+        },
+    ));
     for shift in 1..variants.len() {
         let mut plan = Plan::FIXED;
+        match shift % 2 {
+            0 => plan.st.set_split(Split::Rows),
+            _ => plan.cmt.set_split(Split::Rows),
+        }
         for (s, stack) in Stack::ALL.into_iter().enumerate() {
             for (i, site) in Site::ALL.into_iter().enumerate() {
                 let v = variants[(i + s + shift) % variants.len()];
@@ -56,7 +71,8 @@ fn every_plan_gives_the_fixed_plans_bits_on_the_golden_fixtures() {
         let config = model.config().clone();
         let cases = f.cases();
         let max_n = cases.iter().map(|c| c.agents).max().unwrap_or(1);
-        let mut measured = model.session(max_n).unwrap();
+        // On two threads, so that the splits are measured too.
+        let mut measured = model.session_with_threads(max_n, 2).unwrap();
         let report = measured.measure_plan();
         let mut all_plans = plans.clone();
         all_plans.push(("measured".into(), report.plan));
@@ -149,4 +165,62 @@ fn a_measured_plan_is_reported_and_saved() {
         .to_string();
     assert!(e.contains("missing.txt"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_measured_split_is_never_slower_than_the_default() {
+    for file in case_files(|name| !name.contains("-orig.")) {
+        let f = CaseFile::read(&file);
+        let model = Model::load(fixtures_dir().join(f.weights_name())).unwrap();
+        let config = model.config().clone();
+        // One thread: nothing to split, nothing timed.
+        let one = model.session(16).unwrap().measure_plan();
+        assert!(one.splits.is_empty() && one.threads == 1);
+        assert_eq!(
+            (one.plan.cmt.split(), one.plan.st.split()),
+            (Split::Steps, Split::Steps)
+        );
+        let report = model.session_with_threads(16, 2).unwrap().measure_plan();
+        println!("{}: measured in {:?}", f.weights_name(), report.elapsed);
+        for t in &report.splits {
+            println!(
+                "  {}.split {} x {}: steps {:.1} us, rows {:.1} us",
+                t.stack.name(),
+                t.sequences,
+                t.len,
+                t.steps_s * 1e6,
+                t.rows_s * 1e6
+            );
+        }
+        if selected_path() == Path::Faer {
+            assert!(report.splits.is_empty() && report.plan == Plan::FIXED);
+            continue;
+        }
+        assert_eq!(report.threads, 2);
+        for stack in Stack::ALL {
+            let unit = match stack {
+                Stack::Cmt => config.seq_len(),
+                Stack::St => config.t_total(),
+            };
+            let timed: Vec<_> = report.splits.iter().filter(|t| t.stack == stack).collect();
+            // Timed exactly where a short layer can run either way: one
+            // agent, and as many as fit in a short layer.
+            assert_eq!(
+                timed.is_empty(),
+                unit > transmotion_kernels::TILE_MAX_ROWS,
+                "{stack:?}"
+            );
+            for t in &timed {
+                assert!(t.sequences * t.len <= transmotion_kernels::TILE_MAX_ROWS);
+                assert!(t.steps_s.is_finite() && t.steps_s > 0.0, "{t:?}");
+            }
+            // Rows only where it was faster at every timed call.
+            if report.plan.layer(stack).split() == Split::Rows {
+                assert!(
+                    timed.iter().all(|t| t.rows_s < t.steps_s),
+                    "{stack:?}: {timed:?}"
+                );
+            }
+        }
+    }
 }

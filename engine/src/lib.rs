@@ -48,7 +48,7 @@ pub use config::{Config, Cue};
 pub use error::{Error, Result};
 pub use forward::{NoTrace, TracePoint, Tracer};
 pub use model::Model;
-pub use plan::{Plan, PlanKey, PlanReport};
+pub use plan::{Plan, PlanKey, PlanReport, SplitTiming};
 pub use scene::Scene;
 pub use session::{Session, MAX_THREADS};
 pub use tracker::{Neighbours, Observation, Tracker, TrackerCapacity, TrackerError};

@@ -1,13 +1,21 @@
 //! The kernel planner: which micro-kernel variant each product of the CMT
-//! and of the Social Transformer runs on, chosen by timing them, FFTW-style.
+//! and of the Social Transformer runs on, and how their short layers are
+//! spread over the threads, chosen by timing them, FFTW-style.
 //!
 //! - [`Plan::FIXED`]: the default variant everywhere (the shapes the kernels
-//!   were tuned with); no timing at all. Every [`crate::Session`] starts on it.
+//!   were tuned with) and the default split ([`k::Split::Steps`]); no timing
+//!   at all. Every [`crate::Session`] starts on it.
 //! - [`Plan::measure`]: times every variant ([`k::Variant::candidates`]) on
 //!   the products this model and session size run, once, bounded
 //!   ([`MEASURE_BUDGET`]), and keeps for each product the fastest, but only
 //!   where it beats the default by [`MARGIN`] ([`choose`]): the plan never
 //!   picks a variant measured slower than the default.
+//! - [`crate::Session::measure_plan`]: the same, and on a session of more
+//!   than one thread also the split of each stack's short layers
+//!   ([`k::Split`]): one layer timed on the session's threads under both,
+//!   at the shortest and the longest call that can run either way
+//!   ([`measure_splits`]); [`k::Split::Rows`] is kept only where it beats the
+//!   default by [`MARGIN`] at both.
 //! - [`Plan::save`] / [`Plan::load`]: a small text file keyed by the CPU and
 //!   the model's shape, so that a vehicle can use the same plan on every boot
 //!   ([`PlanKey`]; a plan for another CPU or model is refused).
@@ -25,9 +33,15 @@ use transmotion_kernels as k;
 use crate::config::Config;
 use crate::error::{Error, Result};
 
-/// The longest a [`Plan::measure`] aims to take (the timing loops stop
-/// short of it; set-up and the first call of each product add a little).
-pub const MEASURE_BUDGET: Duration = Duration::from_millis(40);
+/// What a [`Plan::measure`] aims to take (the timing loops stop short of
+/// it; set-up, the first call of each product and calls longer than their
+/// share add to it: 45-60 ms in all on this project's 2-core Zen 3).
+pub const MEASURE_BUDGET: Duration = Duration::from_millis(32);
+
+/// The part of [`MEASURE_BUDGET`] that [`crate::Session::measure_plan`]
+/// gives to the splits on a session of more than one thread (the products
+/// get the rest).
+pub const SPLIT_BUDGET: Duration = Duration::from_millis(10);
 
 /// A variant replaces the default only when measured at least this much
 /// faster (a fraction of the default's time): below it the difference is
@@ -55,7 +69,8 @@ impl Stack {
 }
 
 /// The micro-kernel variant of every product of the CMT's and the ST's
-/// layers (all layers of a stack share one [`k::LayerPlan`]).
+/// layers, and the split of their short layers (all layers of a stack share
+/// one [`k::LayerPlan`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Plan {
     pub cmt: k::LayerPlan,
@@ -112,11 +127,30 @@ pub struct SiteTiming {
     pub candidates: Vec<(k::Variant, f64)>,
 }
 
+/// One timed layer of [`measure_splits`]: a stack's first layer on
+/// `sequences` sequences of `len` rows (every row a query row) on the
+/// session's threads, under each split.
+#[derive(Clone, Debug)]
+pub struct SplitTiming {
+    pub stack: Stack,
+    pub sequences: usize,
+    pub len: usize,
+    /// Seconds per layer call on [`k::Split::Steps`] (the default) and on
+    /// [`k::Split::Rows`].
+    pub steps_s: f64,
+    pub rows_s: f64,
+}
+
 /// A measured plan and how it was chosen.
 #[derive(Clone, Debug)]
 pub struct PlanReport {
     pub plan: Plan,
     pub sites: Vec<SiteTiming>,
+    /// The split timings ([`crate::Session::measure_plan`] on more than one
+    /// thread; empty otherwise).
+    pub splits: Vec<SplitTiming>,
+    /// Threads the splits were timed on (1 for [`Plan::measure`]).
+    pub threads: usize,
     /// Wall time of the measurement.
     pub elapsed: Duration,
 }
@@ -150,6 +184,15 @@ impl Plan {
     /// [`MEASURE_BUDGET`]. On the portable kernel path there is nothing to
     /// choose: the fixed plan, untimed.
     pub fn measure(config: &Config, max_agents: usize) -> PlanReport {
+        Plan::measure_within(config, max_agents, MEASURE_BUDGET)
+    }
+
+    /// [`Plan::measure`] in about `budget`.
+    pub(crate) fn measure_within(
+        config: &Config,
+        max_agents: usize,
+        budget: Duration,
+    ) -> PlanReport {
         let start = Instant::now();
         let path = k::selected_path();
         let candidates = k::Variant::candidates(path);
@@ -159,6 +202,8 @@ impl Plan {
             return PlanReport {
                 plan,
                 sites: Vec::new(),
+                splits: Vec::new(),
+                threads: 1,
                 elapsed: start.elapsed(),
             };
         }
@@ -171,7 +216,7 @@ impl Plan {
                 unique.push(*s);
             }
         }
-        let per_pair = MEASURE_BUDGET.as_secs_f64() / (unique.len() * candidates.len()) as f64;
+        let per_pair = budget.as_secs_f64() / (unique.len() * candidates.len()) as f64;
         let mut timed: Vec<(k::ProductShape, Vec<(k::Variant, f64)>)> = Vec::new();
         for &shape in &unique {
             // The candidates in rounds, so that a slow spell of the host
@@ -223,6 +268,8 @@ impl Plan {
         PlanReport {
             plan,
             sites,
+            splits: Vec::new(),
+            threads: 1,
             elapsed: start.elapsed(),
         }
     }
@@ -238,6 +285,12 @@ impl Plan {
         let _ = writeln!(s, "path {}", key.path);
         let _ = writeln!(s, "model {}", key.model);
         for stack in Stack::ALL {
+            let _ = writeln!(
+                s,
+                "{}.split {}",
+                stack.name(),
+                self.layer(stack).split().name()
+            );
             for site in k::Site::ALL {
                 let v = self.layer(stack).get(site);
                 let _ = writeln!(
@@ -255,7 +308,9 @@ impl Plan {
 
     /// Parses [`Plan::to_text`]'s output, refusing a plan written for
     /// another key (CPU, kernel path or model shape) or holding an unknown
-    /// variant. Sites the text does not name keep the default.
+    /// variant or split. Sites and splits the text does not name keep the
+    /// default (a plan file written before splits existed reads as one on
+    /// the default split).
     pub fn from_text(text: &str, key: &PlanKey) -> Result<Plan> {
         let bad = |line: usize, problem: String| Error::Plan { line, problem };
         let mut plan = Plan::FIXED;
@@ -279,6 +334,16 @@ impl Plan {
                         .into_iter()
                         .find(|s| s.name() == stack)
                         .ok_or_else(|| bad(n, format!("unknown stack `{stack}`")))?;
+                    if site == "split" {
+                        let split = k::Split::from_name(rest.trim()).ok_or_else(|| {
+                            bad(
+                                n,
+                                format!("unknown split `{}` (steps or rows)", rest.trim()),
+                            )
+                        })?;
+                        plan.layer_mut(stack).set_split(split);
+                        continue;
+                    }
                     let site = k::Site::from_name(site)
                         .ok_or_else(|| bad(n, format!("unknown product `{site}`")))?;
                     let mut v = k::Variant::DEFAULT;
@@ -340,24 +405,25 @@ impl Plan {
         Plan::from_text(&text, &PlanKey::here(config))
     }
 
-    /// One line per stack, each product's variant on this machine's path:
-    /// `cmt: kv 6x16/pf24, q 6x16/pf24, ...`.
+    /// One line per stack, the split of its short layers and each
+    /// product's variant on this machine's path: `cmt: split steps, kv
+    /// 6x16/pf24, q 6x16/pf24, ...`.
     pub fn describe(&self) -> String {
         let path = k::selected_path();
         Stack::ALL
             .iter()
             .map(|&stack| {
+                let layer = self.layer(stack);
                 let sites: Vec<String> = k::Site::ALL
                     .iter()
-                    .map(|&site| {
-                        format!(
-                            "{} {}",
-                            site.name(),
-                            self.layer(stack).get(site).describe(path)
-                        )
-                    })
+                    .map(|&site| format!("{} {}", site.name(), layer.get(site).describe(path)))
                     .collect();
-                format!("{}: {}", stack.name(), sites.join(", "))
+                format!(
+                    "{}: split {}, {}",
+                    stack.name(),
+                    layer.split().name(),
+                    sites.join(", ")
+                )
             })
             .collect::<Vec<_>>()
             .join("\n")
@@ -381,6 +447,103 @@ pub fn choose(times: &[(k::Variant, f64)]) -> k::Variant {
         Some(&(v, t)) if t < default * (1.0 - MARGIN) => v,
         _ => k::Variant::DEFAULT,
     }
+}
+
+/// The layer calls whose split [`measure_splits`] times: per stack whose
+/// short calls can run either way (at most [`k::TILE_MAX_ROWS`] query rows),
+/// the shortest (one agent: one CMT sequence, or a scene of one agent in
+/// the ST) and the longest such call (as many agents' sequences or one
+/// scene's rows as fit, up to `max_agents`), as (stack, sequences, rows
+/// each).
+pub(crate) fn split_shapes(c: &Config, max_agents: usize) -> Vec<(Stack, usize, usize)> {
+    let most = k::TILE_MAX_ROWS;
+    let mut out = Vec::new();
+    for stack in Stack::ALL {
+        let unit = match stack {
+            Stack::Cmt => c.seq_len(),
+            Stack::St => c.t_total(),
+        };
+        if unit == 0 || unit > most {
+            continue;
+        }
+        let fit = (most / unit).clamp(1, max_agents.max(1));
+        for agents in [1, fit] {
+            let shape = match stack {
+                Stack::Cmt => (stack, agents, unit),
+                Stack::St => (stack, 1, agents * unit),
+            };
+            if !out.contains(&shape) {
+                out.push(shape);
+            }
+        }
+    }
+    out
+}
+
+/// Times the split of each stack's short layers ([`split_shapes`]) and
+/// sets it in `plan`: [`k::Split::Rows`] where it is at least [`MARGIN`]
+/// faster than [`k::Split::Steps`] at every timed call of the stack, else
+/// the default. `time(stack, sequences, layer plan, reps)` runs the
+/// stack's first layer `reps` times on those sequences (all rows queries)
+/// and returns seconds per call. Both splits in alternating rounds, the
+/// best round of each; about `budget` in all.
+pub(crate) fn measure_splits(
+    config: &Config,
+    max_agents: usize,
+    plan: &mut Plan,
+    budget: Duration,
+    mut time: impl FnMut(Stack, &k::Sequences<'_>, &k::LayerPlan, usize) -> f64,
+) -> Vec<SplitTiming> {
+    const ROUNDS: usize = 3;
+    const WARM_CALLS: usize = 4;
+    let shapes = split_shapes(config, max_agents);
+    let mut out = Vec::with_capacity(shapes.len());
+    if shapes.is_empty() {
+        return out;
+    }
+    let per_shape = budget.as_secs_f64() / shapes.len() as f64;
+    for &(stack, sequences, len) in &shapes {
+        let seq = k::Sequences::uniform(sequences, len, 0..len);
+        let plans = k::Split::ALL.map(|s| plan.layer(stack).with_split(s));
+        // Untimed calls first: the pool's workers sleep after the products'
+        // timing, and until they spin again a step of the tile schedule may
+        // start without them (the first calls measured up to 2x slower).
+        let mut probe = f64::INFINITY;
+        let warm = Instant::now();
+        for _ in 0..WARM_CALLS {
+            probe = probe.min(time(stack, &seq, &plans[0], 1));
+            if warm.elapsed().as_secs_f64() > per_shape / 3.0 {
+                break;
+            }
+        }
+        let left = (per_shape - warm.elapsed().as_secs_f64()).max(0.0);
+        let reps = ((left / (2 * ROUNDS) as f64 / probe.max(1e-7)) as usize).clamp(1, 50);
+        let mut best = [f64::INFINITY; 2];
+        for _round in 0..ROUNDS {
+            for (b, p) in best.iter_mut().zip(&plans) {
+                *b = b.min(time(stack, &seq, p, reps));
+            }
+        }
+        out.push(SplitTiming {
+            stack,
+            sequences,
+            len,
+            steps_s: best[0],
+            rows_s: best[1],
+        });
+    }
+    for stack in Stack::ALL {
+        let mut timed = out.iter().filter(|t| t.stack == stack).peekable();
+        let rows_wins = timed.peek().is_some()
+            && timed.all(|t| t.rows_s.is_finite() && t.rows_s < t.steps_s * (1.0 - MARGIN));
+        let split = if rows_wins {
+            k::Split::Rows
+        } else {
+            k::Split::Steps
+        };
+        plan.layer_mut(stack).set_split(split);
+    }
+    out
 }
 
 /// The products a session of `config` for up to `max_agents` agents runs,
@@ -461,6 +624,17 @@ fn cpu_name() -> String {
 mod tests {
     use super::*;
 
+    /// The configuration of the committed fixture model `name`.
+    fn fixture_config(name: &str) -> Config {
+        let path = format!(
+            "{}/../tests/fixtures/{name}.weights.safetensors",
+            env!("CARGO_MANIFEST_DIR")
+        );
+        let bytes = std::fs::read(&path).unwrap();
+        let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+        Config::from_metadata(md.metadata().as_ref().unwrap()).unwrap()
+    }
+
     fn v(tile: u8, prefetch: u8) -> k::Variant {
         k::Variant { tile, prefetch }
     }
@@ -489,6 +663,73 @@ mod tests {
     }
 
     #[test]
+    fn splits_are_timed_only_where_a_short_layer_can_run_either_way() {
+        let c = fixture_config("jrdb-full");
+        // jrdb: 30 CMT tokens, 21 frames: one and two CMT sequences, an ST
+        // scene of one and of three agents.
+        assert_eq!(
+            split_shapes(&c, 16),
+            vec![
+                (Stack::Cmt, 1, 30),
+                (Stack::Cmt, 2, 30),
+                (Stack::St, 1, 21),
+                (Stack::St, 1, 63)
+            ]
+        );
+        assert_eq!(
+            split_shapes(&c, 1),
+            vec![(Stack::Cmt, 1, 30), (Stack::St, 1, 21)]
+        );
+        // A long CMT sequence (jta's 435 tokens) never runs on tiles.
+        let c = fixture_config("jta-full");
+        assert!(c.seq_len() > k::TILE_MAX_ROWS);
+        assert_eq!(
+            split_shapes(&c, 16),
+            vec![(Stack::St, 1, 21), (Stack::St, 1, 63)]
+        );
+    }
+
+    #[test]
+    fn measure_splits_keeps_rows_only_where_faster_at_every_call() {
+        let c = fixture_config("jrdb-full");
+        for (rows_cmt, rows_st, want) in [
+            // CMT: rows faster at both calls; ST: faster at one only.
+            ([0.5, 0.5], [0.5, 1.2], (k::Split::Rows, k::Split::Steps)),
+            // Within the margin: the default.
+            ([0.99, 0.99], [1.0, 1.0], (k::Split::Steps, k::Split::Steps)),
+            ([0.9, 0.9], [0.9, 0.9], (k::Split::Rows, k::Split::Rows)),
+        ] {
+            let mut plan = Plan::FIXED;
+            let mut calls = [0usize; 2];
+            let timings = measure_splits(
+                &c,
+                16,
+                &mut plan,
+                Duration::from_millis(1),
+                |stack, seq, p, _| {
+                    let (table, i) = match stack {
+                        Stack::Cmt => (rows_cmt, 0),
+                        Stack::St => (rows_st, 1),
+                    };
+                    calls[i] += 1;
+                    let short = usize::from(seq.total_rows() > 30);
+                    match p.split() {
+                        k::Split::Steps => 1.0,
+                        k::Split::Rows => table[short],
+                    }
+                },
+            );
+            assert_eq!(timings.len(), 4);
+            assert!(calls.iter().all(|&n| n > 0));
+            assert_eq!(
+                (plan.cmt.split(), plan.st.split()),
+                want,
+                "{rows_cmt:?} {rows_st:?}"
+            );
+        }
+    }
+
+    #[test]
     fn plan_text_round_trips_and_refuses_other_keys() {
         let key = PlanKey {
             cpu: "Some CPU (family 1 model 2 stepping 3)".into(),
@@ -498,8 +739,22 @@ mod tests {
         let mut plan = Plan::FIXED;
         plan.cmt.set(k::Site::Ff1, v(1, 0));
         plan.st.set(k::Site::Context, v(2, 48));
+        plan.st.set_split(k::Split::Rows);
         let text = plan.to_text(&key);
+        assert!(
+            text.contains("cmt.split steps") && text.contains("st.split rows"),
+            "{text}"
+        );
         assert_eq!(Plan::from_text(&text, &key).unwrap(), plan);
+        // A file from before splits existed: the default split.
+        let old: String = text
+            .lines()
+            .filter(|l| !l.contains(".split"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        let mut want = plan;
+        want.st.set_split(k::Split::Steps);
+        assert_eq!(Plan::from_text(&old, &key).unwrap(), want);
         for other in [
             PlanKey {
                 cpu: "Another CPU".into(),
@@ -529,6 +784,10 @@ mod tests {
             (text.replace("cmt.kv", "cmt.kw"), "unknown product `kw`"),
             (text.replace("st.q ", "xt.q "), "unknown stack `xt`"),
             (text.replace("prefetch=0", "prefetch=-1"), "not a number"),
+            (
+                text.replace("st.split rows", "st.split cols"),
+                "unknown split `cols`",
+            ),
             (text.replace("cpu ", "# cpu "), "no `cpu` line"),
         ] {
             let e = Plan::from_text(&bad, &key).unwrap_err().to_string();

@@ -3,12 +3,13 @@
 //! session is made) and the session's threads; `predict*` never allocate.
 
 use crate::attention::AttentionMaps;
+use crate::blocks::encoder_layer::LayerRun;
 use crate::error::{Error, Result};
 use crate::forward::{
     forward, EachPrimary, EveryAgent, Job, Jobs, NoTrace, One, Tracer, Workspace,
 };
 use crate::model::Model;
-use crate::plan::{Plan, PlanReport};
+use crate::plan::{measure_splits, Plan, PlanReport, Stack, MEASURE_BUDGET, SPLIT_BUDGET};
 use crate::scene::Scene;
 use std::sync::Arc;
 use transmotion_kernels::{self as k, Pool};
@@ -139,11 +140,58 @@ impl<'m> Session<'m> {
         }
     }
 
-    /// Measures a plan for this session's model and size
-    /// ([`Plan::measure`], about 40 ms on this thread) and runs on it from
-    /// now on; the report says what was timed and chosen.
+    /// Measures a plan for this session's model and size and runs on it
+    /// from now on; the report says what was timed and chosen. The
+    /// products as [`Plan::measure`] times them (on this thread); on a
+    /// session of more than one thread on a micro-kernel path, also the
+    /// split of each stack's short layers, timed on the session's threads
+    /// with the model's first layer of the stack (`crate::plan`,
+    /// [`crate::plan::SPLIT_BUDGET`]). 45-60 ms in all on this project's 2-core Zen 3
+    /// ([`crate::plan::MEASURE_BUDGET`] is the aim; a call longer than its
+    /// share of it overruns).
     pub fn measure_plan(&mut self) -> PlanReport {
-        let report = Plan::measure(&self.model.config, self.max_agents());
+        let start = std::time::Instant::now();
+        let max_agents = self.max_agents();
+        let splits = self.threads() > 1 && k::selected_path() != k::Path::Faer;
+        let budget = if splits {
+            MEASURE_BUDGET.saturating_sub(SPLIT_BUDGET)
+        } else {
+            MEASURE_BUDGET
+        };
+        let mut report = Plan::measure_within(&self.model.config, max_agents, budget);
+        if splits {
+            let model: &Model = &self.model;
+            let pool = self.pool.as_ref();
+            let ws = &mut self.ws[0];
+            // Any finite input times the same; these buffers are rewritten
+            // by the next prediction before they are read.
+            for buf in [&mut ws.cmt, &mut ws.st] {
+                for (i, v) in buf.iter_mut().enumerate() {
+                    *v = ((i * 37 % 101) as f32 - 50.0) / 50.0;
+                }
+            }
+            report.splits = measure_splits(
+                &model.config,
+                max_agents,
+                &mut report.plan,
+                SPLIT_BUDGET,
+                |stack, seq, plan, reps| {
+                    let (x, out, layers) = match stack {
+                        Stack::Cmt => (&ws.cmt, &mut ws.cmt_next, model.cmt.stack()),
+                        Stack::St => (&ws.st, &mut ws.st_next, model.st.stack()),
+                    };
+                    let mut run = LayerRun {
+                        ws: &mut ws.layer,
+                        scratch: &mut ws.threads,
+                        pool,
+                        plan: *plan,
+                    };
+                    layers.time_first_layer(&model.weights, out, x, seq, &mut run, reps)
+                },
+            );
+            report.threads = self.threads();
+            report.elapsed = start.elapsed();
+        }
         self.set_plan(report.plan);
         report
     }

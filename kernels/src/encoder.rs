@@ -11,16 +11,21 @@
 //! [`encoder_layer`] computes it for `seqs` sequences of `s` rows stacked in
 //! one matrix (attention stays within each sequence; the linear layers see
 //! all rows at once), optionally only for a range of query rows of each
-//! sequence (keys and values still come from every row). It picks one of two
-//! schedules from the shapes alone, never from the thread count:
+//! sequence (keys and values still come from every row). It runs one of two
+//! schedules:
 //!
 //! - **Row blocks** (more than [`TILE_MAX_ROWS`] query rows): K and V of
 //!   every row in row blocks, then each block of query rows through
 //!   attention, norm1, the feed-forward and norm2, blocks spread over the
-//!   pool ([`for_each_block`]).
+//!   pool ([`for_each_block`]); at least one block per thread.
 //! - **Tiles** (short layers): one team of threads runs the layer in steps
 //!   with a barrier after each, each step split over columns, heads or rows
 //!   ([`run_team`]), so that a layer of a few rows still uses every thread.
+//!
+//! The shapes pick the schedule, except that a plan's [`Split::Rows`] runs
+//! short layers on row blocks too, one per thread (two waits a layer
+//! instead of seven barriers), when they run on more than one thread on a
+//! micro-kernel path ([`Schedule::choose`]).
 //!
 //! Both compute every output element with the same kernels, operands and
 //! summation order, so the results are bit-identical whatever the thread
@@ -38,7 +43,7 @@ use crate::linear::{linear_t_block_on, linear_t_on, Fuse, OutBlock, PanelCols};
 use crate::mlp::mlp_residual_t_on;
 use crate::norm::layer_norm_on;
 use crate::path::{selected, Path};
-use crate::plan::{Kernels, LayerPlan, Site};
+use crate::plan::{Kernels, LayerPlan, Site, Split};
 use crate::pool::{for_each_block, run_team, Pool, Team};
 use crate::shared::SharedMut;
 use crate::view::{Rows, RowsMut};
@@ -309,12 +314,11 @@ pub fn encoder_layer(
     probe: Option<AttentionProbe<'_>>,
     plan: &LayerPlan,
 ) {
+    let path = selected();
+    let threads = pool.map_or(1, Pool::threads);
     let call = Call {
-        kern: Kernels {
-            path: selected(),
-            plan: *plan,
-        },
-        schedule: Schedule::for_rows(seq.total_queries()),
+        kern: Kernels { path, plan: *plan },
+        schedule: Schedule::choose(seq.total_queries(), plan.split(), path, threads),
         x,
         seq,
         w,
@@ -339,6 +343,18 @@ impl Schedule {
             Schedule::Tiles
         } else {
             Schedule::RowBlocks
+        }
+    }
+
+    /// The schedule of a call of `rows` query rows on `threads` threads of
+    /// `path` under `split`: [`Schedule::for_rows`], except that
+    /// [`Split::Rows`] runs short layers on row blocks when there is more
+    /// than one thread and the path's kernels compute each row on its own
+    /// (not faer's: there the shapes alone decide).
+    pub(crate) fn choose(rows: usize, split: Split, path: Path, threads: usize) -> Schedule {
+        match split {
+            Split::Rows if threads > 1 && path != Path::Faer => Schedule::RowBlocks,
+            _ => Schedule::for_rows(rows),
         }
     }
 }
@@ -433,9 +449,15 @@ impl Call<'_, '_> {
         let (d, f) = w.dims();
         let rows_in = seq.total_rows();
         let (kv, kt, _) = split_kv(ws, rows_in, d);
+        // At least a block per thread, except on faer's path, whose results
+        // may depend on a block's row count (`row_block`).
+        let parts = match path {
+            Path::Faer => 1,
+            _ => pool.map_or(1, Pool::threads),
+        };
         // Keys and values of every row, and the keys again transposed per
         // sequence (`kt[m] = K_mᵀ [D × s]`, what Q·Kᵀ multiplies by).
-        let kv_block = row_block(rows_in);
+        let kv_block = row_block(rows_in, parts);
         {
             let kt = SharedMut::new(kt);
             for_each_block(
@@ -463,7 +485,7 @@ impl Call<'_, '_> {
         }
         let (kv, kt) = (&*kv, &*kt);
         let nq = seq.total_queries();
-        let q_block = row_block(nq);
+        let q_block = row_block(nq, parts);
         for_each_block(
             pool,
             scratch,
@@ -528,7 +550,7 @@ impl Call<'_, '_> {
         let (kv, kt, qb) = (SharedMut::new(kv), SharedMut::new(kt), SharedMut::new(qb));
         let (mid, hidden) = (SharedMut::new(mid), SharedMut::new(hidden));
         let out = SharedMut::new(&mut out[..nq * d]);
-        let kv_block = row_block(rows_in);
+        let kv_block = row_block(rows_in, 1);
         let kv_row_blocks = rows_in.div_ceil(kv_block);
         let q_cols = d.div_ceil(TILE_COLS);
         let kv_cols = 2 * q_cols;
@@ -772,14 +794,16 @@ impl Step {
     }
 }
 
-/// Rows per block for `rows` rows: blocks of at most `ROW_BLOCK`, their
-/// count rounded up to even so that two threads get equal shares (435 rows:
-/// 8 blocks of 55 rather than 6 of 64 and one of 51). On the micro-kernel
-/// paths every kernel computes each row independently of the block it falls
-/// in, so the block size changes no result; on every path it depends on the
-/// row count alone.
-fn row_block(rows: usize) -> usize {
-    let n = rows.div_ceil(ROW_BLOCK).max(1);
+/// Rows per block for `rows` rows on `parts` threads: blocks of at most
+/// `ROW_BLOCK`, at least `parts` of them (a short layer on [`Split::Rows`]:
+/// one block per thread), their count rounded up to even so that two
+/// threads get equal shares (435 rows: 8 blocks of 55 rather than 6 of 64
+/// and one of 51). On the micro-kernel paths every kernel computes each row
+/// independently of the block it falls in, so the block size changes no
+/// result; on the portable path `parts` is always 1, so that the blocks
+/// depend on the row count alone.
+fn row_block(rows: usize, parts: usize) -> usize {
+    let n = rows.div_ceil(ROW_BLOCK).max(parts.min(rows)).max(1);
     let n = if n > 1 && n % 2 == 1 { n + 1 } else { n };
     rows.div_ceil(n).max(1)
 }
@@ -871,5 +895,53 @@ unsafe fn norm_rows(
         // SAFETY: rows r0..r0 + n are this task's alone in this step.
         let x_rows = unsafe { x.slice_mut(r0 * d, n * d) };
         layer_norm_on(path, x_rows, gamma, beta, n, d, eps);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_rows_split_takes_short_layers_on_more_than_one_thread_of_a_simd_path() {
+        let (short, long) = (TILE_MAX_ROWS, TILE_MAX_ROWS + 1);
+        for path in [Path::Avx512, Path::Avx2Fma, Path::Faer] {
+            for threads in [1, 2, 3] {
+                // The default split, and every long layer: the shapes decide.
+                assert_eq!(
+                    Schedule::choose(short, Split::Steps, path, threads),
+                    Schedule::Tiles
+                );
+                for split in Split::ALL {
+                    assert_eq!(
+                        Schedule::choose(long, split, path, threads),
+                        Schedule::RowBlocks
+                    );
+                }
+                let want = if threads > 1 && path != Path::Faer {
+                    Schedule::RowBlocks
+                } else {
+                    Schedule::Tiles
+                };
+                assert_eq!(Schedule::choose(short, Split::Rows, path, threads), want);
+            }
+        }
+    }
+
+    #[test]
+    fn row_blocks_give_every_thread_a_block_and_long_layers_the_old_blocks() {
+        // A short layer: one block per thread (two or, rounded up to even, four).
+        assert_eq!(row_block(30, 1), 30);
+        assert_eq!(row_block(30, 2), 15);
+        assert_eq!(row_block(21, 3), 6);
+        // Long layers: blocks of at most ROW_BLOCK, an even count, whatever
+        // the two threads.
+        for rows in [65, 128, 435, 1000] {
+            assert_eq!(row_block(rows, 1), row_block(rows, 2));
+            let n = rows.div_ceil(row_block(rows, 1));
+            assert!(row_block(rows, 1) <= ROW_BLOCK && n % 2 == 0, "{rows}");
+        }
+        assert_eq!(row_block(435, 1), 55);
+        assert_eq!(row_block(1, 2), 1);
     }
 }

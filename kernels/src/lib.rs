@@ -106,7 +106,8 @@ pub use mlp::mlp_residual_t;
 pub use norm::layer_norm;
 pub use path::{Path, PATH_ENV};
 pub use plan::{
-    tile_shape, Gemm, Kernels, LayerPlan, Site, Variant, DEFAULT_PREFETCH, PREFETCH_CHOICES, TILES,
+    tile_shape, Gemm, Kernels, LayerPlan, Site, Split, Variant, DEFAULT_PREFETCH, PREFETCH_CHOICES,
+    TILES,
 };
 pub use pool::{
     allowed_cpus, for_each_block, pin_current_thread, run_team, Pool, Team, TEAM_STEPS,

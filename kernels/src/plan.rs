@@ -11,8 +11,8 @@
 //! variant is ignored (faer's GEMM runs).
 //!
 //! A [`LayerPlan`] holds one variant for each product ([`Site`]) of an
-//! encoder layer; [`Kernels`] is a path with a layer plan, what the encoder
-//! layer runs on. Choosing the variants (by timing them) is the engine's
+//! encoder layer, and how a short layer is spread over threads ([`Split`]);
+//! [`Kernels`] is a path with a layer plan, what the encoder layer runs on. Choosing the variants (by timing them) is the engine's
 //! planner (`transmotion::plan`); the kernels crate only runs them and
 //! times one product (`timing`: [`crate::time_variant`]).
 
@@ -147,21 +147,80 @@ impl Site {
     }
 }
 
-/// One variant per [`Site`] of an encoder layer.
+/// How a layer of at most [`crate::TILE_MAX_ROWS`] query rows is spread
+/// over the threads of a pool (`encoder` module docs). Longer layers, and
+/// every layer on one thread, always run in row blocks; on the portable path
+/// the shapes alone decide (faer may order a product by its row count).
+/// Both give the same bits on the micro-kernel paths.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub enum Split {
+    /// The fixed default: one team in steps with a barrier after each,
+    /// every step split over columns, heads or rows (7 barriers a layer).
+    #[default]
+    Steps,
+    /// One block of query rows per thread through the whole layer, after
+    /// the keys and values in one row block per thread (2 waits a layer):
+    /// fewer barriers, at the cost of shorter row tiles and every thread
+    /// reading every weight.
+    Rows,
+}
+
+impl Split {
+    /// Both splits, the default first.
+    pub const ALL: [Split; 2] = [Split::Steps, Split::Rows];
+
+    /// Short name (plan files, `inspect`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Steps => "steps",
+            Split::Rows => "rows",
+        }
+    }
+
+    /// The split named `name` ([`Split::name`]).
+    pub fn from_name(name: &str) -> Option<Split> {
+        Split::ALL.into_iter().find(|s| s.name() == name)
+    }
+}
+
+/// One variant per [`Site`] of an encoder layer, and the [`Split`] of its
+/// short calls.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
 pub struct LayerPlan {
     variants: [Variant; 7],
+    split: Split,
 }
 
 impl LayerPlan {
-    /// Every site on the default variant.
+    /// Every site on the default variant, the default split.
     pub const DEFAULT: LayerPlan = LayerPlan {
         variants: [Variant::DEFAULT; 7],
+        split: Split::Steps,
     };
 
-    /// Every site on `v`.
+    /// Every site on `v` (the default split).
     pub fn uniform(v: Variant) -> LayerPlan {
-        LayerPlan { variants: [v; 7] }
+        LayerPlan {
+            variants: [v; 7],
+            split: Split::Steps,
+        }
+    }
+
+    /// How short calls of the layer are spread over threads.
+    #[inline]
+    pub fn split(&self) -> Split {
+        self.split
+    }
+
+    /// Sets the split of short calls.
+    pub fn set_split(&mut self, split: Split) {
+        self.split = split;
+    }
+
+    /// This plan with `split`.
+    pub fn with_split(mut self, split: Split) -> LayerPlan {
+        self.split = split;
+        self
     }
 
     /// The variant of `site`.

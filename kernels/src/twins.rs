@@ -899,7 +899,10 @@ twin_test!(encoder_layer_matches_its_twin_on_every_schedule_and_thread_count:
         let two = c.run(path, schedule, Some(&pool));
         assert!(same_bits(&one, &two), "{path:?}: 1 and 2 threads differ");
         if schedule == Schedule::Tiles && path != Path::Faer {
-            for p in [None, Some(&pool)] {
+            // Row blocks: one block on one thread; one per thread on two or
+            // three (a plan's `Split::Rows`).
+            let three = Pool::new(3).expect("a pool of 3 threads");
+            for p in [None, Some(&pool), Some(&three)] {
                 let blocks = c.run(path, Schedule::RowBlocks, p);
                 assert!(same_bits(&one, &blocks), "{path:?}: tiles and row blocks differ");
             }

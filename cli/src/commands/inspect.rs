@@ -59,8 +59,9 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
         model.transposed_bytes() as f64 / 1e6
     );
     // The plan sessions of this model run on here, measured for 16 agents
-    // unless TRANSMOTION_PLAN says otherwise.
-    let (plan, origin) = super::planning::decide(&model, 16)?;
+    // on 2 threads (so that the split of short layers is timed too) unless
+    // TRANSMOTION_PLAN says otherwise.
+    let (plan, origin) = super::planning::decide(&model, 16, 2)?;
     out.push_str(&super::planning::describe(&plan, &origin));
     outln!(out, "metadata:");
     for (k, v) in &c.raw {

@@ -2,7 +2,8 @@
 //! from the `TRANSMOTION_PLAN` environment variable:
 //!
 //! - unset or `measure`: measured when the first session is made (about
-//!   40 ms), then reused by the process's later sessions;
+//!   45-60 ms; on more than one thread the split of short layers too), then
+//!   reused by the process's later sessions;
 //! - `fixed`: the fixed default, no timing;
 //! - any other value is a plan file: read if it exists (an error if it was
 //!   written for another CPU or model), otherwise measured and written there,
@@ -49,14 +50,19 @@ thread_local! {
     static DECIDED: RefCell<Option<Plan>> = const { RefCell::new(None) };
 }
 
-/// The plan for `model` at sessions of up to `max_agents` agents, as
-/// [`PLAN_ENV`] says, with how it was obtained.
-pub(crate) fn decide(model: &Model, max_agents: usize) -> Result<(Plan, Origin)> {
+/// The plan for `model` at sessions of up to `max_agents` agents on
+/// `threads` threads, as [`PLAN_ENV`] says, with how it was obtained.
+pub(crate) fn decide(model: &Model, max_agents: usize, threads: usize) -> Result<(Plan, Origin)> {
     let config = model.config();
+    let measure = || -> Result<PlanReport> {
+        Ok(model
+            .session_with_threads(max_agents, threads)?
+            .measure_plan())
+    };
     let (plan, origin) = match Source::from_env() {
         Source::Fixed => (Plan::FIXED, Origin::Fixed),
         Source::Measure => {
-            let report = Plan::measure(config, max_agents);
+            let report = measure()?;
             (report.plan, Origin::Measured(report))
         }
         Source::File(path) if path.exists() => {
@@ -66,7 +72,7 @@ pub(crate) fn decide(model: &Model, max_agents: usize) -> Result<(Plan, Origin)>
             (plan, Origin::Loaded(path))
         }
         Source::File(path) => {
-            let report = Plan::measure(config, max_agents);
+            let report = measure()?;
             report.plan.save(&path, config).map_err(|e| {
                 Error::InvalidArgument(format!("{PLAN_ENV}={}: {e}", path.display()))
             })?;
@@ -83,7 +89,7 @@ pub(crate) fn session(model: &Model, max_agents: usize, threads: usize) -> Resul
     let mut session = model.session_with_threads(max_agents, threads)?;
     let plan = match DECIDED.with(|d| *d.borrow()) {
         Some(plan) => plan,
-        None => decide(model, max_agents)?.0,
+        None => decide(model, max_agents, threads)?.0,
     };
     session.set_plan(plan);
     Ok(session)
@@ -122,6 +128,18 @@ pub(crate) fn describe(plan: &Plan, origin: &Origin) -> String {
                 s.default_s * 1e6,
                 s.chosen_s * 1e6,
                 s.default_s / s.chosen_s
+            ));
+        }
+        for t in &r.splits {
+            out.push_str(&format!(
+                "  {}.split  {} x {} rows, {} threads: steps {:>7.2} us, rows {:>7.2} us ({:.2}x)\n",
+                t.stack.name(),
+                t.sequences,
+                t.len,
+                r.threads,
+                t.steps_s * 1e6,
+                t.rows_s * 1e6,
+                t.steps_s / t.rows_s
             ));
         }
     }

@@ -30,7 +30,7 @@ impl Cmt {
         })
     }
 
-    #[cfg(test)]
+    /// The encoder layers (tests, and the planner's split timing).
     pub(crate) fn stack(&self) -> &EncoderStack {
         &self.stack
     }

@@ -13,6 +13,7 @@ use super::{LinearT, Norm, Scope};
 use crate::error::Result;
 use crate::weights::{Loader, Weights};
 use std::ops::Range;
+use std::time::Instant;
 use transmotion_kernels::{self as k, EncoderScratch, Pool};
 
 /// The width, feed-forward width, heads and LayerNorm eps of the layers.
@@ -113,6 +114,40 @@ impl EncoderStack {
     #[cfg(test)]
     pub(crate) fn layers(&self) -> &[EncoderLayer] {
         &self.layers
+    }
+
+    /// Seconds per call of the first layer on `seq` (every row a query
+    /// row; `x` its input rows, `out` room for its output), over `reps`
+    /// calls on `run`: what the planner times a split with
+    /// (`crate::plan::measure_splits`).
+    pub(crate) fn time_first_layer(
+        &self,
+        w: &Weights,
+        out: &mut [f32],
+        x: &[f32],
+        seq: &k::Sequences<'_>,
+        run: &mut LayerRun<'_>,
+        reps: usize,
+    ) -> f64 {
+        let Some(layer) = self.layers.first() else {
+            return f64::NAN;
+        };
+        let weights = layer.weights(w);
+        let start = Instant::now();
+        for _ in 0..reps {
+            k::encoder_layer(
+                out,
+                x,
+                seq,
+                &weights,
+                run.ws,
+                run.pool,
+                run.scratch,
+                None,
+                &run.plan,
+            );
+        }
+        start.elapsed().as_secs_f64() / reps.max(1) as f64
     }
 
     /// Runs every layer on the sequences `seq` stacked in `a` (its query

@@ -33,7 +33,7 @@ impl St {
         })
     }
 
-    #[cfg(test)]
+    /// The encoder layers (tests, and the planner's split timing).
     pub(crate) fn stack(&self) -> &EncoderStack {
         &self.stack
     }
