@@ -475,7 +475,7 @@ def write_model_fixture(out: Path, name: str, preset: str, widths: dict, t_obs: 
     state = SocialTransmotion(cfg).state_dict()
     if edit is not None:
         edit(state)
-    export_state_dict(state, cfg, weights, "fixtures", dataclasses.asdict(cfg), writer_metadata())
+    export_state_dict(state, cfg, weights, "fixtures", cfg.to_dict(), writer_metadata())
     model, loaded_cfg = load_weights_file(str(weights))
     assert loaded_cfg == cfg
     cases, batches = CASES[preset](widths is FULL)

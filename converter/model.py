@@ -22,6 +22,8 @@ model has the unused 3D-box and pose layers too) and the unused
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 from dataclasses import dataclass
 
@@ -90,6 +92,15 @@ class ModelConfig:
     modality_mask_rate: float = 0.3
     meta_mask_rate: float = 0.1
     cue_scale: float | None = None
+    # "positions": the head's outputs are the predicted positions (normalised frame);
+    # "offsets": each is the step from the frame before, positions = the agent's last
+    # observed position + their running sum (an issue-16 experiment: the engine does not
+    # run such models, so `to_metadata` refuses them).
+    prediction: str = "positions"
+    # Issue-16 experiment: rotate every scene so that the primary's last observed step points
+    # along +x before the model sees it, and the prediction back (no rotation when that step
+    # is missing or shorter than 1 cm). Not run by the engine, so `to_metadata` refuses it.
+    canonical_heading: bool = False
 
     def __post_init__(self) -> None:
         if self.preset not in PRESET_CUES:
@@ -110,6 +121,22 @@ class ModelConfig:
             self.cue_scale = DEFAULT_CUE_SCALE[self.preset]
         self.cue_scale = float(self.cue_scale)
         self.output_scale = float(self.output_scale)
+        if self.prediction not in ("positions", "offsets"):
+            raise ValueError(f"prediction must be 'positions' or 'offsets', got {self.prediction!r}")
+
+    # Fields added for issue 16's experiments: left out of `to_dict` at their defaults, so
+    # that the configs written into checkpoints and weights files (`source_config`) of models
+    # without them stay what they were.
+    EXPERIMENT_DEFAULTS = {"prediction": "positions", "canonical_heading": False}
+
+    def to_dict(self) -> dict:
+        """`dataclasses.asdict`, without the experiment fields that hold their defaults
+        (`ModelConfig(**cfg.to_dict()) == cfg`)."""
+        d = dataclasses.asdict(self)
+        for key, default in self.EXPERIMENT_DEFAULTS.items():
+            if d[key] == default:
+                del d[key]
+        return d
 
     @property
     def cues(self) -> list[str]:
@@ -196,6 +223,10 @@ class ModelConfig:
 
     def to_metadata(self, source: str, source_config: dict) -> dict[str, str]:
         """The weights file's `__metadata__` (docs/format.md), keys sorted."""
+        if self.prediction != "positions" or self.canonical_heading:
+            raise ValueError(f"prediction {self.prediction!r}, canonical_heading {self.canonical_heading}: the "
+                             "engine runs only models that predict positions in the normalised frame, so such "
+                             "a model cannot be exported")
         md = {
             "format": FORMAT,
             "format_version": str(FORMAT_VERSION),
@@ -393,6 +424,20 @@ class SocialTransmotion(nn.Module):
             return (c.t_obs, c.joints, CUE_CHANNELS[cue])
         return (c.t_obs, CUE_CHANNELS[cue])
 
+    def _canonical_heading(self, inputs: dict[str, Tensor]) -> tuple[dict[str, Tensor], Tensor]:
+        """`inputs` with the trajectories rotated so that the primary's last step points along +x,
+        and the rotation [B, 2, 2] that maps the rotated frame back (canonical_heading)."""
+        traj = inputs["trajectory"]
+        step = -traj[:, 0, self.cfg.t_obs - 2].double()  # the origin is the primary's last position
+        norm = torch.linalg.vector_norm(step, dim=-1)
+        ok = norm > 0.01
+        cos = torch.where(ok, step[:, 0] / norm.clamp_min(1e-12), torch.ones_like(norm)).to(traj.dtype)
+        sin = torch.where(ok, step[:, 1] / norm.clamp_min(1e-12), torch.zeros_like(norm)).to(traj.dtype)
+        back = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)  # [B, 2, 2]
+        b = traj.shape[0]
+        turned = (traj.reshape(b, -1, 2) @ back).reshape(traj.shape)  # x @ back = (backᵀ x)ᵀ
+        return {**inputs, "trajectory": turned}, back
+
     def _gather_cues(self, inputs: dict[str, Tensor], batch: int, agents: int) -> dict[str, Tensor]:
         """Model cue name -> [B, N, ...] tensor, zeros for a cue `inputs` lacks."""
         known = {CUE_KEYS[c] for c in self.cfg.cues}
@@ -462,6 +507,9 @@ class SocialTransmotion(nn.Module):
         if agents > c.person_rows:
             raise ValueError(f"{agents} agents exceed the person table's {c.person_rows} rows")
 
+        rot = None
+        if c.canonical_heading:
+            inputs, rot = self._canonical_heading(inputs)
         cues = self._gather_cues(inputs, batch, agents)
         if self.training:
             cues = self._mask_for_training(cues)
@@ -480,8 +528,18 @@ class SocialTransmotion(nn.Module):
         g = self.global_former(s_in, key_padding_mask=key_padding, record=st_record) * c.output_scale + s_in
         if all_agents:
             out = self.fc_out_traj(g.reshape(agents, t, batch, c.d_model)[:, c.t_obs:])  # [N, t_pred, B, 2]
-            return out.permute(2, 0, 1, 3)
+            out = out.permute(2, 0, 1, 3)
+            if c.prediction == "offsets":
+                last = inputs["trajectory"][:, :agents, c.t_obs - 1].to(out.dtype)  # [B, N, 2], 0 if missing
+                out = torch.cumsum(out, dim=2) + last[:, :, None]
+            if rot is not None:
+                out = (out.reshape(batch, -1, 2) @ rot.transpose(1, 2)).reshape(out.shape)
+            return out
         prediction = self.fc_out_traj(g[:t])[c.t_obs:].transpose(0, 1)  # primary's queries: [B, t_pred, 2]
+        if c.prediction == "offsets":
+            prediction = torch.cumsum(prediction, dim=1)  # the primary's last observed position is the origin
+        if rot is not None:
+            prediction = prediction @ rot.transpose(1, 2)
         if not return_intermediates:
             return prediction
 

@@ -38,7 +38,11 @@ Options measured for issue 16 (weights/README.md has what each did):
   paths at another walking speed; trajectory-only models, whose inputs are positions);
 * ``train.final_loss_weight`` w: the loss adds w x the L2 distance at the final frame;
 * ``train.lr_schedule: cosine``: after the warm-up, the learning rate follows a cosine from
-  ``lr`` down to ``lr_min_factor`` x ``lr`` at the last step (instead of the x0.1 step).
+  ``lr`` down to ``lr_min_factor`` x ``lr`` at the last step (instead of the x0.1 step);
+* ``model.prediction: offsets`` and ``model.canonical_heading: true`` (options of the
+  reference model, ``model.ModelConfig``): the head's outputs as steps whose running sum is
+  the path, and each scene rotated so that the primary's last observed step points along +x.
+  The engine does not run such models yet, so ``export.py`` refuses them.
 
 Each epoch logs its training seconds (``train_s``), its seconds with validation
 (``epoch_s``) and the run's total (``elapsed``, summed over resumes). Each epoch: validation ADE/FDE on ``data.val`` (a fixed, evenly spaced subset
@@ -60,7 +64,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import dataclasses
 import math
 import os
 import sys
@@ -484,7 +487,7 @@ def main(argv=None):
             return
         rng = {"torch": torch.get_rng_state(), f"numpy{rank}": np_rng.bit_generator.state,
                f"torch_gen{rank}": gen.get_state()}
-        ck = {"model": model.state_dict(), "model_config": dataclasses.asdict(mcfg),
+        ck = {"model": model.state_dict(), "model_config": mcfg.to_dict(),
               "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": epoch,
               "epoch_step": e_step, "step": step, "best_val_ade": best, "train_config": cfg,
               "rng": rng, "elapsed_s": elapsed}

@@ -173,3 +173,73 @@ def test_default_init_tables_are_renormalised_at_lookup(rng):
     norms = table.norm(dim=1)
     assert (norms[:3] <= 1 + 1e-6).all() and (norms[3:] > 5).all()
     assert np.isclose(float(model.double_id_encoder.learned_encoding.weight.detach().norm(dim=1).max()), 1.0, atol=1e-6)
+
+
+def _traj_model(**extra):
+    cfg = ModelConfig("traj", t_obs=8, t_pred=12, d_model=32, num_heads=4, dim_feedforward=64,
+                      num_layers_local=1, num_layers_global=1, dropout=0.0, **extra)
+    torch.manual_seed(3)
+    return SocialTransmotion(cfg).eval(), cfg
+
+
+def _traj_inputs(batch=3, agents=4):
+    torch.manual_seed(4)
+    traj = torch.randn(batch, agents, 8, 2)
+    traj[:, 0, 7] = 0  # the normalised frame: the primary's last position is the origin
+    return {"trajectory": traj}, torch.ones(batch, agents, dtype=torch.bool)
+
+
+def test_issue16_experiment_options_cannot_be_exported():
+    for extra in ({"prediction": "offsets"}, {"canonical_heading": True}):
+        _, cfg = _traj_model(**extra)
+        with pytest.raises(ValueError, match="cannot be exported"):
+            cfg.to_metadata("test", {})
+    with pytest.raises(ValueError, match="prediction must be"):
+        _traj_model(prediction="velocity")
+
+
+def test_offsets_are_the_running_sum_of_the_heads_outputs():
+    model, _ = _traj_model()
+    offsets, _ = _traj_model(prediction="offsets")
+    offsets.load_state_dict(model.state_dict())
+    inputs, mask = _traj_inputs()
+    with torch.no_grad():
+        raw = model(inputs, mask)
+        assert torch.allclose(offsets(inputs, mask), torch.cumsum(raw, dim=1), atol=1e-6)
+        # Every agent's: from its own last observed position.
+        raw_all = model(inputs, mask, all_agents=True)
+        last = inputs["trajectory"][:, :, 7][:, :, None]
+        assert torch.allclose(offsets(inputs, mask, all_agents=True),
+                              torch.cumsum(raw_all, dim=2) + last, atol=1e-6)
+
+
+def test_canonical_heading_makes_the_model_rotation_equivariant():
+    import math
+    model, _ = _traj_model(canonical_heading=True)
+    plain, _ = _traj_model()
+    inputs, mask = _traj_inputs()
+    a = 0.7
+    rot = torch.tensor([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    turned = {"trajectory": inputs["trajectory"] @ rot.T}
+    with torch.no_grad():
+        for all_agents in (False, True):
+            p, q = model(inputs, mask, all_agents=all_agents), model(turned, mask, all_agents=all_agents)
+            assert (q - p @ rot.T).abs().max() < 1e-5
+            # A plain model is not (the check above can fail).
+            p, q = plain(inputs, mask, all_agents=all_agents), plain(turned, mask, all_agents=all_agents)
+            assert (q - p @ rot.T).abs().max() > 1e-3
+        # A primary standing still (its last step under 1 cm): no rotation.
+        still = {"trajectory": inputs["trajectory"].clone()}
+        still["trajectory"][:, 0, 6] = 0.001
+        model.load_state_dict(plain.state_dict())
+        assert torch.allclose(model(still, mask), plain(still, mask), atol=1e-6)
+
+
+def test_to_dict_leaves_out_experiment_fields_at_their_defaults():
+    plain = ModelConfig("traj", t_obs=8)
+    assert "prediction" not in plain.to_dict() and "canonical_heading" not in plain.to_dict()
+    assert set(dataclasses.asdict(plain)) - set(plain.to_dict()) == {"prediction", "canonical_heading"}
+    tried = ModelConfig("traj", t_obs=8, canonical_heading=True)
+    assert tried.to_dict()["canonical_heading"] is True
+    for cfg in (plain, tried):
+        assert ModelConfig(**cfg.to_dict()) == cfg
