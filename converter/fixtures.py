@@ -12,6 +12,10 @@ intermediates and predictions, and padded batches of scenes of different N.
   64 person rows), every case with intermediates.
 * `{jta,jrdb,traj}-full`: the real widths (D 128, 4 heads, FF 1024, 6 + 3
   layers, 1000 person rows); a few cases, one with intermediates.
+* `traj-canonical`: tiny widths, a model with `canonical_heading` (each scene
+  turned so that its primary's last step points along +x, the prediction
+  turned back); the traj-tiny cases plus one whose primary lacks the frame
+  before its last (no turn).
 * `{jta,jrdb}-orig`: an original-format checkpoint `{name}.pth.tar` (tiny
   widths, original table sizes, id_encoder and, for jrdb, the unused cue layers,
   tables not renormalised) and cases computed by the reference loaded from it
@@ -479,6 +483,12 @@ def write_model_fixture(out: Path, name: str, preset: str, widths: dict, t_obs: 
     model, loaded_cfg = load_weights_file(str(weights))
     assert loaded_cfg == cfg
     cases, batches = CASES[preset](widths is FULL)
+    if cfg.canonical_heading:
+        # The primary's step into its last frame unknown: the scene is not turned.
+        t = tuple(cfg.cues)
+        cases = cases + [Case("heading_missing", 8, t, f"the primary's frame {cfg.t_obs - 2} missing: no turn",
+                              traj_missing=[(0, cfg.t_obs - 2)])]
+        batches = [(b, names + ["heading_missing"]) for b, names in batches]
     write_cases(out / f"{name}.cases.safetensors", weights.name, cfg, cases, batches, _Reference(model), name)
     return weights
 
@@ -604,6 +614,8 @@ MODELS = [
     ("jta-full", "jta", FULL, 9),
     ("jrdb-full", "jrdb", FULL, 9),
     ("traj-full", "traj", FULL, 8),
+    # A canonical-heading model (each scene turned by its primary's last step).
+    ("traj-canonical", "traj", {**TINY, "canonical_heading": True}, 8),
 ]
 ORIGINALS = [("jta-orig", "jta"), ("jrdb-orig", "jrdb")]
 

@@ -97,9 +97,9 @@ class ModelConfig:
     # observed position + their running sum (an issue-16 experiment: the engine does not
     # run such models, so `to_metadata` refuses them).
     prediction: str = "positions"
-    # Issue-16 experiment: rotate every scene so that the primary's last observed step points
-    # along +x before the model sees it, and the prediction back (no rotation when that step
-    # is missing or shorter than 1 cm). Not run by the engine, so `to_metadata` refuses it.
+    # Rotate every scene so that the primary's last observed step points along +x before the
+    # network sees it, and the prediction back (no rotation when that step is missing or not
+    # longer than 1 cm): docs in `_canonical_heading`; metadata `canonical_heading = true`.
     canonical_heading: bool = False
 
     def __post_init__(self) -> None:
@@ -123,6 +123,10 @@ class ModelConfig:
         self.output_scale = float(self.output_scale)
         if self.prediction not in ("positions", "offsets"):
             raise ValueError(f"prediction must be 'positions' or 'offsets', got {self.prediction!r}")
+        if not isinstance(self.canonical_heading, bool):
+            raise ValueError(f"canonical_heading must be true or false, got {self.canonical_heading!r}")
+        if self.canonical_heading and self.t_obs < 2:
+            raise ValueError("canonical_heading needs at least 2 observed frames (the primary's last step)")
 
     # Fields added for issue 16's experiments: left out of `to_dict` at their defaults, so
     # that the configs written into checkpoints and weights files (`source_config`) of models
@@ -223,10 +227,9 @@ class ModelConfig:
 
     def to_metadata(self, source: str, source_config: dict) -> dict[str, str]:
         """The weights file's `__metadata__` (docs/format.md), keys sorted."""
-        if self.prediction != "positions" or self.canonical_heading:
-            raise ValueError(f"prediction {self.prediction!r}, canonical_heading {self.canonical_heading}: the "
-                             "engine runs only models that predict positions in the normalised frame, so such "
-                             "a model cannot be exported")
+        if self.prediction != "positions":
+            raise ValueError(f"prediction {self.prediction!r}: the engine runs only models that predict "
+                             "positions, so such a model cannot be exported")
         md = {
             "format": FORMAT,
             "format_version": str(FORMAT_VERSION),
@@ -249,6 +252,8 @@ class ModelConfig:
             "source": source,
             "source_config": json.dumps(source_config, sort_keys=True, default=str),
         }
+        if self.canonical_heading:  # absent (false) in every file written before it existed
+            md["canonical_heading"] = "true"
         return dict(sorted(md.items()))
 
     @classmethod
@@ -261,8 +266,11 @@ class ModelConfig:
                 raise ValueError(f"format_version {md['format_version']} is newer than {FORMAT_VERSION}")
             ints = {k: int(md[k]) for k in ("t_obs", "t_pred", "d_model", "num_heads", "dim_feedforward",
                                             "num_layers_local", "num_layers_global", "joints", "person_rows")}
+            heading = md.get("canonical_heading", "false")
+            if heading not in ("true", "false"):
+                raise ValueError(f"metadata canonical_heading is {heading!r}, expected 'true' or 'false'")
             out = cls(preset=md["preset"], cue_scale=float(md["cue_scale"]),
-                      output_scale=float(md["output_scale"]), **ints)
+                      output_scale=float(md["output_scale"]), canonical_heading=heading == "true", **ints)
             checks = {"cues": ",".join(out.cues), "seq_len": str(out.seq_len)}
             for key, expected in checks.items():
                 if md[key] != expected:
@@ -426,16 +434,28 @@ class SocialTransmotion(nn.Module):
 
     def _canonical_heading(self, inputs: dict[str, Tensor]) -> tuple[dict[str, Tensor], Tensor]:
         """`inputs` with the trajectories rotated so that the primary's last step points along +x,
-        and the rotation [B, 2, 2] that maps the rotated frame back (canonical_heading)."""
+        and the rotation [B, 2, 2] that maps the rotated frame back (canonical_heading).
+
+        Per scene, in float64 from the normalised float32 inputs: step = -trajectory[0, t_obs-2]
+        (the primary's last step: its last position is the origin), norm = |step|; if norm > 0.01
+        (metres), cos = f32(step_x / norm), sin = f32(step_y / norm), else cos = 1, sin = 0 (a
+        missing frame is 0 there, so no rotation). Every agent's trajectory row (x, y) becomes
+        (x cos + y sin, -x sin + y cos) in float32, and the prediction (x, y) goes back as
+        (x cos - y sin, x sin + y cos). Only the trajectories turn: the visual cues stay as they
+        are.
+        """
         traj = inputs["trajectory"]
         step = -traj[:, 0, self.cfg.t_obs - 2].double()  # the origin is the primary's last position
-        norm = torch.linalg.vector_norm(step, dim=-1)
+        sx, sy = step[:, 0], step[:, 1]
+        norm = torch.sqrt(sx * sx + sy * sy)
         ok = norm > 0.01
-        cos = torch.where(ok, step[:, 0] / norm.clamp_min(1e-12), torch.ones_like(norm)).to(traj.dtype)
-        sin = torch.where(ok, step[:, 1] / norm.clamp_min(1e-12), torch.zeros_like(norm)).to(traj.dtype)
+        safe = torch.where(ok, norm, torch.ones_like(norm))
+        cos = torch.where(ok, sx / safe, torch.ones_like(norm)).to(traj.dtype)
+        sin = torch.where(ok, sy / safe, torch.zeros_like(norm)).to(traj.dtype)
+        c, s = cos[:, None, None], sin[:, None, None]
+        x, y = traj[..., 0], traj[..., 1]
+        turned = torch.stack([x * c + y * s, y * c - x * s], -1)  # float32, no fused multiply-add
         back = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)  # [B, 2, 2]
-        b = traj.shape[0]
-        turned = (traj.reshape(b, -1, 2) @ back).reshape(traj.shape)  # x @ back = (backᵀ x)ᵀ
         return {**inputs, "trajectory": turned}, back
 
     def _gather_cues(self, inputs: dict[str, Tensor], batch: int, agents: int) -> dict[str, Tensor]:
@@ -533,13 +553,13 @@ class SocialTransmotion(nn.Module):
                 last = inputs["trajectory"][:, :agents, c.t_obs - 1].to(out.dtype)  # [B, N, 2], 0 if missing
                 out = torch.cumsum(out, dim=2) + last[:, :, None]
             if rot is not None:
-                out = (out.reshape(batch, -1, 2) @ rot.transpose(1, 2)).reshape(out.shape)
+                out = _rotate_back(out, rot)
             return out
         prediction = self.fc_out_traj(g[:t])[c.t_obs:].transpose(0, 1)  # primary's queries: [B, t_pred, 2]
         if c.prediction == "offsets":
             prediction = torch.cumsum(prediction, dim=1)  # the primary's last observed position is the origin
         if rot is not None:
-            prediction = prediction @ rot.transpose(1, 2)
+            prediction = _rotate_back(prediction, rot)
         if not return_intermediates:
             return prediction
 
@@ -554,6 +574,15 @@ class SocialTransmotion(nn.Module):
                 item[f"st.{i}"] = out[: n * t, b]
             scenes.append(item)
         return prediction, scenes
+
+
+def _rotate_back(points: Tensor, back: Tensor) -> Tensor:
+    """`points` [B, ..., 2] of each scene turned by its `back` [B, 2, 2] (canonical_heading):
+    (x cos - y sin, x sin + y cos), in the points' dtype, without fused multiply-add."""
+    shape = (points.shape[0],) + (1,) * (points.dim() - 2)
+    c, s = back[:, 0, 0].reshape(shape).to(points.dtype), back[:, 1, 0].reshape(shape).to(points.dtype)
+    x, y = points[..., 0], points[..., 1]
+    return torch.stack([x * c - y * s, x * s + y * c], -1)
 
 
 def renormalise_table_(weight: Tensor) -> Tensor:

@@ -189,13 +189,23 @@ def _traj_inputs(batch=3, agents=4):
     return {"trajectory": traj}, torch.ones(batch, agents, dtype=torch.bool)
 
 
-def test_issue16_experiment_options_cannot_be_exported():
-    for extra in ({"prediction": "offsets"}, {"canonical_heading": True}):
-        _, cfg = _traj_model(**extra)
-        with pytest.raises(ValueError, match="cannot be exported"):
-            cfg.to_metadata("test", {})
+def test_offsets_cannot_be_exported_and_canonical_heading_round_trips():
+    _, cfg = _traj_model(prediction="offsets")
+    with pytest.raises(ValueError, match="cannot be exported"):
+        cfg.to_metadata("test", {})
     with pytest.raises(ValueError, match="prediction must be"):
         _traj_model(prediction="velocity")
+    _, plain = _traj_model()
+    assert "canonical_heading" not in plain.to_metadata("test", {})
+    _, cfg = _traj_model(canonical_heading=True)
+    md = cfg.to_metadata("test", {})
+    assert md["canonical_heading"] == "true"
+    assert ModelConfig.from_metadata(md) == dataclasses.replace(cfg, dropout=0.1, meta_mask_rate=0.1)
+    for bad in ("yes", "True", ""):
+        with pytest.raises(ValueError, match="canonical_heading"):
+            ModelConfig.from_metadata({**md, "canonical_heading": bad})
+    with pytest.raises(ValueError, match="at least 2 observed frames"):
+        ModelConfig("traj", t_obs=1, canonical_heading=True)
 
 
 def test_offsets_are_the_running_sum_of_the_heads_outputs():

@@ -111,6 +111,11 @@ pub struct Config {
     /// absent. The engine never reads it; the tracker (`crate::tracker`)
     /// resamples tracks to it.
     pub dt: f64,
+    /// Metadata `canonical_heading = true` (absent: false): each scene is
+    /// turned so that its primary's last observed step points along +x
+    /// before the network sees it, and the prediction back
+    /// (`crate::normalise::Heading`).
+    pub canonical_heading: bool,
     pub format_version: u32,
     pub source: String,
     /// Every metadata entry, as found (for `inspect`).
@@ -283,6 +288,17 @@ impl Config {
                 v
             }
         };
+        // Optional (files written before it existed have none).
+        let canonical_heading = match md.get("canonical_heading").map(String::as_str) {
+            None | Some("false") => false,
+            Some("true") => true,
+            Some(other) => {
+                return Err(Error::metadata(
+                    "canonical_heading",
+                    format!("expected `true` or `false`, found `{other}`"),
+                ))
+            }
+        };
         let config = Config {
             preset: get("preset")?.to_string(),
             cues,
@@ -299,6 +315,7 @@ impl Config {
             output_scale,
             layer_norm_eps,
             dt,
+            canonical_heading,
             format_version,
             source: md.get("source").cloned().unwrap_or_default(),
             raw: {
@@ -307,6 +324,12 @@ impl Config {
                 raw
             },
         };
+        if config.canonical_heading && config.t_obs < 2 {
+            return Err(Error::metadata(
+                "canonical_heading",
+                "needs at least 2 observed frames (the primary's last step)",
+            ));
+        }
         if let Some(seq) = md.get("seq_len") {
             let seq: usize = parse(seq, "seq_len")?;
             if seq != config.seq_len() {
@@ -342,6 +365,29 @@ mod tests {
         let bytes = std::fs::read(path).unwrap();
         let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
         md.metadata().clone().unwrap()
+    }
+
+    #[test]
+    fn canonical_heading_is_read_and_bad_values_are_refused() {
+        let mut md = fixture_metadata();
+        assert!(!Config::from_metadata(&md).unwrap().canonical_heading);
+        for (text, want) in [("true", true), ("false", false)] {
+            md.insert("canonical_heading".into(), text.into());
+            assert_eq!(Config::from_metadata(&md).unwrap().canonical_heading, want);
+        }
+        for text in ["True", "1", "", "yes"] {
+            md.insert("canonical_heading".into(), text.into());
+            let e = Config::from_metadata(&md).unwrap_err();
+            assert!(
+                matches!(&e, Error::Metadata { key, .. } if key == "canonical_heading"),
+                "{text}: {e}"
+            );
+        }
+        md.insert("canonical_heading".into(), "true".into());
+        md.insert("t_obs".into(), "1".into());
+        md.remove("seq_len");
+        let e = Config::from_metadata(&md).unwrap_err().to_string();
+        assert!(e.contains("at least 2 observed frames"), "{e}");
     }
 
     #[test]

@@ -14,7 +14,7 @@ use crate::blocks::encoder_layer::LayerRun;
 use crate::config::{Config, Cue};
 use crate::error::{Error, Result};
 use crate::model::Model;
-use crate::normalise::{to_world, NormInputs};
+use crate::normalise::{to_world, Heading, NormInputs};
 use crate::plan::Plan;
 use crate::scene::Scene;
 use transmotion_kernels::{self as k, EncoderScratch, Pool};
@@ -137,6 +137,9 @@ pub(crate) struct Workspace {
     pub st_starts: Vec<usize>,
     /// `[group_agents]` each scene's origin (its primary's last observed position).
     pub origins: Vec<[f64; 2]>,
+    /// `[group_agents]` each scene's turn (canonical-heading models only:
+    /// `normalise::Heading`).
+    pub headings: Vec<Heading>,
     /// `[chunk·S × D]` CMT tokens of a chunk of agents: the embeddings, then
     /// each layer's output (ping-pong with `cmt_next`).
     pub cmt: Vec<f32>,
@@ -180,6 +183,7 @@ impl Workspace {
             person_rows: vec![0; group_agents],
             st_starts: vec![0; group_agents + 1],
             origins: vec![[0.0; 2]; group_agents],
+            headings: vec![Heading::NONE; group_agents],
             cmt: vec![0.0; chunk * s * d],
             cmt_next: vec![0.0; chunk * s * d],
             st: vec![0.0; group_agents * t * d],
@@ -389,6 +393,16 @@ fn forward_group<J: Jobs, T: Tracer>(
             tracer.record(TracePoint::Normalised(cue), ws.inputs.all(cue, agents));
         }
     }
+    // A canonical-heading model turns each scene so that its primary's last
+    // step points along +x (after the normalised inputs were traced: the
+    // reference turns them inside its forward).
+    if c.canonical_heading {
+        for g in 0..scenes {
+            let (first, end) = (ws.st_starts[g] / t, ws.st_starts[g + 1] / t);
+            ws.headings[g] = ws.inputs.heading(first, c.t_obs);
+            ws.inputs.turn(first..end, ws.headings[g]);
+        }
+    }
 
     // 2-3. Embeddings (§5) and the CMT (§7) over chunks of agents, whichever
     // scenes they belong to: their sequences stacked, so the linear layers
@@ -459,8 +473,17 @@ fn forward_group<J: Jobs, T: Tracer>(
         maps.finish(agents, group.get(0).primary);
     }
 
-    // 5. The head (§9): 2D positions in the normalised frame.
+    // 5. The head (§9): 2D positions in the normalised frame (turned back
+    // for a canonical-heading model).
     model.head.forward(w, &mut ws.prediction, queries, scenes);
+    if c.canonical_heading {
+        for (g, pred) in ws.prediction[..scenes * t_pred * 2]
+            .chunks_exact_mut(t_pred * 2)
+            .enumerate()
+        {
+            ws.headings[g].turn_back(pred);
+        }
+    }
     let prediction = &ws.prediction[..scenes * t_pred * 2];
     if single {
         tracer.record(TracePoint::PredictionNormalised, prediction);

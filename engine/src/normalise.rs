@@ -9,6 +9,9 @@
 //!   0 where `v[t]` is missing; all 0 for an agent whose last-frame box is missing.
 //! - pose cues: the same per joint.
 //! - a cue the scene does not give: all 0.
+//! - a model with `canonical_heading`: each scene's trajectories are then
+//!   turned by its [`Heading`], and its prediction turned back before
+//!   [`to_world`] (`converter/model.py`, `_canonical_heading`).
 
 use crate::config::{Config, Cue};
 use crate::scene::Scene;
@@ -58,6 +61,18 @@ impl NormInputs {
         }
     }
 
+    /// The [`Heading`] of the scene whose primary is model agent `first`
+    /// (after [`NormInputs::fill`]).
+    pub(crate) fn heading(&self, first: usize, t_obs: usize) -> Heading {
+        Heading::of_primary(self.trajectory(first), t_obs)
+    }
+
+    /// Turns the trajectories of model agents `agents` (one scene) by `h`.
+    pub(crate) fn turn(&mut self, agents: std::ops::Range<usize>, h: Heading) {
+        let t = self.t;
+        h.turn(&mut self.traj[agents.start * t * 2..agents.end * t * 2]);
+    }
+
     /// Fills the inputs for `scene` with `primary` as model agent 0, at
     /// agents `first..first + N` of the inputs (several scenes of a batch
     /// side by side); returns the origin (the primary's last observed
@@ -102,6 +117,61 @@ impl NormInputs {
             }
         }
         origin
+    }
+}
+
+/// How a canonical-heading model turns a scene: so that the primary's last
+/// observed step points along +x. Exactly `converter/model.py`'s
+/// `_canonical_heading`: in float64 from the normalised float32 inputs,
+/// `step = -traj[primary, t_obs-2]` (its last position is the origin),
+/// `norm = sqrt(step_x² + step_y²)`; over 0.01 m, `cos = f32(step_x / norm)`,
+/// `sin = f32(step_y / norm)`, else no turn (a missing frame is 0 there).
+/// Points turn in float32 without fused multiply-add, like the reference.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Heading {
+    pub cos: f32,
+    pub sin: f32,
+}
+
+impl Heading {
+    /// No turn.
+    pub(crate) const NONE: Heading = Heading { cos: 1.0, sin: 0.0 };
+
+    /// The heading of a primary whose normalised trajectory tokens are
+    /// `traj` (`[T × 2]`); `t_obs ≥ 2` (the config checks it).
+    pub(crate) fn of_primary(traj: &[f32], t_obs: usize) -> Heading {
+        let i = (t_obs - 2) * 2;
+        let (sx, sy) = (-(traj[i] as f64), -(traj[i + 1] as f64));
+        let norm = (sx * sx + sy * sy).sqrt();
+        if norm > 0.01 {
+            Heading {
+                cos: (sx / norm) as f32,
+                sin: (sy / norm) as f32,
+            }
+        } else {
+            Heading::NONE
+        }
+    }
+
+    /// Into the turned frame: `(x, y) -> (x cos + y sin, y cos - x sin)`,
+    /// for points `[x, y, x, y, ...]`.
+    pub(crate) fn turn(self, xy: &mut [f32]) {
+        let (c, s) = (self.cos, self.sin);
+        for p in xy.chunks_exact_mut(2) {
+            let (x, y) = (p[0], p[1]);
+            p[0] = x * c + y * s;
+            p[1] = y * c - x * s;
+        }
+    }
+
+    /// Back from the turned frame: `(x, y) -> (x cos - y sin, x sin + y cos)`.
+    pub(crate) fn turn_back(self, xy: &mut [f32]) {
+        let (c, s) = (self.cos, self.sin);
+        for p in xy.chunks_exact_mut(2) {
+            let (x, y) = (p[0], p[1]);
+            p[0] = x * c - y * s;
+            p[1] = x * s + y * c;
+        }
     }
 }
 
@@ -150,5 +220,41 @@ fn normalise_cue(dst: &mut [f32], scene: &Scene, cue: Cue, agent: usize, config:
                 out.fill(0.0);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_heading_points_the_last_step_along_x_and_turns_back() {
+        // Last step (from frame t_obs-2 to the origin) of (0.3, 0.4): 0.5 m.
+        let mut traj = vec![0.0f32; 2 * 4];
+        traj[2..4].copy_from_slice(&[-0.3, -0.4]);
+        let h = Heading::of_primary(&traj, 3);
+        assert_eq!(
+            (h.cos, h.sin),
+            ((0.3f64 / 0.5) as f32, (0.4f64 / 0.5) as f32)
+        );
+        let mut step = [0.3f32, 0.4];
+        h.turn(&mut step);
+        assert!(
+            (step[0] - 0.5).abs() < 1e-6 && step[1].abs() < 1e-6,
+            "{step:?}"
+        );
+        let mut p = [1.25f32, -2.5];
+        let q = p;
+        h.turn(&mut p);
+        h.turn_back(&mut p);
+        assert!((p[0] - q[0]).abs() < 1e-6 && (p[1] - q[1]).abs() < 1e-6);
+        // Standing still (1 cm or less) or missing (0): no turn.
+        for still in [[0.0f32, 0.0], [-0.005, -0.008], [0.0099, 0.0]] {
+            traj[2..4].copy_from_slice(&still);
+            assert_eq!(Heading::of_primary(&traj, 3), Heading::NONE, "{still:?}");
+        }
+        let mut p = [1.25f32, -2.5];
+        Heading::NONE.turn(&mut p);
+        assert_eq!(p, [1.25, -2.5]);
     }
 }

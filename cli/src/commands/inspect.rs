@@ -47,6 +47,9 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
     outln!(out, "cmt tokens/agent  {}", c.seq_len());
     outln!(out, "max agents        {}", c.person_rows);
     outln!(out, "cue scale         {}", c.cue_scale);
+    if c.canonical_heading {
+        outln!(out, "heading           canonical: each scene turned so that its primary's last step points along +x");
+    }
     outln!(out, "parameters        {}", model.parameters());
     outln!(out,
         "storage           {} ({} tensors copied for alignment; {:.1} MB of linear weights transposed at load)",
