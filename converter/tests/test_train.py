@@ -257,3 +257,14 @@ def test_the_aug_config_is_the_recipe_the_shipped_runs_used():
                              "--epochs", "60", "--set", "train.flip=true", "--set", "train.scale_range=[0.75,1.33]",
                              "--set", "train.lr_schedule=cosine", "--set", "train.lr_min_factor=0.01"])
     assert aug == run
+
+
+def test_the_canonical_config_is_the_aug_recipe_with_canonical_heading():
+    """converter/configs/eth-ucy-canonical.yaml is exactly what the canonical-heading runs used:
+    eth-ucy-aug.yaml with --set model.canonical_heading=true."""
+    configs = CONVERTER / "configs"
+    _, canon = T.build_config(["--config", str(configs / "eth-ucy-canonical.yaml"), "--out", "x", "--fold", "eth"])
+    _, run = T.build_config(["--config", str(configs / "eth-ucy-aug.yaml"), "--out", "x", "--fold", "eth",
+                             "--set", "model.canonical_heading=true"])
+    assert canon == run
+    assert canon["model"]["canonical_heading"] is True
