@@ -432,9 +432,9 @@ class SocialTransmotion(nn.Module):
             return (c.t_obs, c.joints, CUE_CHANNELS[cue])
         return (c.t_obs, CUE_CHANNELS[cue])
 
-    def _canonical_heading(self, inputs: dict[str, Tensor]) -> tuple[dict[str, Tensor], Tensor]:
+    def _canonical_heading(self, inputs: dict[str, Tensor]) -> tuple[dict[str, Tensor], tuple[Tensor, Tensor]]:
         """`inputs` with the trajectories rotated so that the primary's last step points along +x,
-        and the rotation [B, 2, 2] that maps the rotated frame back (canonical_heading).
+        and each scene's (cos, sin) [B], which `_rotate_back` undoes the turn with (canonical_heading).
 
         Per scene, in float64 from the normalised float32 inputs: step = -trajectory[0, t_obs-2]
         (the primary's last step: its last position is the origin), norm = |step|; if norm > 0.01
@@ -455,8 +455,7 @@ class SocialTransmotion(nn.Module):
         c, s = cos[:, None, None], sin[:, None, None]
         x, y = traj[..., 0], traj[..., 1]
         turned = torch.stack([x * c + y * s, y * c - x * s], -1)  # float32, no fused multiply-add
-        back = torch.stack([torch.stack([cos, -sin], -1), torch.stack([sin, cos], -1)], -2)  # [B, 2, 2]
-        return {**inputs, "trajectory": turned}, back
+        return {**inputs, "trajectory": turned}, (cos, sin)
 
     def _gather_cues(self, inputs: dict[str, Tensor], batch: int, agents: int) -> dict[str, Tensor]:
         """Model cue name -> [B, N, ...] tensor, zeros for a cue `inputs` lacks."""
@@ -576,11 +575,12 @@ class SocialTransmotion(nn.Module):
         return prediction, scenes
 
 
-def _rotate_back(points: Tensor, back: Tensor) -> Tensor:
-    """`points` [B, ..., 2] of each scene turned by its `back` [B, 2, 2] (canonical_heading):
-    (x cos - y sin, x sin + y cos), in the points' dtype, without fused multiply-add."""
+def _rotate_back(points: Tensor, heading: tuple[Tensor, Tensor]) -> Tensor:
+    """`points` [B, ..., 2] of each scene turned back by its `heading` (cos, sin) [B]
+    (canonical_heading): (x cos - y sin, x sin + y cos), in the points' dtype, without fused
+    multiply-add."""
     shape = (points.shape[0],) + (1,) * (points.dim() - 2)
-    c, s = back[:, 0, 0].reshape(shape).to(points.dtype), back[:, 1, 0].reshape(shape).to(points.dtype)
+    c, s = (v.reshape(shape).to(points.dtype) for v in heading)
     x, y = points[..., 0], points[..., 1]
     return torch.stack([x * c - y * s, x * s + y * c], -1)
 

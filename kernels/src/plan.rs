@@ -12,9 +12,10 @@
 //!
 //! A [`LayerPlan`] holds one variant for each product ([`Site`]) of an
 //! encoder layer, and how a short layer is spread over threads ([`Split`]);
-//! [`Kernels`] is a path with a layer plan, what the encoder layer runs on. Choosing the variants (by timing them) is the engine's
-//! planner (`transmotion::plan`); the kernels crate only runs them and
-//! times one product (`timing`: [`crate::time_variant`]).
+//! [`Kernels`] is a path with a layer plan, what the encoder layer runs on.
+//! Choosing the variants (by timing them) is the engine's planner
+//! (`transmotion::plan`); the kernels crate only runs them and times one
+//! product (`timing`: [`crate::time_variant`]).
 
 use crate::path::Path;
 
@@ -148,10 +149,10 @@ impl Site {
 }
 
 /// How a layer of at most [`crate::TILE_MAX_ROWS`] query rows is spread
-/// over the threads of a pool (`encoder` module docs). Longer layers, and
-/// every layer on one thread, always run in row blocks; on the portable path
-/// the shapes alone decide (faer may order a product by its row count).
-/// Both give the same bits on the micro-kernel paths.
+/// over the threads of a pool (`encoder` module docs). Longer layers always
+/// run in row blocks; on one thread, and on the portable path (faer may
+/// order a product by its row count), the shapes alone decide. Both give
+/// the same bits on the micro-kernel paths.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
 pub enum Split {
     /// The fixed default: one team in steps with a barrier after each,

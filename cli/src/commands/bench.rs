@@ -32,9 +32,8 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
         }
     };
     let scene = transmotion_cli::synthetic::scene(c, n, &cues)?;
-    let (plan, origin) = super::planning::decide(&model, n, o.threads)?;
     let mut session = model.session_with_threads(n, o.threads)?;
-    session.set_plan(plan);
+    let (plan, origin) = super::planning::decide(&mut session)?;
     let mut future = vec![[0f64; 2]; c.t_pred];
     let warmup = (o.iters / 10).clamp(3, 50);
     for _ in 0..warmup {

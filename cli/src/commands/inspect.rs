@@ -64,7 +64,7 @@ pub(crate) fn run(o: &Options) -> Result<(), Failure> {
     // The plan sessions of this model run on here, measured for 16 agents
     // on 2 threads (so that the split of short layers is timed too) unless
     // TRANSMOTION_PLAN says otherwise.
-    let (plan, origin) = super::planning::decide(&model, 16, 2)?;
+    let (plan, origin) = super::planning::decide(&mut model.session_with_threads(16, 2)?)?;
     out.push_str(&super::planning::describe(&plan, &origin));
     outln!(out, "metadata:");
     for (k, v) in &c.raw {

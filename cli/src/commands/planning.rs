@@ -50,19 +50,15 @@ thread_local! {
     static DECIDED: RefCell<Option<Plan>> = const { RefCell::new(None) };
 }
 
-/// The plan for `model` at sessions of up to `max_agents` agents on
-/// `threads` threads, as [`PLAN_ENV`] says, with how it was obtained.
-pub(crate) fn decide(model: &Model, max_agents: usize, threads: usize) -> Result<(Plan, Origin)> {
-    let config = model.config();
-    let measure = || -> Result<PlanReport> {
-        Ok(model
-            .session_with_threads(max_agents, threads)?
-            .measure_plan())
-    };
+/// Puts `session` on the plan [`PLAN_ENV`] says (measured on the session
+/// itself: its size and threads), and returns it with how it was obtained.
+pub(crate) fn decide(session: &mut Session<'_>) -> Result<(Plan, Origin)> {
+    // A copy: measuring borrows the session mutably.
+    let config = &session.model().config().clone();
     let (plan, origin) = match Source::from_env() {
         Source::Fixed => (Plan::FIXED, Origin::Fixed),
         Source::Measure => {
-            let report = measure()?;
+            let report = session.measure_plan();
             (report.plan, Origin::Measured(report))
         }
         Source::File(path) if path.exists() => {
@@ -72,13 +68,14 @@ pub(crate) fn decide(model: &Model, max_agents: usize, threads: usize) -> Result
             (plan, Origin::Loaded(path))
         }
         Source::File(path) => {
-            let report = measure()?;
+            let report = session.measure_plan();
             report.plan.save(&path, config).map_err(|e| {
                 Error::InvalidArgument(format!("{PLAN_ENV}={}: {e}", path.display()))
             })?;
             (report.plan, Origin::MeasuredAndSaved(report, path))
         }
     };
+    session.set_plan(plan);
     DECIDED.with(|d| *d.borrow_mut() = Some(plan));
     Ok((plan, origin))
 }
@@ -87,11 +84,12 @@ pub(crate) fn decide(model: &Model, max_agents: usize, threads: usize) -> Result
 /// process's plan (decided now if no session was made before).
 pub(crate) fn session(model: &Model, max_agents: usize, threads: usize) -> Result<Session<'_>> {
     let mut session = model.session_with_threads(max_agents, threads)?;
-    let plan = match DECIDED.with(|d| *d.borrow()) {
-        Some(plan) => plan,
-        None => decide(model, max_agents, threads)?.0,
-    };
-    session.set_plan(plan);
+    match DECIDED.with(|d| *d.borrow()) {
+        Some(plan) => session.set_plan(plan),
+        None => {
+            decide(&mut session)?;
+        }
+    }
     Ok(session)
 }
 
