@@ -39,6 +39,10 @@ Options measured for issue 16 (weights/README.md has what each did):
 * ``train.final_loss_weight`` w: the loss adds w x the L2 distance at the final frame;
 * ``train.lr_schedule: cosine``: after the warm-up, the learning rate follows a cosine from
   ``lr`` down to ``lr_min_factor`` x ``lr`` at the last step (instead of the x0.1 step);
+* ``train.ema_decay`` d (0: off): an exponential moving average of the weights,
+  ``ema = d' ema + (1 - d') w`` after every optimizer step with ``d' = min(d, (1 + s) / (10 + s))``
+  at step s; validation and ``best.pt`` then use the averaged weights (``last.pt`` keeps both,
+  for ``--resume``). The averaged model is the same network, so export and the engine are unchanged;
 * ``model.prediction: offsets`` and ``model.canonical_heading: true`` (options of the
   reference model, ``model.ModelConfig``): the head's outputs as steps whose running sum is
   the path, and each scene rotated so that the primary's last observed step points along +x.
@@ -87,7 +91,8 @@ DEFAULTS = {
               "ckpt_every_minutes": 10.0, "threads": 1, "bf16": False, "bucket_batches": 32,
               "device": "auto", "warmup_steps": 0, "max_agents": 0, "freeze_person_rows": False,
               "neighbour_loss_weight": 0.0, "one_primary_per_window": False, "flip": False,
-              "scale_range": None, "final_loss_weight": 0.0, "lr_schedule": "step", "lr_min_factor": 0.0},
+              "scale_range": None, "final_loss_weight": 0.0, "lr_schedule": "step", "lr_min_factor": 0.0,
+              "ema_decay": 0.0},
     "data": {"root": "/work/shared/data/eth-ucy", "fold": None, "train": None, "val": None, "test": None},
 }
 
@@ -370,6 +375,16 @@ def torch_ones_like_rows(w):
     return keep
 
 
+def ema_update(ema, model, d):
+    """``ema = d ema + (1 - d) model`` for every parameter; buffers are copied."""
+    import torch
+    with torch.no_grad():
+        for pe, pm in zip(ema.parameters(), model.parameters()):
+            pe.lerp_(pm, 1.0 - d)
+        for be, bm in zip(ema.buffers(), model.buffers()):
+            be.copy_(bm)
+
+
 def main(argv=None):
     import torch
     import torch.distributed as dist
@@ -407,6 +422,13 @@ def main(argv=None):
     if tc["freeze_person_rows"]:
         freeze_person_rows(model)
     opt = torch.optim.Adam(model.parameters(), lr=float(tc["lr"]))
+    ema_decay = float(tc.get("ema_decay") or 0.0)
+    if not 0.0 <= ema_decay < 1.0:
+        raise SystemExit(f"train.ema_decay must be in [0, 1), not {ema_decay}")
+    ema = copy.deepcopy(model) if ema_decay > 0 else None
+    if ema is not None:
+        for p in ema.parameters():
+            p.requires_grad_(False)
     epochs = int(tc["epochs"])
     milestone = max(1, int(round(float(tc["lr_decay_at"]) * epochs)))
     warmup = int(tc.get("warmup_steps") or 0)
@@ -461,6 +483,8 @@ def main(argv=None):
     if args.resume and os.path.exists(last_path):
         ck = torch.load(last_path, map_location="cpu", weights_only=True)
         model.load_state_dict(ck["model"])
+        if ema is not None:
+            ema.load_state_dict(ck["ema"] if "ema" in ck else ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
         start_epoch, epoch_step, step = ck["epoch"], ck.get("epoch_step", 0), ck["step"]
@@ -482,15 +506,18 @@ def main(argv=None):
         net = torch.nn.parallel.DistributedDataParallel(
             model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True)
 
-    def save(path, epoch, e_step, elapsed):
+    def save(path, epoch, e_step, elapsed, weights=None):
+        """A checkpoint; ``weights`` (a module) replaces the trained weights as its ``model``."""
         if not main_proc:
             return
         rng = {"torch": torch.get_rng_state(), f"numpy{rank}": np_rng.bit_generator.state,
                f"torch_gen{rank}": gen.get_state()}
-        ck = {"model": model.state_dict(), "model_config": mcfg.to_dict(),
+        ck = {"model": (model if weights is None else weights).state_dict(), "model_config": mcfg.to_dict(),
               "optimizer": opt.state_dict(), "scheduler": sched.state_dict(), "epoch": epoch,
               "epoch_step": e_step, "step": step, "best_val_ade": best, "train_config": cfg,
               "rng": rng, "elapsed_s": elapsed}
+        if ema is not None and weights is None:
+            ck["ema"] = ema.state_dict()
         tmp = path + ".tmp"
         torch.save(ck, tmp)
         os.replace(tmp, path)
@@ -535,6 +562,8 @@ def main(argv=None):
             opt.step()
             if per_step:
                 sched.step()
+            if ema is not None:
+                ema_update(ema, model, min(ema_decay, (1.0 + step) / (10.0 + step)))
             step += 1
             loss_sum += float(loss.detach()) * len(batches[bi])
             n_seen += len(batches[bi])
@@ -566,15 +595,16 @@ def main(argv=None):
                f"train_s {time.time() - t_ep:.0f}")
         if val_s and main_proc:
             tv = time.time()
-            preds = E.predict_model(model, mcfg, val_s, int(tc["val_batch_size"]), str(device))
+            scored = ema if ema is not None else model
+            preds = E.predict_model(scored, mcfg, val_s, int(tc["val_batch_size"]), str(device))
             vade, vfde = E.metrics(preds, val_s)
             msg += f" val_ade {vade:.4f} val_fde {vfde:.4f} ({time.time() - tv:.0f}s)"
             if vade < best:
                 best = vade
-                save(best_path, epoch + 1, 0, elapsed_before + time.time() - t_start)
+                save(best_path, epoch + 1, 0, elapsed_before + time.time() - t_start, ema)
                 msg += " *best*"
         elif main_proc and not val_s:
-            save(best_path, epoch + 1, 0, elapsed_before + time.time() - t_start)
+            save(best_path, epoch + 1, 0, elapsed_before + time.time() - t_start, ema)
         msg += (f" lr {opt.param_groups[0]['lr']:.2e} epoch_s {time.time() - t_ep:.0f}"
                 f" elapsed {elapsed_before + time.time() - t_start:.0f}s")
         log(msg)

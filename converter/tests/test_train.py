@@ -268,3 +268,47 @@ def test_the_canonical_config_is_the_aug_recipe_with_canonical_heading():
                              "--set", "model.canonical_heading=true"])
     assert canon == run
     assert canon["model"]["canonical_heading"] is True
+
+
+def test_weight_average(tmp_path, tiny_data):
+    """train.ema_decay: best.pt holds the averaged weights (what validation scored), last.pt the
+    trained ones and the average, and an interrupted run resumes to the same average."""
+    ema_set = ["--set", "train.ema_decay=0.9", "--set", "train.max_val_samples=0"]
+    run = run_train(tmp_path, tiny_data, "--epochs", "2", *ema_set)
+    last = torch.load(run / "last.pt", weights_only=True)
+    best = torch.load(run / "best.pt", weights_only=True)
+    assert "ema" in last and "ema" not in best
+    assert last["step"] == 6
+    differs = [k for k, v in last["model"].items() if not torch.equal(v, last["ema"][k])]
+    assert differs, "the average equals the trained weights"
+    # best.pt's weights are the ones validation scored (the average, not the trained weights)
+    val = D.load_samples(tiny_data[1], 8, 12, 32)
+    model, cfg = E.load_model(str(run / "best.pt"))
+    ade, _ = E.metrics(E.predict_model(model, cfg, val, batch_size=8), val)
+    assert ade == pytest.approx(best["best_val_ade"], rel=1e-5)
+    if best["epoch"] == 2:
+        for k, v in last["ema"].items():
+            torch.testing.assert_close(best["model"][k], v, rtol=0, atol=0, msg=k)
+
+    # the update rule on two small modules against the formula
+    a, b = torch.nn.Linear(2, 2), torch.nn.Linear(2, 2)
+    ref = {k: v.clone() for k, v in a.state_dict().items()}
+    for step in range(3):
+        d = min(0.9, (1.0 + step) / (10.0 + step))
+        T.ema_update(a, b, d)
+        ref = {k: d * ref[k] + (1 - d) * v for k, v in b.state_dict().items()}
+    for k, v in a.state_dict().items():
+        torch.testing.assert_close(v, ref[k], rtol=1e-6, atol=1e-7)
+
+    # interrupted after the first batch, then resumed: the same average as the uninterrupted run
+    run2 = tmp_path / "run2"
+    tr, va = tiny_data
+    base = ["--out", str(run2), "--train-data", tr, "--val-data", va, "--batch-size", "4",
+            "--max-samples-per-epoch", "12", "--threads", "1", *TINY_SET, "--epochs", "2", *ema_set]
+    assert T.main(base + ["--set", "train.time_budget_minutes=1e-9"]) == 0
+    assert T.main(base + ["--resume"]) == 0
+    resumed = torch.load(run2 / "last.pt", weights_only=True)
+    for k, v in last["ema"].items():
+        torch.testing.assert_close(resumed["ema"][k], v, rtol=0, atol=0, msg=k)
+    with pytest.raises(SystemExit):
+        run_train(tmp_path / "bad", tiny_data, "--epochs", "1", "--set", "train.ema_decay=1.0")

@@ -5,9 +5,10 @@
 //! - [`Plan::FIXED`]: the default variant everywhere (the shapes the kernels
 //!   were tuned with) and the default split ([`k::Split::Steps`]); no timing
 //!   at all. Every [`crate::Session`] starts on it.
-//! - [`Plan::measure`]: times every variant ([`k::Variant::candidates`]) on
-//!   the products this model and session size run, once, bounded
-//!   ([`MEASURE_BUDGET`]), and keeps for each product the fastest, but only
+//! - [`Plan::measure`]: times the variants ([`k::Variant::candidates_for`]:
+//!   every tile shape and prefetch distance on products of weights, every
+//!   tile shape on attention's) on the products this model and session size
+//!   run, once, bounded ([`MEASURE_BUDGET`]), and keeps for each product the fastest, but only
 //!   where it beats the default by [`MARGIN`] ([`choose`]): the plan never
 //!   picks a variant measured slower than the default.
 //! - [`crate::Session::measure_plan`]: the same, and on a session of more
@@ -33,9 +34,11 @@ use transmotion_kernels as k;
 use crate::config::Config;
 use crate::error::{Error, Result};
 
-/// What a [`Plan::measure`] aims to take (the timing loops stop short of
-/// it; set-up, the first call of each product and calls longer than their
-/// share add to it: 45-60 ms in all on this project's 2-core Zen 3).
+/// What a [`Plan::measure`] (or a [`crate::Session::measure_plan`], splits
+/// included) takes: a deadline, set-up included, that each product's
+/// timing shares with the ones after it; only a call that runs past its
+/// share overruns it (31-37 ms in all for the fixture models on this
+/// project's 2-core Zen 3).
 pub const MEASURE_BUDGET: Duration = Duration::from_millis(32);
 
 /// The part of [`MEASURE_BUDGET`] that [`crate::Session::measure_plan`]
@@ -194,11 +197,11 @@ impl Plan {
         budget: Duration,
     ) -> PlanReport {
         let start = Instant::now();
+        let deadline = start + budget;
         let path = k::selected_path();
-        let candidates = k::Variant::candidates(path);
         let products = products(config, max_agents.max(1));
         let mut plan = Plan::FIXED;
-        if candidates.len() < 2 {
+        if k::Variant::candidates(path).len() < 2 {
             return PlanReport {
                 plan,
                 sites: Vec::new(),
@@ -216,11 +219,10 @@ impl Plan {
                 unique.push(*s);
             }
         }
-        let per_pair = budget.as_secs_f64() / (unique.len() * candidates.len()) as f64;
+        const ROUNDS: usize = 2;
         let mut timed: Vec<(k::ProductShape, Vec<(k::Variant, f64)>)> = Vec::new();
-        for &shape in &unique {
-            // The candidates in rounds, so that a slow spell of the host
-            // falls on all of them rather than on one.
+        for (done, &shape) in unique.iter().enumerate() {
+            let candidates = k::Variant::candidates_for(path, shape.cold);
             let probe = k::time_variant(
                 k::Gemm {
                     path,
@@ -230,9 +232,15 @@ impl Plan {
                 &mut bufs,
                 1,
             );
-            let reps = ((per_pair / probe.max(1e-7)) as usize / 2).clamp(2, 200);
+            // This shape's share of what is left: ROUNDS rounds of every
+            // candidate, each `reps` timed calls after one untimed.
+            let share = left_until(deadline) / (unique.len() - done) as f64;
+            let calls = share / (ROUNDS * candidates.len()) as f64 / probe.max(1e-7);
+            let reps = (calls as usize).saturating_sub(1).clamp(1, 200);
+            // The candidates in rounds, so that a slow spell of the host
+            // falls on all of them rather than on one.
             let mut best = vec![f64::INFINITY; candidates.len()];
-            for _round in 0..2 {
+            for _round in 0..ROUNDS {
                 for (i, &variant) in candidates.iter().enumerate() {
                     let t = k::time_variant(k::Gemm { path, variant }, shape, &mut bufs, reps);
                     best[i] = best[i].min(t);
@@ -449,6 +457,13 @@ pub fn choose(times: &[(k::Variant, f64)]) -> k::Variant {
     }
 }
 
+/// Seconds from now to `deadline` (0 once it has passed).
+fn left_until(deadline: Instant) -> f64 {
+    deadline
+        .saturating_duration_since(Instant::now())
+        .as_secs_f64()
+}
+
 /// The layer calls whose split [`measure_splits`] times: per stack whose
 /// short calls can run either way (at most [`k::TILE_MAX_ROWS`] query rows),
 /// the shortest (one agent: one CMT sequence, or a scene of one agent in
@@ -501,8 +516,9 @@ pub(crate) fn measure_splits(
     if shapes.is_empty() {
         return out;
     }
-    let per_shape = budget.as_secs_f64() / shapes.len() as f64;
-    for &(stack, sequences, len) in &shapes {
+    let deadline = Instant::now() + budget;
+    for (done, &(stack, sequences, len)) in shapes.iter().enumerate() {
+        let per_shape = left_until(deadline) / (shapes.len() - done) as f64;
         let seq = k::Sequences::uniform(sequences, len, 0..len);
         let plans = k::Split::ALL.map(|s| plan.layer(stack).with_split(s));
         // Untimed calls first: the pool's workers sleep after the products'

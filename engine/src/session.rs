@@ -146,9 +146,8 @@ impl<'m> Session<'m> {
     /// session of more than one thread on a micro-kernel path, also the
     /// split of each stack's short layers, timed on the session's threads
     /// with the model's first layer of the stack (`crate::plan`,
-    /// [`crate::plan::SPLIT_BUDGET`]). 45-60 ms in all on this project's 2-core Zen 3
-    /// ([`crate::plan::MEASURE_BUDGET`] is the aim; a call longer than its
-    /// share of it overruns).
+    /// [`crate::plan::SPLIT_BUDGET`] of [`crate::plan::MEASURE_BUDGET`]):
+    /// 31-37 ms in all on this project's 2-core Zen 3.
     pub fn measure_plan(&mut self) -> PlanReport {
         let start = std::time::Instant::now();
         let max_agents = self.max_agents();
@@ -164,9 +163,13 @@ impl<'m> Session<'m> {
             let pool = self.pool.as_ref();
             let ws = &mut self.ws[0];
             // Any finite input times the same; these buffers are rewritten
-            // by the next prediction before they are read.
+            // by the next prediction before they are read. Only the rows a
+            // timed call reads (at most a tile's; the whole of a 16-agent
+            // jta session's CMT buffer took 15 ms to fill).
+            let used = k::TILE_MAX_ROWS * model.config.d_model;
             for buf in [&mut ws.cmt, &mut ws.st] {
-                for (i, v) in buf.iter_mut().enumerate() {
+                let n = used.min(buf.len());
+                for (i, v) in buf[..n].iter_mut().enumerate() {
                     *v = ((i * 37 % 101) as f32 - 50.0) / 50.0;
                 }
             }

@@ -61,6 +61,19 @@ impl Variant {
         all
     }
 
+    /// The variants worth timing on a product whose `b` is cold (read from
+    /// beyond L2: every tile shape at every prefetch distance, as
+    /// [`Variant::candidates`]) or hot (attention's keys and values, just
+    /// written: the tile shapes at the default distance only, since the
+    /// prefetch only fetches lines that are already in L1 there).
+    pub fn candidates_for(path: Path, cold: bool) -> Vec<Variant> {
+        let mut all = Variant::candidates(path);
+        if !cold {
+            all.retain(|v| v.prefetch == DEFAULT_PREFETCH);
+        }
+        all
+    }
+
     /// Whether this variant exists (a tile index in range).
     pub fn is_valid(self) -> bool {
         (self.tile as usize) < TILES
@@ -278,6 +291,30 @@ impl From<Path> for Gemm {
         Gemm {
             path,
             variant: Variant::DEFAULT,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Products of weights try every variant; attention's (hot `b`) only the
+    /// tile shapes at the default prefetch distance; the default first in both.
+    #[test]
+    fn hot_products_time_the_tile_shapes_only() {
+        for path in [Path::Avx512, Path::Avx2Fma, Path::Faer] {
+            let (cold, hot) = (
+                Variant::candidates_for(path, true),
+                Variant::candidates_for(path, false),
+            );
+            assert_eq!(cold, Variant::candidates(path));
+            assert_eq!(hot[0], Variant::DEFAULT);
+            assert!(hot
+                .iter()
+                .all(|v| v.prefetch == DEFAULT_PREFETCH && cold.contains(v)));
+            let tiles = if path == Path::Faer { 1 } else { TILES };
+            assert_eq!(hot.len(), tiles, "{path:?}");
         }
     }
 }

@@ -27,8 +27,13 @@ impl ProductShape {
     }
 }
 
-/// Bytes of `b` copies a cold product cycles through: past a 2 MiB L2.
-const COLD_BYTES: usize = 8 << 20;
+/// Bytes of `b` copies a cold product cycles through: twice a 2 MiB L2 (the
+/// largest of the x86-64 server cores this project meets), so that the copy
+/// a call reads has left L2 by then. Most of the time making them is the
+/// first touch of fresh pages: 8 MiB took 6.4-10.1 ms in this project's VM,
+/// a third of a planner's budget (asking for huge pages with `madvise` gave
+/// 3.6-10.7 ms: the kernel compacts memory to find them).
+const COLD_BYTES: usize = 4 << 20;
 
 /// Buffers for timing products of up to a given size; made once, reused
 /// for every variant and shape (no allocation while timing).
@@ -50,12 +55,6 @@ impl TimingBuffers {
             out = out.max(s.m * s.n);
         }
         let b = b.max(COLD_BYTES / 4);
-        // Small, varied values: no denormals, no overflow at any depth.
-        let fill = |n: usize, seed: usize| -> Vec<f32> {
-            (0..n)
-                .map(|i| (((i * 7 + seed) % 23) as f32 - 11.0) / 64.0)
-                .collect()
-        };
         TimingBuffers {
             a: fill(a, 1),
             b: fill(b, 5),
@@ -63,6 +62,20 @@ impl TimingBuffers {
             next: 0,
         }
     }
+}
+
+/// `n` small, varied values (no denormals, no overflow at any depth): a
+/// period of 23, copied out.
+fn fill(n: usize, seed: usize) -> Vec<f32> {
+    let period: Vec<f32> = (0..23 * 64)
+        .map(|i| (((i * 7 + seed) % 23) as f32 - 11.0) / 64.0)
+        .collect();
+    let mut v: Vec<f32> = Vec::with_capacity(n);
+    while v.len() < n {
+        let k = period.len().min(n - v.len());
+        v.extend_from_slice(&period[..k]);
+    }
+    v
 }
 
 /// Seconds per call of the product `shape` on `g`, the minimum over `reps`

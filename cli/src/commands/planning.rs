@@ -2,7 +2,7 @@
 //! from the `TRANSMOTION_PLAN` environment variable:
 //!
 //! - unset or `measure`: measured when the first session is made (about
-//!   45-60 ms; on more than one thread the split of short layers too), then
+//!   31-37 ms; on more than one thread the split of short layers too), then
 //!   reused by the process's later sessions;
 //! - `fixed`: the fixed default, no timing;
 //! - any other value is a plan file: read if it exists (an error if it was
