@@ -312,3 +312,14 @@ def test_weight_average(tmp_path, tiny_data):
         torch.testing.assert_close(resumed["ema"][k], v, rtol=0, atol=0, msg=k)
     with pytest.raises(SystemExit):
         run_train(tmp_path / "bad", tiny_data, "--epochs", "1", "--set", "train.ema_decay=1.0")
+
+
+def test_the_long_config_is_the_aug_recipe_over_120_epochs():
+    """converter/configs/eth-ucy-long.yaml is exactly what the 120-epoch runs used:
+    eth-ucy-aug.yaml with --epochs 120."""
+    configs = CONVERTER / "configs"
+    _, long = T.build_config(["--config", str(configs / "eth-ucy-long.yaml"), "--out", "x", "--fold", "univ"])
+    _, run = T.build_config(["--config", str(configs / "eth-ucy-aug.yaml"), "--out", "x", "--fold", "univ",
+                             "--epochs", "120"])
+    assert long == run
+    assert long["train"]["epochs"] == 120
