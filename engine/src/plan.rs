@@ -573,8 +573,8 @@ pub(crate) fn measure_splits(
 fn products(c: &Config, max_agents: usize) -> Vec<(Stack, k::Site, k::ProductShape)> {
     let (d, f, dh) = (c.d_model, c.dim_feedforward, c.d_model / c.num_heads.max(1));
     // One call's rows: a row block or a tile (`k::TILE_MAX_ROWS`); one
-    // call's columns: a weight panel (`k::PANEL`).
-    let panel = |n: usize| n.min(k::PANEL);
+    // call's columns: a weight panel (`k::panel()`).
+    let panel = |n: usize| n.min(k::panel());
     let mut out = Vec::new();
     for stack in Stack::ALL {
         let (rows, keys) = match stack {

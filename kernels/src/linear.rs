@@ -10,7 +10,7 @@
 
 use crate::gemm::gemm_nt;
 use crate::microkernel::{gemm_raw_epilogue, Epilogue};
-use crate::path::selected;
+use crate::path::{selected, Path};
 use crate::plan::Gemm;
 use crate::view::{RawRows, Rows, RowsMut, Shape};
 
@@ -64,8 +64,28 @@ pub fn linear(
     gemm_nt(out, a, w, m, k, n, true);
 }
 
-/// Columns per panel of the transposed weight layout ([`transpose`]).
-pub const PANEL: usize = 64;
+/// Columns per panel of the transposed weight layout ([`transpose`]) on
+/// this machine: the width of the selected kernel path's default
+/// micro-kernel strip ([`panel_for`]), so that a strip of `b` is one
+/// contiguous block. Fixed for the life of the process (the path is
+/// chosen once); weights transposed by this process and the kernels that
+/// read them agree on it whatever path a call runs.
+#[inline]
+pub fn panel() -> usize {
+    panel_for(selected())
+}
+
+/// The panel width for weights that `path` runs best: 16 columns on AVX2
+/// (its 6 × 16 tile's strip; in 64-column panels each 16-column strip was
+/// read at a 256-byte stride, 1.2-1.5x slower at k = 1024 on a Zen 3:
+/// benches/notes.md, "Issue 17, fourth session"), 64 on AVX-512 (the 6 × 64
+/// tile's strip) and for faer.
+pub const fn panel_for(path: Path) -> usize {
+    match path {
+        Path::Avx2Fma => 16,
+        Path::Avx512 | Path::Faer => 64,
+    }
+}
 
 /// Columns `c0 .. c0 + n` of a panel-major transposed weight `wt` of
 /// `n_total` columns ([`transpose`]; `wt = wᵀ`, `[k × n_total]`), with the
@@ -301,10 +321,11 @@ pub(crate) unsafe fn panel_gemm(
         Fuse::Relu => (None, true),
         Fuse::Residual(r) => (Some(r), false),
     };
+    let pw = panel();
     let mut c = c0;
     while c < c0 + nc {
-        let (p, off) = (c / PANEL, c % PANEL);
-        let width = PANEL.min(n - p * PANEL);
+        let (p, off) = (c / pw, c % pw);
+        let width = pw.min(n - p * pw);
         let len = (width - off).min(c0 + nc - c);
         let j = c - c0;
         let ep = Epilogue::Bias {
@@ -313,7 +334,7 @@ pub(crate) unsafe fn panel_gemm(
             relu,
         };
         // With k = 0 the panels are empty (and the product is not read).
-        let panel = Rows::new(&wt[(p * PANEL * k + off).min(wt.len())..], width);
+        let panel = Rows::new(&wt[(p * pw * k + off).min(wt.len())..], width);
         let shape = Shape { m, k, n: len };
         let block = RawRows {
             ptr: out.ptr.wrapping_add(j),
@@ -327,12 +348,12 @@ pub(crate) unsafe fn panel_gemm(
 }
 
 /// `wt = w[n×k]ᵀ` in the **panel-major** layout the `_t` kernels read:
-/// columns in panels of [`PANEL`] (64); panel `p` (columns `64p..64p + w`,
-/// `w = min(64, n - 64p)`) is a row-major `[k × w]` block at offset
-/// `64·p·k`. For `n ≤ 64` this is the plain row-major `wᵀ`. A micro-kernel
-/// strip (64 columns) then reads one contiguous block, `k × 256` bytes,
-/// instead of 256 bytes from each of `k` rows `4·n` bytes apart (a page
-/// apart for `n = 1024`, one TLB entry per row).
+/// columns in panels of `P = `[`panel()`] (64, or 16 on AVX2); panel `p`
+/// (columns `Pp..Pp + w`, `w = min(P, n - Pp)`) is a row-major `[k × w]`
+/// block at offset `P·p·k`. For `n ≤ P` this is the plain row-major `wᵀ`.
+/// A micro-kernel strip (one panel) then reads one contiguous block,
+/// `k × 4P` bytes, instead of `4P` bytes from each of `k` rows `4·n` bytes
+/// apart (a page apart for `n = 1024`, one TLB entry per row).
 pub fn transpose(wt: &mut [f32], w: &[f32], n: usize, k: usize) {
     assert!(
         wt.len() == n * k && w.len() == n * k,
@@ -340,10 +361,11 @@ pub fn transpose(wt: &mut [f32], w: &[f32], n: usize, k: usize) {
         wt.len(),
         w.len()
     );
+    let pw = panel();
     for (j, row) in w.chunks_exact(k.max(1)).enumerate().take(n) {
-        let (p, c) = (j / PANEL, j % PANEL);
-        let width = PANEL.min(n - p * PANEL);
-        let base = p * PANEL * k + c;
+        let (p, c) = (j / pw, j % pw);
+        let width = pw.min(n - p * pw);
+        let base = p * pw * k + c;
         for (i, &v) in row.iter().enumerate() {
             wt[base + i * width] = v;
         }

@@ -2,8 +2,9 @@
 //! strided row-major slices, without packing.
 //!
 //! The engine's products are small (m ≤ 64 rows per call, k 16..1024,
-//! n 16..1024) and `b` is already row-major `[k × n]` (a 64-column panel of
-//! a weight packed at load, `crate::transpose`; the transposed keys or the
+//! n 16..1024) and `b` is already row-major `[k × n]` (one panel of a
+//! weight packed at load, `crate::transpose`: 64 columns, 16 on AVX2, the
+//! path's strip; the transposed keys or the
 //! V slice of attention), so each `MR × NR` tile of `out` keeps its
 //! accumulators in registers for the whole depth: per step of `k` it loads
 //! one row segment `b[k, j..j + NR]` (contiguous) and broadcasts `a[i, k]`
@@ -681,7 +682,7 @@ mod avx2 {
                     let bp = b.add(j0);
                     let pf = super::TilePrefetch {
                         on: i0 == 0 && d.pf > 0,
-                        last_strip: false,
+                        last_strip: j0 + cols >= n,
                         strip,
                     };
                     let ep = super::TileEpilogue::at(d, i0, j0);

@@ -12,7 +12,7 @@
 
 use crate::attention::{AttentionWeightsT, KeysValues};
 use crate::encoder::{AttentionProbe, EncoderWeights, Sequences};
-use crate::linear::{check_linear, Fuse, PanelCols, PANEL};
+use crate::linear::{check_linear, panel, Fuse, PanelCols};
 use crate::view::{Rows, RowsMut};
 
 /// `out[i,j] = bias[j] + Σ_c a[i,c] · w[j,c]` (PyTorch layout, `w[n × k]`).
@@ -38,23 +38,26 @@ pub fn linear(
 }
 
 /// `wt⟨c, j⟩`, element `(c, j)` of the transposed weight `wt` of `n` columns
-/// and `k` rows in the panel-major layout: column `j` lies in panel
-/// `p = j / 64`, of width `min(64, n − 64p)`, a row-major block starting at
-/// `64·p·k`, so `wt⟨c, j⟩ = wt[64·p·k + c·width + j − 64p]`.
+/// and `k` rows in the panel-major layout of panel width `P = `[`panel()`]:
+/// column `j` lies in panel `p = j / P`, of width `min(P, n − Pp)`, a
+/// row-major block starting at `P·p·k`, so
+/// `wt⟨c, j⟩ = wt[P·p·k + c·width + j − Pp]`.
 pub fn panel_at(wt: &[f32], n: usize, k: usize, c: usize, j: usize) -> f32 {
-    let p = j / PANEL;
-    let width = PANEL.min(n - p * PANEL);
-    wt[p * PANEL * k + c * width + (j - p * PANEL)]
+    let pw = panel();
+    let p = j / pw;
+    let width = pw.min(n - p * pw);
+    wt[p * pw * k + c * width + (j - p * pw)]
 }
 
 /// `wt⟨c, j⟩ = w[j, c]` for the PyTorch-layout `w[n × k]` ([`panel_at`]).
 pub fn transpose(wt: &mut [f32], w: &[f32], n: usize, k: usize) {
     assert!(wt.len() == n * k && w.len() == n * k, "transpose: lengths");
+    let pw = panel();
     for j in 0..n {
         for c in 0..k {
-            let p = j / PANEL;
-            let width = PANEL.min(n - p * PANEL);
-            wt[p * PANEL * k + c * width + (j - p * PANEL)] = w[j * k + c];
+            let p = j / pw;
+            let width = pw.min(n - p * pw);
+            wt[p * pw * k + c * width + (j - p * pw)] = w[j * k + c];
         }
     }
 }

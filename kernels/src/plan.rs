@@ -93,8 +93,9 @@ impl Default for Variant {
 }
 
 /// `(rows, columns)` of the tile `tile` on `path` (the full-width tile; a
-/// strip of at most 32 columns of AVX-512's 6 × 64 uses 8 rows). The
-/// portable path has no tiles: `(0, 0)`.
+/// strip of at most 32 columns of AVX-512's 6 × 64 uses 8 rows; on a
+/// product of weights in 16-column panels, the AVX2 path's, the 4 × 24 tile
+/// is 4 × 16). The portable path has no tiles: `(0, 0)`.
 pub fn tile_shape(path: Path, tile: u8) -> (usize, usize) {
     match (path, tile) {
         (Path::Avx512, 0) => (6, 64),

@@ -22,18 +22,20 @@ fn transpose_is_exact() {
 }
 
 #[test]
-fn transpose_is_panel_major_beyond_64_columns() {
-    // w[130 × 3]: columns of wᵀ in panels of 64, 64 and 2.
+fn transpose_is_panel_major_beyond_one_panel() {
+    // w[130 × 3]: columns of wᵀ in panels of `panel()` columns (64: 64, 64
+    // and 2; 16 on AVX2: eight of 16 and 2).
     let (n, kk) = (130, 3);
     let w: Vec<f32> = (0..n * kk).map(|v| v as f32).collect();
     let mut wt = vec![0.0; n * kk];
     k::transpose(&mut wt, &w, n, kk);
+    let pw = k::panel();
     for j in 0..n {
-        let (p, c) = (j / k::PANEL, j % k::PANEL);
-        let width = k::PANEL.min(n - p * k::PANEL);
+        let (p, c) = (j / pw, j % pw);
+        let width = pw.min(n - p * pw);
         for i in 0..kk {
             assert_eq!(
-                wt[p * k::PANEL * kk + i * width + c],
+                wt[p * pw * kk + i * width + c],
                 w[j * kk + i],
                 "w[{j}][{i}]"
             );
