@@ -6,8 +6,8 @@
 //!   were tuned with) and the default split ([`k::Split::Steps`]); no timing
 //!   at all. Every [`crate::Session`] starts on it.
 //! - [`Plan::measure`]: times the variants ([`k::Variant::candidates_for`]:
-//!   every tile shape and prefetch distance on products of weights, every
-//!   tile shape on attention's) on the products this model and session size
+//!   every tile shape at the two non-zero prefetch distances on products of
+//!   weights, every tile shape on attention's) on the products this model and session size
 //!   run, once, bounded ([`MEASURE_BUDGET`]), and keeps for each product the fastest, but only
 //!   where it beats the default by [`MARGIN`] ([`choose`]): the plan never
 //!   picks a variant measured slower than the default.

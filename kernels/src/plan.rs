@@ -22,7 +22,9 @@ use crate::path::Path;
 /// Rows of `b` prefetched ahead, as the fixed default uses.
 pub const DEFAULT_PREFETCH: u8 = 24;
 
-/// The prefetch distances a planner tries (rows of `b`; 0 = no prefetch).
+/// The prefetch distances of the variants (rows of `b`; 0 = no prefetch).
+/// Every one is a valid plan entry and is tested for bits; a planner times
+/// only the non-zero ones ([`Variant::candidates_for`]).
 pub const PREFETCH_CHOICES: [u8; 3] = [DEFAULT_PREFETCH, 0, 48];
 
 /// Tile shapes per SIMD path (index = [`Variant::tile`]).
@@ -62,12 +64,21 @@ impl Variant {
     }
 
     /// The variants worth timing on a product whose `b` is cold (read from
-    /// beyond L2: every tile shape at every prefetch distance, as
-    /// [`Variant::candidates`]) or hot (attention's keys and values, just
-    /// written: the tile shapes at the default distance only, since the
-    /// prefetch only fetches lines that are already in L1 there).
+    /// beyond L2: every tile shape at every non-zero prefetch distance) or
+    /// hot (attention's keys and values, just written: the tile shapes at
+    /// the default distance only, since the prefetch only fetches lines
+    /// that are already in L1 there).
+    ///
+    /// No prefetch (distance 0) is not timed: the planner's cold weights
+    /// come from a few MiB cycled through L3, where the hardware
+    /// prefetchers alone keep up with a contiguous panel, so it looked up to
+    /// 1.35x faster there; in whole predictions, whose weights stream from
+    /// further away, it was the slowest of the three (Zen 3, AVX2,
+    /// 16-column panels, jrdb N = 1: pf0 2340-2466 µs, pf24 2205-2396, pf48
+    /// 2077-2134 in three interleaved rounds; benches/notes.md).
     pub fn candidates_for(path: Path, cold: bool) -> Vec<Variant> {
         let mut all = Variant::candidates(path);
+        all.retain(|v| v.prefetch != 0);
         if !cold {
             all.retain(|v| v.prefetch == DEFAULT_PREFETCH);
         }
@@ -300,8 +311,9 @@ impl From<Path> for Gemm {
 mod tests {
     use super::*;
 
-    /// Products of weights try every variant; attention's (hot `b`) only the
-    /// tile shapes at the default prefetch distance; the default first in both.
+    /// Products of weights try every variant that prefetches; attention's
+    /// (hot `b`) only the tile shapes at the default prefetch distance; the
+    /// default first in both.
     #[test]
     fn hot_products_time_the_tile_shapes_only() {
         for path in [Path::Avx512, Path::Avx2Fma, Path::Faer] {
@@ -309,7 +321,12 @@ mod tests {
                 Variant::candidates_for(path, true),
                 Variant::candidates_for(path, false),
             );
-            assert_eq!(cold, Variant::candidates(path));
+            let prefetching: Vec<Variant> = Variant::candidates(path)
+                .into_iter()
+                .filter(|v| v.prefetch != 0)
+                .collect();
+            assert_eq!(cold, prefetching);
+            assert_eq!(cold[0], Variant::DEFAULT);
             assert_eq!(hot[0], Variant::DEFAULT);
             assert!(hot
                 .iter()

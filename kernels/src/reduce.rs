@@ -47,6 +47,12 @@ pub(crate) fn sum_sq_dev16(x: &[f32], mean: f32) -> f32 {
 }
 
 /// `max x[i]`, `-inf` for an empty slice. NaNs are skipped (as `f32::max`).
+/// Each step is `if v > acc { v } else { acc }`: one `maxps` in SIMD code,
+/// where `f32::max` (IEEE maxNum) costs a compare and a blend more per
+/// vector. It differs from `f32::max` only in which zero it returns when
+/// the maximum is ±0, which the softmax (its caller) cannot see: it
+/// subtracts the maximum, and `x − (±0)` and `exp(±0)` do not depend on
+/// that sign.
 #[inline(always)]
 pub(crate) fn max(x: &[f32]) -> f32 {
     let mut acc = [f32::NEG_INFINITY; LANES];
@@ -54,7 +60,8 @@ pub(crate) fn max(x: &[f32]) -> f32 {
     let tail = chunks.remainder();
     for c in chunks {
         for l in 0..LANES {
-            acc[l] = acc[l].max(c[l]);
+            // NaN compares false, so it is skipped; `acc` is never NaN.
+            acc[l] = if c[l] > acc[l] { c[l] } else { acc[l] };
         }
     }
     let mut m = acc.iter().copied().fold(f32::NEG_INFINITY, f32::max);
@@ -67,4 +74,45 @@ pub(crate) fn max(x: &[f32]) -> f32 {
 #[inline(always)]
 pub(crate) fn combine(acc: [f32; LANES]) -> f32 {
     ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// [`max`] is `f32::max` folded over the slice (NaNs skipped, `-inf`
+    /// when empty or all NaN), at every length around the lane count and
+    /// with the maximum in the chunks or in the tail.
+    #[test]
+    fn max_is_the_maxnum_fold() {
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32 * 200.0 - 100.0
+        };
+        for len in 0..3 * LANES + 3 {
+            for case in 0..4 {
+                let mut x: Vec<f32> = (0..len).map(|_| next()).collect();
+                if case == 1 && len > 0 {
+                    x[len / 2] = f32::NAN;
+                }
+                if case == 2 {
+                    x.iter_mut().for_each(|v| *v = f32::NAN);
+                }
+                if case == 3 && len > 0 {
+                    x[len - 1] = 1e30; // in the tail, or the last chunk
+                }
+                let want = x.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                assert_eq!(
+                    max(&x).to_bits(),
+                    want.to_bits(),
+                    "len {len} case {case}: {x:?}"
+                );
+            }
+        }
+        // A zero maximum: which zero is not specified (module docs of `max`).
+        assert_eq!(max(&[-0.0, 0.0, -1.0]), 0.0);
+    }
 }
