@@ -1,7 +1,8 @@
 # Social-Transmotion, trajectory only, ETH-UCY, the long schedule (issue 16): eth-ucy-aug.yaml over
-# 120 epochs instead of 60 (the cosine schedule stretched to the longer run). On univ's validation
-# it beat the 60-epoch run on both ADE and FDE, so weights/eth-ucy-univ.safetensors is trained with
-# it; on eth (with canonical heading) the 120-epoch run was worse (weights/README.md, "Files").
+# 120 epochs instead of 60 (the cosine schedule stretched to the longer run). On the validation of
+# hotel, univ and zara2 it beat the 60-epoch runs on both ADE and FDE, so those three shipped files
+# are trained with it; with canonical heading (eth, zara1) the 120-epoch runs were worse
+# (weights/README.md, "Files").
 model:
   preset: traj
   t_obs: 8

@@ -99,8 +99,8 @@ pub use encoder::{
 };
 pub use gemm::warm_up_thread;
 pub use linear::{
-    linear, linear_relu_t, linear_residual_t, linear_t, linear_t_block, panel, panel_for,
-    transpose, transpose_in_proj, Fuse, OutBlock, PanelCols,
+    linear, linear_relu_t, linear_residual_t, linear_t, linear_t_block, panel, transpose,
+    transpose_in_proj, Fuse, OutBlock, PanelCols,
 };
 pub use mlp::mlp_residual_t;
 pub use norm::layer_norm;

@@ -66,8 +66,8 @@ pub fn linear(
 
 /// Columns per panel of the transposed weight layout ([`transpose`]) on
 /// this machine: the width of the selected kernel path's default
-/// micro-kernel strip ([`panel_for`]), so that a strip of `b` is one
-/// contiguous block. Fixed for the life of the process (the path is
+/// micro-kernel strip (16 on AVX2, 64 on AVX-512 and faer), so that a strip
+/// of `b` is one contiguous block. Fixed for the life of the process (the path is
 /// chosen once); weights transposed by this process and the kernels that
 /// read them agree on it whatever path a call runs.
 #[inline]
@@ -80,7 +80,7 @@ pub fn panel() -> usize {
 /// read at a 256-byte stride, 1.2-1.5x slower at k = 1024 on a Zen 3:
 /// benches/notes.md, "Issue 17, fourth session"), 64 on AVX-512 (the 6 × 64
 /// tile's strip) and for faer.
-pub const fn panel_for(path: Path) -> usize {
+pub(crate) const fn panel_for(path: Path) -> usize {
     match path {
         Path::Avx2Fma => 16,
         Path::Avx512 | Path::Faer => 64,

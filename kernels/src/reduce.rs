@@ -79,22 +79,17 @@ pub(crate) fn combine(acc: [f32; LANES]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::testing::Rng;
 
     /// [`max`] is `f32::max` folded over the slice (NaNs skipped, `-inf`
     /// when empty or all NaN), at every length around the lane count and
     /// with the maximum in the chunks or in the tail.
     #[test]
     fn max_is_the_maxnum_fold() {
-        let mut state = 0x2545_F491_4F6C_DD1Du64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 40) as f32 / (1u64 << 24) as f32 * 200.0 - 100.0
-        };
+        let mut rng = Rng::new(107);
         for len in 0..3 * LANES + 3 {
             for case in 0..4 {
-                let mut x: Vec<f32> = (0..len).map(|_| next()).collect();
+                let mut x = rng.vec(len, 100.0);
                 if case == 1 && len > 0 {
                     x[len / 2] = f32::NAN;
                 }
