@@ -216,11 +216,12 @@ fn bench_mlp(c: &mut Criterion) {
     g.finish();
 }
 
-/// The engine's attention: K/V of every row, the keys transposed, then
-/// each block of query rows.
+/// The engine's attention: K/V of every row, the keys transposed and the
+/// values packed head by head, then each block of query rows.
 struct EngineAttention {
     kv: Vec<f32>,      // [s × 2D]
     kt: Vec<f32>,      // [D × s]
+    v: Vec<f32>,       // [s · D], head by head
     scratch: Vec<f32>, // attention_block_scratch_len(s, QUERY_BLOCK, D)
 }
 
@@ -229,6 +230,7 @@ impl EngineAttention {
         EngineAttention {
             kv: vec![0.0; s * 2 * D],
             kt: vec![0.0; s * D],
+            v: vec![0.0; s * D],
             scratch: vec![0.0; k::attention_block_scratch_len(s, QUERY_BLOCK, D)],
         }
     }
@@ -243,14 +245,15 @@ impl EngineAttention {
     ) {
         k::attention_kv_t(&mut self.kv, x, w, s, D);
         k::transpose_keys(&mut self.kt, &self.kv, s, D);
+        k::pack_values(&mut self.v, &self.kv, s, D, HEADS);
         for r0 in (0..nq).step_by(QUERY_BLOCK) {
             let bq = QUERY_BLOCK.min(nq - r0);
             k::attention_block_residual_t(
                 &mut out[r0 * D..(r0 + bq) * D],
                 &x[r0 * D..(r0 + bq) * D],
                 k::KeysValues {
-                    kv: &self.kv,
                     kt: &self.kt,
+                    v: &self.v,
                     s,
                     d: D,
                     heads: HEADS,
@@ -306,16 +309,18 @@ fn bench_attention(c: &mut Criterion) {
         );
         // The scalar (f64-accumulating) twins: slow; only the pruned shapes.
         if nq < s {
-            let (mut kv, mut kt) = (vec![0.0; s * 2 * D], vec![0.0; s * D]);
+            let (mut kv, mut kt, mut v) =
+                (vec![0.0; s * 2 * D], vec![0.0; s * D], vec![0.0; s * D]);
             g.bench_function(
                 BenchmarkId::new("attention_residual/naive", &label),
                 |bch| {
                     bch.iter(|| {
                         k::naive::attention_kv_t(&mut kv, black_box(&x), wt, s, D);
                         k::naive::transpose_keys(&mut kt, &kv, s, D);
+                        k::naive::pack_values(&mut v, &kv, s, D, HEADS);
                         let keys = k::KeysValues {
-                            kv: &kv,
                             kt: &kt,
+                            v: &v,
                             s,
                             d: D,
                             heads: HEADS,

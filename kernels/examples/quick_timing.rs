@@ -89,6 +89,7 @@ fn main() {
         };
         let mut kv = vec![0.0; s * 2 * d];
         let mut kt = vec![0.0; s * d];
+        let mut v = vec![0.0; s * d];
         let qb = k::ATTENTION_QUERY_BLOCK;
         let mut scratch = vec![0.0; k::attention_block_scratch_len(s, qb, d)];
         let mut out = vec![0.0; nq * d];
@@ -96,14 +97,15 @@ fn main() {
         let t = time(20, || {
             k::attention_kv_t(&mut kv, &x, w, s, d);
             k::transpose_keys(&mut kt, &kv, s, d);
+            k::pack_values(&mut v, &kv, s, d, heads);
             for r0 in (0..nq).step_by(qb) {
                 let bq = qb.min(nq - r0);
                 k::attention_block_residual_t(
                     &mut out[r0 * d..(r0 + bq) * d],
                     &x[r0 * d..(r0 + bq) * d],
                     k::KeysValues {
-                        kv: &kv,
                         kt: &kt,
+                        v: &v,
                         s,
                         d,
                         heads,

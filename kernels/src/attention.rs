@@ -138,15 +138,64 @@ pub fn transpose_keys(kt: &mut [f32], kv: &[f32], s: usize, d: usize) {
     }
 }
 
+/// `v` = the values of one sequence head by head, from the `[s × 2d]` rows
+/// of [`attention_kv_t`] (row `j` = `[k_j | v_j]`): head `h`'s
+/// `V_h[s × dh]` (`dh = d / heads`) at offset `h · s · dh`, in the
+/// panel-major layout of [`crate::transpose`] (column panels of
+/// [`crate::panel()`] features, each a row-major `[s × width]` block), the
+/// layout `P · V_h` multiplies by: a strip of `V_h` is one contiguous
+/// block, where in the `[s × 2d]` rows it was read at a `8d`-byte stride.
+pub fn pack_values(v: &mut [f32], kv: &[f32], s: usize, d: usize, heads: usize) {
+    assert!(
+        heads > 0 && d % heads == 0 && v.len() == s * d && kv.len() >= s * 2 * d,
+        "pack_values: v {} / kv {} elements for s={s} d={d} heads={heads}",
+        v.len(),
+        kv.len()
+    );
+    for (j, row) in kv.chunks_exact(2 * d).take(s).enumerate() {
+        for (dst, src, len) in value_runs(s, d, heads, j, 0, d) {
+            v[dst..dst + len].copy_from_slice(&row[d + src..d + src + len]);
+        }
+    }
+}
+
+/// Where features `c0 .. c0 + n` of value row `j` (of `s`) go in a
+/// sequence's head-by-head panel-major values ([`pack_values`]): one
+/// `(offset in the sequence's values, offset in the features, length)` per
+/// run of features within one panel, each run contiguous at both ends.
+#[inline]
+pub(crate) fn value_runs(
+    s: usize,
+    d: usize,
+    heads: usize,
+    j: usize,
+    c0: usize,
+    n: usize,
+) -> impl Iterator<Item = (usize, usize, usize)> {
+    let (dh, pw) = (d / heads, crate::panel());
+    let mut c = c0;
+    std::iter::from_fn(move || {
+        if c >= c0 + n {
+            return None;
+        }
+        let (h, cc) = (c / dh, c % dh);
+        let (p, off) = (cc / pw, cc % pw);
+        let width = pw.min(dh - p * pw);
+        let len = (width - off).min(c0 + n - c);
+        let run = (h * s * dh + p * pw * s + j * width + off, c - c0, len);
+        c += len;
+        Some(run)
+    })
+}
+
 /// One sequence's keys and values as attention reads them, split into
 /// `heads` heads of `d / heads` features.
 #[derive(Clone, Copy, Debug)]
 pub struct KeysValues<'a> {
-    /// `[s × 2d]` from [`attention_kv_t`] (row `j` = `[k_j | v_j]`; only
-    /// the values are read).
-    pub kv: &'a [f32],
     /// `[d × s]`, the keys transposed ([`transpose_keys`]).
     pub kt: &'a [f32],
+    /// `[s · d]`, the values head by head, panel-major ([`pack_values`]).
+    pub v: &'a [f32],
     pub s: usize,
     pub d: usize,
     pub heads: usize,
@@ -156,10 +205,10 @@ impl KeysValues<'_> {
     fn check(&self) {
         let (s, d, heads) = (self.s, self.d, self.heads);
         assert!(
-            heads > 0 && d % heads == 0 && self.kv.len() >= s * 2 * d && self.kt.len() >= s * d,
-            "attention: need heads dividing d, kv of s × 2d and kt of d × s; got heads={heads} \
-             d={d} s={s}, kv {} and kt {} elements",
-            self.kv.len(),
+            heads > 0 && d % heads == 0 && self.v.len() >= s * d && self.kt.len() >= s * d,
+            "attention: need heads dividing d, v and kt of s × d each; got heads={heads} \
+             d={d} s={s}, v {} and kt {} elements",
+            self.v.len(),
             self.kt.len()
         );
     }
@@ -167,6 +216,21 @@ impl KeysValues<'_> {
     /// Features per head.
     fn dh(&self) -> usize {
         self.d / self.heads
+    }
+
+    /// Column panels of head `head`'s values, rows `j0 ..`: for each, its
+    /// first feature within the head and the rows (row stride = its width).
+    fn value_panels(&self, head: usize, j0: usize) -> impl Iterator<Item = (usize, Rows<'_>)> {
+        let (s, dh, pw) = (self.s, self.dh(), crate::panel());
+        let base = head * s * dh;
+        (0..dh.div_ceil(pw)).map(move |p| {
+            let width = pw.min(dh - p * pw);
+            let start = base + p * pw * s + j0 * width;
+            (
+                p * pw,
+                Rows::new(&self.v[start..base + p * pw * s + s * width], width),
+            )
+        })
     }
 }
 
@@ -318,7 +382,7 @@ fn head_one_tile(
     probs: Option<Probs<'_, '_>>,
     bq: usize,
 ) {
-    let (s, d, dh) = (keys.s, keys.d, keys.dh());
+    let (s, dh) = (keys.s, keys.dh());
     let col = head * dh;
     let scale = 1.0 / (dh as f32).sqrt();
     let RowsMut {
@@ -342,15 +406,21 @@ fn head_one_tile(
         scale,
         &mut row_sums[..bq],
     );
-    // ctx_h = exp(scores) · V_h, written over Q_h
-    gemm_with(
-        kern.gemm(Site::Context),
-        RowsMut::new(ctx, ctx_rs),
-        Rows::new(scores, s),
-        Rows::new(&keys.kv[d + col..], 2 * d),
-        Shape { m: bq, k: s, n: dh },
-        false,
-    );
+    // ctx_h = exp(scores) · V_h, written over Q_h, one panel of V_h at a time
+    for (c, v) in keys.value_panels(head, 0) {
+        gemm_with(
+            kern.gemm(Site::Context),
+            RowsMut::new(&mut ctx[c..], ctx_rs),
+            Rows::new(scores, s),
+            v,
+            Shape {
+                m: bq,
+                k: s,
+                n: v.rs,
+            },
+            false,
+        );
+    }
     for (i, &sum) in row_sums[..bq].iter().enumerate() {
         let inv = 1.0 / sum;
         for v in &mut ctx[i * ctx_rs..i * ctx_rs + dh] {
@@ -386,7 +456,7 @@ fn head_tiled(
     bq: usize,
 ) {
     let key_tile = ATTENTION_KEY_TILE;
-    let (s, d, dh) = (keys.s, keys.d, keys.dh());
+    let (s, dh) = (keys.s, keys.dh());
     let col = head * dh;
     let scale = 1.0 / (dh as f32).sqrt();
     let exp = scalar_exp(kern.path);
@@ -419,14 +489,20 @@ fn head_tiled(
         };
         online_softmax_tile(kern.path, tile, n, scale, rows);
         // acc (+)= exp(tile) · V_h of the tile's keys
-        gemm_with(
-            kern.gemm(Site::Context),
-            RowsMut::new(acc, dh),
-            Rows::new(tile, n),
-            Rows::new(&keys.kv[j0 * 2 * d + d + col..], 2 * d),
-            Shape { m: bq, k: n, n: dh },
-            j0 > 0,
-        );
+        for (c, v) in keys.value_panels(head, j0) {
+            gemm_with(
+                kern.gemm(Site::Context),
+                RowsMut::new(&mut acc[c..], dh),
+                Rows::new(tile, n),
+                v,
+                Shape {
+                    m: bq,
+                    k: n,
+                    n: v.rs,
+                },
+                j0 > 0,
+            );
+        }
     }
     if let Some(p) = probs {
         // The maps' rows (the prediction never reads them): each row's scores
@@ -559,7 +635,10 @@ unsafe fn online_tile_avx2(tile: &mut [f32], n: usize, scale: f32, rows: OnlineR
         scale,
         rows,
         exp_nonpositive_fma,
-        |row, scale, m| exp_row(row, scale, m, &exp_nonpositive_fma),
+        |row, scale, m| {
+            // SAFETY: AVX2 and FMA are available (this function's contract).
+            unsafe { exp_row_avx2(row, scale, m) }
+        },
     );
 }
 
@@ -782,12 +861,128 @@ unsafe fn exp_nonpositive_avx512(x: core::arch::x86_64::__m512) -> core::arch::x
     _mm512_mul_ps(er, two_n)
 }
 
+/// The AVX2 softmax rows: the bits of [`softmax_rows_generic`] with
+/// [`exp_nonpositive_fma`], the maximum and the exponentials written out
+/// with masked tails: the compiler's version of the generic loops ran each
+/// row's last `s % 8` in scalar code, a quarter of the softmax's time on
+/// the rows of 30 keys of the jrdb preset's CMT (benches/notes.md).
+///
 /// # Safety
 /// AVX2 and FMA available.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn softmax_avx2(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) {
-    softmax_rows_generic(scores, s, scale, sums, exp_nonpositive_fma);
+    use core::arch::x86_64::*;
+    if s == 0 {
+        return;
+    }
+    let (full, rem) = (s / 8, s % 8);
+    let tail = tail_mask_avx2(rem);
+    let neg_inf = _mm256_set1_ps(f32::NEG_INFINITY);
+    for (row, sum) in scores.chunks_exact_mut(s).zip(sums) {
+        let p = row.as_ptr();
+        // SAFETY (this block): every access is to row[8·i .. 8·i + 8] for
+        // i < full, or to the first `rem` lanes after them through a mask
+        // (masked-off lanes are neither read nor fault).
+        let m = unsafe {
+            // max, skipping NaN as `reduce::max` does (`max_ps(x, m)`
+            // returns m when x is NaN); masked-off lanes count as -inf.
+            let mut mv = neg_inf;
+            for i in 0..full {
+                mv = _mm256_max_ps(_mm256_loadu_ps(p.add(8 * i)), mv);
+            }
+            if rem > 0 {
+                let x = _mm256_maskload_ps(p.add(8 * full), tail);
+                mv = _mm256_max_ps(_mm256_blendv_ps(neg_inf, x, _mm256_castsi256_ps(tail)), mv);
+            }
+            let mut lanes = [0.0f32; 8];
+            _mm256_storeu_ps(lanes.as_mut_ptr(), mv);
+            reduce::max(&lanes) * scale
+        };
+        // SAFETY: AVX2 and FMA are available (this function's contract).
+        *sum = unsafe { exp_row_avx2(row, scale, m) };
+    }
+}
+
+/// The `vmaskmovps` mask of the first `n < 8` lanes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+fn tail_mask_avx2(n: usize) -> core::arch::x86_64::__m256i {
+    use core::arch::x86_64::*;
+    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), lanes)
+}
+
+/// `row = exp(scale·row − m)` on 8 lanes with a masked tail, then
+/// `Σ row` by [`reduce::sum16`]: the bits of [`exp_row`] with
+/// [`exp_nonpositive_fma`]. (Summing in the same pass, in two vectors of
+/// accumulators, was measured slower on a Zen 3: benches/notes.md.)
+///
+/// # Safety
+/// AVX2 and FMA available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn exp_row_avx2(row: &mut [f32], scale: f32, m: f32) -> f32 {
+    use core::arch::x86_64::*;
+    let s = row.len();
+    let (full, rem) = (s / 8, s % 8);
+    let (vscale, vm) = (_mm256_set1_ps(scale), _mm256_set1_ps(m));
+    let p = row.as_mut_ptr();
+    // SAFETY (this block): every access is to row[8·i .. 8·i + 8] for
+    // i < full, or to the first `rem` elements after them through a mask
+    // (masked-off lanes are neither read nor written, nor fault).
+    unsafe {
+        for i in 0..full {
+            let x = _mm256_loadu_ps(p.add(8 * i));
+            let e = exp_nonpositive_avx2(_mm256_sub_ps(_mm256_mul_ps(x, vscale), vm));
+            _mm256_storeu_ps(p.add(8 * i), e);
+        }
+        if rem > 0 {
+            let mask = tail_mask_avx2(rem);
+            let x = _mm256_maskload_ps(p.add(8 * full), mask);
+            let e = exp_nonpositive_avx2(_mm256_sub_ps(_mm256_mul_ps(x, vscale), vm));
+            _mm256_maskstore_ps(p.add(8 * full), mask, e);
+        }
+    }
+    reduce::sum16(row)
+}
+
+/// [`exp_nonpositive_fma`] on 8 lanes: the same operations in the same
+/// order, so the same bits (as [`exp_nonpositive_avx512`]).
+///
+/// # Safety
+/// AVX2 and FMA available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn exp_nonpositive_avx2(x: core::arch::x86_64::__m256) -> core::arch::x86_64::__m256 {
+    use crate::exp::consts::*;
+    use core::arch::x86_64::*;
+    // xc = if x < LO { LO } else { x }: `vmaxps` returns its second operand
+    // when either is NaN, so NaN passes.
+    let xc = _mm256_max_ps(_mm256_set1_ps(LO), x);
+    let magic = _mm256_set1_ps(ROUND_MAGIC);
+    let t = _mm256_fmadd_ps(xc, _mm256_set1_ps(LOG2E), magic);
+    let fx = _mm256_sub_ps(t, magic);
+    let r = _mm256_fmadd_ps(
+        fx,
+        _mm256_set1_ps(-LN2_LO),
+        _mm256_fmadd_ps(fx, _mm256_set1_ps(-LN2_HI), xc),
+    );
+    let mut p = _mm256_set1_ps(P[0]);
+    for &c in &P[1..] {
+        p = _mm256_fmadd_ps(p, r, _mm256_set1_ps(c));
+    }
+    // er = (p·r + 1)·r + 1
+    let one = _mm256_set1_ps(1.0);
+    let er = _mm256_fmadd_ps(_mm256_fmadd_ps(p, r, one), r, one);
+    let two_n = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(
+        _mm256_castps_si256(t),
+        _mm256_set1_epi32(127),
+    )));
+    _mm256_mul_ps(er, two_n)
 }
 
 /// The softmax rows with the exponential `exp` (inlined into the caller's

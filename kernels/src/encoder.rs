@@ -37,7 +37,7 @@
 
 use crate::attention::{
     attention_block_residual_t_on, attention_block_scratch_len, attention_head_on,
-    attention_kv_t_on, AttentionWeightsT, KeysValues, Probs,
+    attention_kv_t_on, value_runs, AttentionWeightsT, KeysValues, Probs,
 };
 use crate::linear::{linear_t_block_on, linear_t_on, Fuse, OutBlock, PanelCols};
 use crate::mlp::mlp_residual_t_on;
@@ -262,11 +262,12 @@ impl<'a> Sequences<'a> {
 }
 
 /// Elements of the shared layer workspace a call over `rows` stacked rows
-/// needs: K/V rows `[rows × 2D]`, transposed keys `[rows × D]`, and the tile
-/// schedule's queries `[TILE_MAX_ROWS × D]`, attention outputs
-/// `[TILE_MAX_ROWS × D]` and hidden activations `[TILE_MAX_ROWS × F]`.
+/// needs: K/V rows `[rows × 2D]`, transposed keys `[rows × D]`, values
+/// head by head `[rows × D]`, and the tile schedule's queries
+/// `[TILE_MAX_ROWS × D]`, attention outputs `[TILE_MAX_ROWS × D]` and hidden
+/// activations `[TILE_MAX_ROWS × F]`.
 pub fn encoder_workspace_len(rows: usize, d: usize, f: usize) -> usize {
-    rows * 3 * d + TILE_MAX_ROWS * (2 * d + f)
+    rows * 4 * d + TILE_MAX_ROWS * (2 * d + f)
 }
 
 /// One thread's scratch for [`encoder_layer`], sized for sequences of up to
@@ -423,12 +424,12 @@ impl Call<'_, '_> {
         }
     }
 
-    /// The keys and values of sequence `m` from the layer's `kv` and `kt`.
-    fn keys<'k>(&self, kv: &'k [f32], kt: &'k [f32], m: usize) -> KeysValues<'k> {
+    /// The keys and values of sequence `m` from the layer's `kt` and `v`.
+    fn keys<'k>(&self, kt: &'k [f32], v: &'k [f32], m: usize) -> KeysValues<'k> {
         let (d, rows) = (self.w.dims().0, self.seq.rows(m));
         KeysValues {
-            kv: &kv[rows.start * 2 * d..rows.end * 2 * d],
             kt: &kt[rows.start * d..rows.end * d],
+            v: &v[rows.start * d..rows.end * d],
             s: rows.len(),
             d,
             heads: self.w.heads,
@@ -448,18 +449,19 @@ impl Call<'_, '_> {
         let path = kern.path;
         let (d, f) = w.dims();
         let rows_in = seq.total_rows();
-        let (kv, kt, _) = split_kv(ws, rows_in, d);
+        let (kv, kt, v, _) = split_kv(ws, rows_in, d);
         // At least a block per thread, except on faer's path, whose results
         // may depend on a block's row count (`row_block`).
         let parts = match path {
             Path::Faer => 1,
             _ => pool.map_or(1, Pool::threads),
         };
-        // Keys and values of every row, and the keys again transposed per
-        // sequence (`kt[m] = K_mᵀ [D × s]`, what Q·Kᵀ multiplies by).
+        // Keys and values of every row, then per sequence the keys
+        // transposed (`kt[m] = K_mᵀ [D × s]`, what Q·Kᵀ multiplies by) and
+        // the values head by head (`v[m]`, what P·V multiplies by).
         let kv_block = row_block(rows_in, parts);
         {
-            let kt = SharedMut::new(kt);
+            let (kt, v) = (SharedMut::new(kt), SharedMut::new(v));
             for_each_block(
                 pool,
                 scratch,
@@ -477,13 +479,17 @@ impl Call<'_, '_> {
                         d,
                     );
                     let keys = Rows::new(kv_b, 2 * d);
-                    // SAFETY: the keys of rows r0..r0 + rows are this block's
-                    // alone (each row is in exactly one block).
-                    unsafe { scatter_keys(&kt, keys, r0..r0 + rows, 0..d, seq, d) };
+                    // SAFETY: the keys and values of rows r0..r0 + rows are
+                    // this block's alone (each row is in exactly one block).
+                    unsafe {
+                        scatter_keys(&kt, keys, r0..r0 + rows, 0..d, seq, d);
+                        let values = Rows::new(&kv_b[d..], 2 * d);
+                        scatter_values(&v, values, r0..r0 + rows, 0..d, seq, d, w.heads);
+                    };
                 },
             );
         }
-        let (kv, kt) = (&*kv, &*kt);
+        let (kt, v) = (&*kt, &*v);
         let nq = seq.total_queries();
         let q_block = row_block(nq, parts);
         for_each_block(
@@ -510,7 +516,7 @@ impl Call<'_, '_> {
                         kern,
                         &mut scr.mid[(c - c0) * d..(c - c0 + len) * d],
                         &x[r * d..(r + len) * d],
-                        self.keys(kv, kt, m),
+                        self.keys(kt, v, m),
                         w.attention,
                         &mut scr.attn,
                         probs,
@@ -543,11 +549,11 @@ impl Call<'_, '_> {
         let (seqs, rows_in, nq) = (seq.count(), seq.total_rows(), seq.total_queries());
         let in_t = w.attention.in_proj_t;
         let in_b = w.attention.in_proj_bias;
-        let (kv, kt, rest) = split_kv(ws, rows_in, d);
+        let (_, kt, v, rest) = split_kv(ws, rows_in, d);
         let (qb, rest) = rest.split_at_mut(TILE_MAX_ROWS * d);
         let (mid, rest) = rest.split_at_mut(TILE_MAX_ROWS * d);
         let hidden = &mut rest[..TILE_MAX_ROWS * f];
-        let (kv, kt, qb) = (SharedMut::new(kv), SharedMut::new(kt), SharedMut::new(qb));
+        let (kt, v, qb) = (SharedMut::new(kt), SharedMut::new(v), SharedMut::new(qb));
         let (mid, hidden) = (SharedMut::new(mid), SharedMut::new(hidden));
         let out = SharedMut::new(&mut out[..nq * d]);
         let kv_block = row_block(rows_in, 1);
@@ -596,24 +602,31 @@ impl Call<'_, '_> {
                         };
                         continue;
                     }
-                    // Values: columns d + c0.. of `kv`.
+                    // Values: through this thread's scratch into `v`, head by
+                    // head (what P·V multiplies by).
                     let values = cols(&in_t[2 * d * d..], &in_b[2 * d..], (j - q_cols) * TILE_COLS);
-                    let dst = OutBlock {
-                        buf: &kv,
-                        start: r0 * 2 * d + d + values.c0,
-                        rs: 2 * d,
-                    };
-                    // SAFETY: rows r0.., columns d + c0.. of `kv` belong to this
-                    // task alone in this step; `x` and the weights are other buffers.
+                    let (c0, nc) = (values.c0, values.n);
+                    let vb = &mut scr.mid[..rows * nc];
+                    linear_t_on(
+                        kern.gemm(Site::KeysValues),
+                        vb,
+                        x_rows,
+                        values,
+                        Fuse::None,
+                        rows,
+                        d,
+                    );
+                    // SAFETY: features c0..c0 + nc of rows r0.. are this task's
+                    // alone in this step.
                     unsafe {
-                        linear_t_block_on(
-                            kern.gemm(Site::KeysValues),
-                            dst,
-                            Rows::new(x_rows, d),
-                            values,
-                            Fuse::None,
-                            rows,
+                        scatter_values(
+                            &v,
+                            Rows::new(vb, nc),
+                            r0..r0 + rows,
+                            c0..c0 + nc,
+                            seq,
                             d,
+                            w.heads,
                         )
                     };
                 } else {
@@ -651,16 +664,16 @@ impl Call<'_, '_> {
                     // alone in this step.
                     row.copy_from_slice(unsafe { qb.slice((o0 + i) * d + col, dh) });
                 }
-                // SAFETY: nothing writes `kv` or `kt` in this step.
-                let (kv_m, kt_m) = unsafe {
+                // SAFETY: nothing writes `kt` or `v` in this step.
+                let (kt_m, v_m) = unsafe {
                     (
-                        kv.slice(rows.start * 2 * d, s * 2 * d),
                         kt.slice(rows.start * d, s * d),
+                        v.slice(rows.start * d, s * d),
                     )
                 };
                 let keys = KeysValues {
-                    kv: kv_m,
                     kt: kt_m,
+                    v: v_m,
                     s,
                     d,
                     heads: w.heads,
@@ -808,12 +821,16 @@ fn row_block(rows: usize, parts: usize) -> usize {
     rows.div_ceil(n).max(1)
 }
 
-/// Splits the layer workspace into K/V rows `[rows × 2D]`, transposed keys
-/// `[rows × D]` and the rest.
-fn split_kv(ws: &mut [f32], rows: usize, d: usize) -> (&mut [f32], &mut [f32], &mut [f32]) {
+/// The layer workspace's parts: K/V rows `[rows × 2D]`, transposed keys
+/// `[rows × D]`, values head by head `[rows × D]`, and the rest.
+type KvParts<'w> = (&'w mut [f32], &'w mut [f32], &'w mut [f32], &'w mut [f32]);
+
+/// Splits the layer workspace into its [`KvParts`].
+fn split_kv(ws: &mut [f32], rows: usize, d: usize) -> KvParts<'_> {
     let (kv, rest) = ws.split_at_mut(rows * 2 * d);
     let (kt, rest) = rest.split_at_mut(rows * d);
-    (kv, kt, rest)
+    let (v, rest) = rest.split_at_mut(rows * d);
+    (kv, kt, v, rest)
 }
 
 /// Columns `c0..` (at most [`TILE_COLS`]) of the panel-major weight `wt`
@@ -870,6 +887,37 @@ unsafe fn scatter_keys(
             }
         }
         r += len;
+    }
+}
+
+/// Writes values into the per-sequence head-by-head values `v` (`v[m]`,
+/// `[s_m · D]` at offset `seq.rows(m).start · D`, the layout of
+/// [`crate::pack_values`]): row `i` of `src` (row stride `src.rs`) holds
+/// features `features` of stacked row `rows.start + i`.
+///
+/// # Safety
+///
+/// No other thread accesses the elements of `v` for these rows and features
+/// during the call.
+unsafe fn scatter_values(
+    v: &SharedMut<'_>,
+    src: Rows<'_>,
+    rows: Range<usize>,
+    features: Range<usize>,
+    seq: &Sequences<'_>,
+    d: usize,
+    heads: usize,
+) {
+    let (c0, nc) = (features.start, features.len());
+    assert!(rows.is_empty() || src.data.len() >= (rows.len() - 1) * src.rs + nc);
+    for (i, r) in rows.clone().enumerate() {
+        let (m, t) = seq.locate_row(r);
+        let (start, s) = (seq.rows(m).start, seq.rows(m).len());
+        let row = &src.data[i * src.rs..i * src.rs + nc];
+        for (dst, off, len) in value_runs(s, d, heads, t, c0, nc) {
+            // SAFETY: features c0.. of row r of sequence m, ours by the contract.
+            unsafe { v.slice_mut(start * d + dst, len) }.copy_from_slice(&row[off..off + len]);
+        }
     }
 }
 

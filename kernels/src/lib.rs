@@ -90,8 +90,8 @@ mod twins;
 
 pub use attention::{
     attention_block_residual_t, attention_block_scratch_len, attention_head,
-    attention_head_scratch_len, attention_kv_t, transpose_keys, AttentionWeightsT, KeysValues,
-    Probs, ATTENTION_KEY_TILE, ATTENTION_ONE_TILE_MAX, ATTENTION_QUERY_BLOCK,
+    attention_head_scratch_len, attention_kv_t, pack_values, transpose_keys, AttentionWeightsT,
+    KeysValues, Probs, ATTENTION_KEY_TILE, ATTENTION_ONE_TILE_MAX, ATTENTION_QUERY_BLOCK,
 };
 pub use encoder::{
     encoder_layer, encoder_workspace_len, AttentionProbe, EncoderScratch, EncoderWeights,

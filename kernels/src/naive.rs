@@ -164,6 +164,23 @@ pub fn transpose_keys(kt: &mut [f32], kv: &[f32], s: usize, d: usize) {
     }
 }
 
+/// `v⟨h⟩ = V_h`, `[s × dh]` (`dh = d / heads`) at offset `h · s · dh`, in
+/// the panel-major layout ([`panel_at`]: `s` rows, `dh` columns), from the
+/// values `kv[j · 2d + d ..]`.
+pub fn pack_values(v: &mut [f32], kv: &[f32], s: usize, d: usize, heads: usize) {
+    let (dh, pw) = (d / heads, panel());
+    for h in 0..heads {
+        for j in 0..s {
+            for c in 0..dh {
+                let p = c / pw;
+                let width = pw.min(dh - p * pw);
+                v[h * s * dh + p * pw * s + j * width + (c - p * pw)] =
+                    kv[j * 2 * d + d + h * dh + c];
+            }
+        }
+    }
+}
+
 /// `e^x`, in f64.
 pub fn exp(x: f32) -> f32 {
     (x as f64).exp() as f32
@@ -191,7 +208,8 @@ pub fn softmax_rows(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32]) 
 /// and `q_i = ctx[i, ..dh]` on entry,
 /// `score_j = Σ_c q_i[c] · k_j[col + c] / sqrt(dh)`,
 /// `p_j = exp(score_j − max score) / Σ_j' exp(score_j' − max score)`,
-/// `ctx[i, c] = Σ_j p_j · v_j[col + c]` (`k_j`, `v_j` from `keys.kv`). With
+/// `ctx[i, c] = Σ_j p_j · v_j[col + c]` (`k_j[c] = kt[c · s + j]`,
+/// `v_j[col + c]` = element `(j, c)` of head `head`'s block of `keys.v`). With
 /// `probs`, row `i < rows` of `p` goes to `probs[i · s..]` (`rows` from the
 /// slice's length).
 pub fn attention_head(
@@ -209,11 +227,10 @@ pub fn attention_head(
     for i in 0..bq {
         let q = &ctx.data[i * ctx.rs..i * ctx.rs + dh];
         for (j, pj) in p.iter_mut().enumerate() {
-            let key = &keys.kv[j * 2 * d + col..j * 2 * d + col + dh];
             *pj = q
                 .iter()
-                .zip(key)
-                .map(|(&a, &b)| a as f64 * b as f64)
+                .enumerate()
+                .map(|(c, &a)| a as f64 * keys.kt[(col + c) * s + j] as f64)
                 .sum::<f64>()
                 * scale;
         }
@@ -231,7 +248,7 @@ pub fn attention_head(
         }
         for c in 0..dh {
             let v: f64 = (0..s)
-                .map(|j| p[j] * keys.kv[j * 2 * d + d + col + c] as f64)
+                .map(|j| p[j] * panel_at(&keys.v[head * s * dh..], dh, s, j, c) as f64)
                 .sum();
             ctx.data[i * ctx.rs + c] = v as f32;
         }
@@ -309,7 +326,8 @@ pub fn layer_norm(
 }
 
 /// The post-norm encoder layer, one sequence at a time: for sequence `m`
-/// (rows `x_m`, whatever the sequences' lengths), `kv = attention_kv_t(x_m)`, `kt = transpose_keys(kv)`, and
+/// (rows `x_m`, whatever the sequences' lengths), `kv = attention_kv_t(x_m)`,
+/// `kt = transpose_keys(kv)`, `v = pack_values(kv)`, and
 /// for its query rows `xq = x_m[queries]`:
 /// `a = attention_block_residual_t(xq)`, `a = LayerNorm1(a)`,
 /// `out_m = LayerNorm2(mlp_residual_t(a))`. With a probe, the
@@ -332,9 +350,11 @@ pub fn encoder_layer(
         let x_m = &x[rows.start * d..rows.end * d];
         attention_kv_t(&mut kv, x_m, w.attention, s, d);
         transpose_keys(&mut kt, &kv, s, d);
+        let mut v = vec![0.0f32; s * d];
+        pack_values(&mut v, &kv, s, d, w.heads);
         let keys = KeysValues {
-            kv: &kv,
             kt: &kt,
+            v: &v,
             s,
             d,
             heads: w.heads,

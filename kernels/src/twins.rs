@@ -10,8 +10,8 @@ use std::ops::Range;
 
 use crate::attention::{
     attention_block_residual_t_on, attention_block_scratch_len, attention_head_on,
-    attention_kv_t_on, scalar_exp, softmax_rows, transpose_keys, AttentionWeightsT, KeysValues,
-    Probs,
+    attention_kv_t_on, pack_values, scalar_exp, softmax_rows, transpose_keys, AttentionWeightsT,
+    KeysValues, Probs,
 };
 use crate::encoder::{Call, Schedule};
 use crate::linear::{linear, linear_t_block_on, linear_t_on, transpose, transpose_in_proj};
@@ -530,6 +530,7 @@ struct AttentionCase {
     out_b: Vec<f32>,
     kv: Vec<f32>, // [s × 2d]
     kt: Vec<f32>, // [d × s]
+    v: Vec<f32>,  // [s · d], head by head, panel-major
     /// Rows of each head whose probabilities are written out.
     probe_rows: usize,
 }
@@ -551,11 +552,13 @@ impl AttentionCase {
             out_b: rng.vec(d, 0.1),
             kv: vec![0.0; s * 2 * d],
             kt: vec![0.0; s * d],
+            v: vec![0.0; s * d],
             probe_rows: bq.min(3),
         };
         let mut kv = vec![0.0; s * 2 * d];
         naive::attention_kv_t(&mut kv, &c.x, c.weights(), s, d);
         naive::transpose_keys(&mut c.kt, &kv, s, d);
+        naive::pack_values(&mut c.v, &kv, s, d, heads);
         c.kv = kv;
         c
     }
@@ -571,8 +574,8 @@ impl AttentionCase {
 
     fn keys(&self) -> KeysValues<'_> {
         KeysValues {
-            kv: &self.kv,
             kt: &self.kt,
+            v: &self.v,
             s: self.s,
             d: self.d,
             heads: self.heads,
@@ -610,6 +613,10 @@ fn attention_cases() -> Cases<AttentionCase> {
         (513, 5, 16, 2, 1.0),
         (600, 33, 32, 2, 3.0),
         (30, 0, 8, 2, 1.0),
+        // Heads of 40 and 80 features: panels of values narrower than the
+        // strip at the end of a head (16 + 16 + 8 on AVX2, 64 + 16 on AVX-512).
+        (45, 9, 40, 1, 1.0),
+        (50, 11, 160, 2, 1.0),
     ]
     .into_iter()
     .map(|(s, bq, d, heads, spread)| {
@@ -637,6 +644,16 @@ twin_test!(transpose_keys_matches_its_twin:
         kt
     },
     twin |c| c.kt.clone(),
+);
+
+twin_test!(pack_values_matches_its_twin:
+    cases attention_cases(), tolerance EXACT, same bits SameBits::AllPaths,
+    fast |_path, c| {
+        let mut v = vec![f32::NAN; c.s * c.d];
+        pack_values(&mut v, &c.kv, c.s, c.d, c.heads);
+        v
+    },
+    twin |c| c.v.clone(),
 );
 
 /// The probabilities buffer of a case: `[heads × probe_rows × s]`.

@@ -92,6 +92,7 @@ struct Layer {
     hidden: Vec<f32>,  // [s × f]
     kv: Vec<f32>,      // [s × 2d]
     kt: Vec<f32>,      // [d × s]
+    v: Vec<f32>,       // [s · d], head by head
     scratch: Vec<f32>, // attention_block_scratch_len(s, 64, d)
     ws: Vec<f32>,      // encoder_workspace_len(s, d, f)
     enc: [k::EncoderScratch; 1],
@@ -124,6 +125,7 @@ impl Layer {
             hidden: vec![0.0; s * f],
             kv: vec![0.0; s * 2 * d],
             kt: vec![0.0; s * d],
+            v: vec![0.0; s * d],
             scratch: vec![0.0; k::attention_block_scratch_len(s, k::ATTENTION_QUERY_BLOCK, d)],
             ws: vec![0.0; k::encoder_workspace_len(s, d, f)],
             enc: [k::EncoderScratch::new(s, d, f)],
@@ -186,13 +188,14 @@ impl Layer {
         k::layer_norm(&mut self.out, &self.gamma, &self.beta, s, d, 1e-5);
         k::attention_kv_t(&mut self.kv, &self.x, w, s, d);
         k::transpose_keys(&mut self.kt, &self.kv, s, d);
+        k::pack_values(&mut self.v, &self.kv, s, d, heads);
         let bq = s.min(k::ATTENTION_QUERY_BLOCK);
         k::attention_block_residual_t(
             &mut self.out[..bq * d],
             &self.x[..bq * d],
             k::KeysValues {
-                kv: &self.kv,
                 kt: &self.kt,
+                v: &self.v,
                 s,
                 d,
                 heads,

@@ -168,22 +168,18 @@ impl Mha {
     ) -> Vec<f32> {
         let w = self.weights();
         let (kv, rest) = scratch.split_at_mut(s * 2 * d);
-        let (kt, block) = rest.split_at_mut(s * d);
+        let (kt, rest) = rest.split_at_mut(s * d);
+        let (v, block) = rest.split_at_mut(s * d);
         k::attention_kv_t(kv, x, w, s, d);
         k::transpose_keys(kt, kv, s, d);
+        k::pack_values(v, kv, s, d, heads);
         let mut out = vec![f32::NAN; nq * d];
         for r0 in (0..nq).step_by(k::ATTENTION_QUERY_BLOCK) {
             let bq = k::ATTENTION_QUERY_BLOCK.min(nq - r0);
             k::attention_block_residual_t(
                 &mut out[r0 * d..(r0 + bq) * d],
                 &x[r0 * d..(r0 + bq) * d],
-                k::KeysValues {
-                    kv,
-                    kt,
-                    s,
-                    d,
-                    heads,
-                },
+                k::KeysValues { kt, v, s, d, heads },
                 w,
                 block,
                 None,
@@ -195,7 +191,7 @@ impl Mha {
 }
 
 fn attention_scratch(s: usize, d: usize) -> Vec<f32> {
-    vec![0.0; s * 3 * d + k::attention_block_scratch_len(s, k::ATTENTION_QUERY_BLOCK, d)]
+    vec![0.0; s * 4 * d + k::attention_block_scratch_len(s, k::ATTENTION_QUERY_BLOCK, d)]
 }
 
 #[test]
