@@ -381,6 +381,28 @@ fn prefetch_start(b: *const f32, d: &Dims, width: usize) {
     }
 }
 
+/// The height of the next row tile when `left` rows of a strip remain, on
+/// tiles of at most `mr` rows: full tiles, except that the last three or
+/// fewer share their rows near-equally (55 rows on tiles of 6: seven of 6,
+/// then 5, 4, 4; 20 rows: 6, 5, 5, 4), instead of full tiles and a tail of
+/// whatever is left. A tile of 1-3 rows of two vectors keeps too few FMA
+/// chains in flight to cover the FMA latency (2-6 chains of 4-cycle FMAs on
+/// two ports): on a Zen 3 such a tile takes about as long a step of `k` as
+/// a 4-row one, and 55 rows as 9 × 6 + 1 ran the FFN 5-6% slower than 64
+/// rows as 10 × 6 + 4 (benches/notes.md, "Issue 17, fifth session"). The
+/// strip's first tile, which also prefetches, stays a full one unless the
+/// strip has fewer than `3·mr` rows. Which tile computes an element changes
+/// no result.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
+#[inline(always)]
+fn tile_rows(left: usize, mr: usize) -> usize {
+    if left % mr != 0 && left <= 3 * mr {
+        left.div_ceil(left.div_ceil(mr))
+    } else {
+        mr.min(left)
+    }
+}
+
 /// Calls `$f::<R, ...>` for a runtime row count `$rows`, one of the listed
 /// counts (the tile heights a path uses; no other is instantiated).
 #[cfg(target_arch = "x86_64")]
@@ -673,7 +695,7 @@ mod avx2 {
             let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(last as i32), lanes);
             let mut i0 = 0;
             while i0 < m {
-                let rows = (m - i0).min(MR);
+                let rows = super::tile_rows(m - i0, MR).min(MR);
                 // SAFETY: as in `avx512::gemm`: the tile's rows and columns
                 // are within m × n.
                 unsafe {

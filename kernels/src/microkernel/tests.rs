@@ -558,3 +558,116 @@ fn fused(
     };
     out
 }
+
+/// The row tiles cover the rows once, in as few tiles as full ones would
+/// take, all full but for the last three, whose heights differ by at most
+/// one and are at least 4 (of 6) wherever the rows allow.
+#[test]
+fn row_tiles_keep_no_short_tail() {
+    let tiles = |m: usize, mr: usize| {
+        let (mut t, mut left) = (Vec::new(), m);
+        while left > 0 {
+            let rows = super::tile_rows(left, mr).min(mr);
+            assert!(
+                rows >= 1 && rows <= left,
+                "m={m} mr={mr} left={left}: {rows}"
+            );
+            t.push(rows);
+            left -= rows;
+        }
+        t
+    };
+    for mr in 1..=12 {
+        for m in 0..200 {
+            let t = tiles(m, mr);
+            assert_eq!(t.len(), m.div_ceil(mr), "m={m} mr={mr}");
+            let n = t.len();
+            let (head, tail) = t.split_at(n.saturating_sub(3));
+            assert!(head.iter().all(|&x| x == mr), "m={m} mr={mr}: {t:?}");
+            if let (Some(&lo), Some(&hi)) = (tail.iter().min(), tail.iter().max()) {
+                assert!(hi - lo <= 1, "m={m} mr={mr}: {t:?}");
+            }
+        }
+    }
+    assert_eq!(tiles(55, 6), [6, 6, 6, 6, 6, 6, 6, 5, 4, 4]);
+    assert_eq!(tiles(20, 6), [6, 5, 5, 4]);
+    assert_eq!(tiles(13, 6), [5, 4, 4]);
+}
+
+/// Timing, not a check (`--ignored --nocapture`): the feed-forward of one
+/// row block at the jta CMT's shape (D 128, F 1024) at 55 rows (435 rows
+/// in 8 blocks) and at 64, with eight layers' weights cycled (8 MiB, from
+/// L3 as in a prediction): FF1, FF2 and both, GFLOPS.
+#[test]
+#[ignore]
+fn time_feed_forward_row_blocks() {
+    use crate::linear::{linear_t_on, transpose, Fuse, PanelCols};
+    use std::time::Instant;
+    let mut rng = Rng::new(9);
+    let (d, f) = (128usize, 1024usize);
+    let layers = 8;
+    let w1: Vec<Vec<f32>> = (0..layers)
+        .map(|_| {
+            let w = rng.vec(f * d, 0.1);
+            let mut t = vec![0.0; f * d];
+            transpose(&mut t, &w, f, d);
+            t
+        })
+        .collect();
+    let w2: Vec<Vec<f32>> = (0..layers)
+        .map(|_| {
+            let w = rng.vec(d * f, 0.03);
+            let mut t = vec![0.0; f * d];
+            transpose(&mut t, &w, d, f);
+            t
+        })
+        .collect();
+    let (b1, b2) = (rng.vec(f, 0.1), rng.vec(d, 0.1));
+    for rows in [55usize, 64] {
+        let x = rng.vec(8 * rows * d, 1.0);
+        let mut out = vec![0.0f32; 8 * rows * d];
+        let mut hidden = vec![0.0f32; rows * f];
+        let flop = 2.0 * (rows * d * f) as f64;
+        for round in 0..2 {
+            for which in 0..3 {
+                let reps = 800;
+                let t = Instant::now();
+                for r in 0..reps {
+                    let l = (r / 8) % layers;
+                    let b = r % 8;
+                    let xb = &x[b * rows * d..(b + 1) * rows * d];
+                    if which != 1 {
+                        linear_t_on(
+                            selected(),
+                            &mut hidden,
+                            xb,
+                            PanelCols::all(&w1[l], &b1),
+                            Fuse::Relu,
+                            rows,
+                            d,
+                        );
+                    }
+                    if which != 0 {
+                        linear_t_on(
+                            selected(),
+                            &mut out[b * rows * d..(b + 1) * rows * d],
+                            &hidden,
+                            PanelCols::all(&w2[l], &b2),
+                            Fuse::Residual(Rows::new(xb, d)),
+                            rows,
+                            f,
+                        );
+                    }
+                }
+                let s = t.elapsed().as_secs_f64() / reps as f64;
+                let fl = if which == 2 { 2.0 * flop } else { flop };
+                println!(
+                    "rows {rows} round {round} {}: {:.1} us per block, {:.1} GFLOPS",
+                    ["ff1", "ff2", "both"][which],
+                    s * 1e6,
+                    fl / s / 1e9
+                );
+            }
+        }
+    }
+}
