@@ -934,10 +934,19 @@ unsafe fn exp_row_avx2(row: &mut [f32], scale: f32, m: f32) -> f32 {
     // i < full, or to the first `rem` elements after them through a mask
     // (masked-off lanes are neither read nor written, nor fault).
     unsafe {
-        for i in 0..full {
-            let x = _mm256_loadu_ps(p.add(8 * i));
-            let e = exp_nonpositive_avx2(_mm256_sub_ps(_mm256_mul_ps(x, vscale), vm));
-            _mm256_storeu_ps(p.add(8 * i), e);
+        let arg =
+            |i: usize| _mm256_sub_ps(_mm256_mul_ps(_mm256_loadu_ps(p.add(8 * i)), vscale), vm);
+        let mut i = 0;
+        while i + 4 <= full {
+            let e = exp4_avx2([arg(i), arg(i + 1), arg(i + 2), arg(i + 3)]);
+            for (j, &ej) in e.iter().enumerate() {
+                _mm256_storeu_ps(p.add(8 * (i + j)), ej);
+            }
+            i += 4;
+        }
+        while i < full {
+            _mm256_storeu_ps(p.add(8 * i), exp_nonpositive_avx2(arg(i)));
+            i += 1;
         }
         if rem > 0 {
             let mask = tail_mask_avx2(rem);
@@ -947,6 +956,68 @@ unsafe fn exp_row_avx2(row: &mut [f32], scale: f32, m: f32) -> f32 {
         }
     }
     reduce::sum16(row)
+}
+
+/// [`exp_nonpositive_avx2`] of four vectors, step by step side by side: one
+/// exponential is a chain of some 17 dependent operations, so four
+/// independent chains interleaved keep the FMA ports busy where one chain
+/// at a time left them waiting on its latency.
+///
+/// # Safety
+/// AVX2 and FMA available.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn exp4_avx2(x: [core::arch::x86_64::__m256; 4]) -> [core::arch::x86_64::__m256; 4] {
+    use crate::exp::consts::*;
+    use core::arch::x86_64::*;
+    // `each!(j => e)`: `[e with j = 0, 1, 2, 3]`, written out (no closures,
+    // so that nothing depends on them being inlined).
+    macro_rules! each {
+        ($j:ident => $e:expr) => {
+            [
+                {
+                    let $j = 0;
+                    $e
+                },
+                {
+                    let $j = 1;
+                    $e
+                },
+                {
+                    let $j = 2;
+                    $e
+                },
+                {
+                    let $j = 3;
+                    $e
+                },
+            ]
+        };
+    }
+    let (lo, magic, log2e) = (
+        _mm256_set1_ps(LO),
+        _mm256_set1_ps(ROUND_MAGIC),
+        _mm256_set1_ps(LOG2E),
+    );
+    let (ln2_hi, ln2_lo) = (_mm256_set1_ps(-LN2_HI), _mm256_set1_ps(-LN2_LO));
+    let xc = each!(j => _mm256_max_ps(lo, x[j]));
+    let t = each!(j => _mm256_fmadd_ps(xc[j], log2e, magic));
+    let fx = each!(j => _mm256_sub_ps(t[j], magic));
+    let r0 = each!(j => _mm256_fmadd_ps(fx[j], ln2_hi, xc[j]));
+    let r = each!(j => _mm256_fmadd_ps(fx[j], ln2_lo, r0[j]));
+    let mut p = [_mm256_set1_ps(P[0]); 4];
+    for &c in &P[1..] {
+        let c = _mm256_set1_ps(c);
+        p = each!(j => _mm256_fmadd_ps(p[j], r[j], c));
+    }
+    let one = _mm256_set1_ps(1.0);
+    let er = each!(j => _mm256_fmadd_ps(_mm256_fmadd_ps(p[j], r[j], one), r[j], one));
+    let bias = _mm256_set1_epi32(127);
+    each!(j => _mm256_mul_ps(
+        er[j],
+        _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(_mm256_castps_si256(t[j]), bias)))
+    ))
 }
 
 /// [`exp_nonpositive_fma`] on 8 lanes: the same operations in the same
