@@ -579,55 +579,36 @@ impl Call<'_, '_> {
                     let r0 = rb * kv_block;
                     let rows = kv_block.min(rows_in - r0);
                     let x_rows = &x[r0 * d..(r0 + rows) * d];
-                    if j < q_cols {
-                        // Keys: only their transpose is read (attention takes Kᵀ
-                        // and V), so the block goes through this thread's
-                        // scratch into `kt`.
-                        let keys = cols(&in_t[d * d..2 * d * d], &in_b[d..2 * d], j * TILE_COLS);
-                        let (c0, nc) = (keys.c0, keys.n);
-                        let kb = &mut scr.mid[..rows * nc];
-                        linear_t_on(
-                            kern.gemm(Site::KeysValues),
-                            kb,
-                            x_rows,
-                            keys,
-                            Fuse::None,
-                            rows,
-                            d,
-                        );
-                        // SAFETY: features c0..c0 + nc of rows r0.. are this
-                        // task's alone in this step.
-                        unsafe {
-                            scatter_keys(&kt, Rows::new(kb, nc), r0..r0 + rows, c0..c0 + nc, seq, d)
-                        };
-                        continue;
-                    }
-                    // Values: through this thread's scratch into `v`, head by
-                    // head (what P·V multiplies by).
-                    let values = cols(&in_t[2 * d * d..], &in_b[2 * d..], (j - q_cols) * TILE_COLS);
-                    let (c0, nc) = (values.c0, values.n);
-                    let vb = &mut scr.mid[..rows * nc];
+                    // Keys or values, through this thread's scratch into `kt`
+                    // (the keys transposed) or `v` (the values head by head):
+                    // the layouts Q·Kᵀ and P·V multiply by.
+                    let key = j < q_cols;
+                    let (at, cb) = if key { (1, j) } else { (2, j - q_cols) };
+                    let proj = cols(
+                        &in_t[at * d * d..(at + 1) * d * d],
+                        &in_b[at * d..(at + 1) * d],
+                        cb * TILE_COLS,
+                    );
+                    let (c0, nc) = (proj.c0, proj.n);
+                    let block = &mut scr.mid[..rows * nc];
                     linear_t_on(
                         kern.gemm(Site::KeysValues),
-                        vb,
+                        block,
                         x_rows,
-                        values,
+                        proj,
                         Fuse::None,
                         rows,
                         d,
                     );
-                    // SAFETY: features c0..c0 + nc of rows r0.. are this task's
-                    // alone in this step.
+                    let (src, rows, features) = (Rows::new(block, nc), r0..r0 + rows, c0..c0 + nc);
+                    // SAFETY: features c0..c0 + nc of rows r0.. are this
+                    // task's alone in this step.
                     unsafe {
-                        scatter_values(
-                            &v,
-                            Rows::new(vb, nc),
-                            r0..r0 + rows,
-                            c0..c0 + nc,
-                            seq,
-                            d,
-                            w.heads,
-                        )
+                        if key {
+                            scatter_keys(&kt, src, rows, features, seq, d);
+                        } else {
+                            scatter_values(&v, src, rows, features, seq, d, w.heads);
+                        }
                     };
                 } else {
                     let (m, c0) = ((task - n_kv) / q_cols, (task - n_kv) % q_cols * TILE_COLS);

@@ -606,22 +606,17 @@ fn time_feed_forward_row_blocks() {
     let mut rng = Rng::new(9);
     let (d, f) = (128usize, 1024usize);
     let layers = 8;
-    let w1: Vec<Vec<f32>> = (0..layers)
-        .map(|_| {
-            let w = rng.vec(f * d, 0.1);
-            let mut t = vec![0.0; f * d];
-            transpose(&mut t, &w, f, d);
-            t
-        })
-        .collect();
-    let w2: Vec<Vec<f32>> = (0..layers)
-        .map(|_| {
-            let w = rng.vec(d * f, 0.03);
-            let mut t = vec![0.0; f * d];
-            transpose(&mut t, &w, d, f);
-            t
-        })
-        .collect();
+    // `layers` transposed weights of `n` outputs and `k` inputs.
+    let mut weights = |n: usize, k: usize, scale: f32| -> Vec<Vec<f32>> {
+        (0..layers)
+            .map(|_| {
+                let mut t = vec![0.0; n * k];
+                transpose(&mut t, &rng.vec(n * k, scale), n, k);
+                t
+            })
+            .collect()
+    };
+    let (w1, w2) = (weights(f, d, 0.1), weights(d, f, 0.03));
     let (b1, b2) = (rng.vec(f, 0.1), rng.vec(d, 0.1));
     for rows in [55usize, 64] {
         let x = rng.vec(8 * rows * d, 1.0);
