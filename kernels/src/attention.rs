@@ -914,10 +914,14 @@ fn tail_mask_avx2(n: usize) -> core::arch::x86_64::__m256i {
     _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), lanes)
 }
 
-/// `row = exp(scale·row − m)` on 8 lanes with a masked tail, then
-/// `Σ row` by [`reduce::sum16`]: the bits of [`exp_row`] with
-/// [`exp_nonpositive_fma`]. (Summing in the same pass, in two vectors of
-/// accumulators, was measured slower on a Zen 3: benches/notes.md.)
+/// `row = exp(scale·row − m)` on 8 lanes with a masked tail, returning
+/// `Σ row` in [`reduce::sum16`]'s order: vector `j` of the row (elements
+/// `8j .. 8j + 8`, the masked tail included) goes into the accumulators of
+/// lanes 0-7 for even `j` and 8-15 for odd `j`, as `sum16`'s sixteen lanes
+/// take them, so the bits of [`exp_row`] with [`exp_nonpositive_fma`],
+/// without a second pass over the row. (With one exponential at a time,
+/// summing in the same pass was slower than the second pass; with four at
+/// a time it is not: benches/notes.md.)
 ///
 /// # Safety
 /// AVX2 and FMA available.
@@ -930,6 +934,8 @@ unsafe fn exp_row_avx2(row: &mut [f32], scale: f32, m: f32) -> f32 {
     let (full, rem) = (s / 8, s % 8);
     let (vscale, vm) = (_mm256_set1_ps(scale), _mm256_set1_ps(m));
     let p = row.as_mut_ptr();
+    // acc[0]: lanes 0-7 of sum16's accumulators, acc[1]: lanes 8-15.
+    let mut acc = [_mm256_setzero_ps(); 2];
     // SAFETY (this block): every access is to row[8·i .. 8·i + 8] for
     // i < full, or to the first `rem` elements after them through a mask
     // (masked-off lanes are neither read nor written, nor fault).
@@ -941,21 +947,35 @@ unsafe fn exp_row_avx2(row: &mut [f32], scale: f32, m: f32) -> f32 {
             let e = exp4_avx2([arg(i), arg(i + 1), arg(i + 2), arg(i + 3)]);
             for (j, &ej) in e.iter().enumerate() {
                 _mm256_storeu_ps(p.add(8 * (i + j)), ej);
+                // i is a multiple of 4: vector i + j goes to lanes (j % 2).
+                acc[j % 2] = _mm256_add_ps(acc[j % 2], ej);
             }
             i += 4;
         }
         while i < full {
-            _mm256_storeu_ps(p.add(8 * i), exp_nonpositive_avx2(arg(i)));
+            let e = exp_nonpositive_avx2(arg(i));
+            _mm256_storeu_ps(p.add(8 * i), e);
+            acc[i % 2] = _mm256_add_ps(acc[i % 2], e);
             i += 1;
         }
         if rem > 0 {
             let mask = tail_mask_avx2(rem);
-            let x = _mm256_maskload_ps(p.add(8 * full), mask);
+            // Masked-off lanes as -inf, so that their exponentials are
+            // exactly +0 and adding them leaves those accumulators as they
+            // are (every partial sum is ≥ +0).
+            let x = _mm256_blendv_ps(
+                _mm256_set1_ps(f32::NEG_INFINITY),
+                _mm256_maskload_ps(p.add(8 * full), mask),
+                _mm256_castsi256_ps(mask),
+            );
             let e = exp_nonpositive_avx2(_mm256_sub_ps(_mm256_mul_ps(x, vscale), vm));
             _mm256_maskstore_ps(p.add(8 * full), mask, e);
+            acc[full % 2] = _mm256_add_ps(acc[full % 2], e);
         }
+        let mut lanes = [0.0f32; 8];
+        _mm256_storeu_ps(lanes.as_mut_ptr(), _mm256_add_ps(acc[0], acc[1]));
+        reduce::combine(lanes)
     }
-    reduce::sum16(row)
 }
 
 /// [`exp_nonpositive_avx2`] of four vectors, step by step side by side: one
