@@ -180,12 +180,21 @@ pub(crate) fn value_runs(
         }
         let (h, cc) = (c / dh, c % dh);
         let (p, off) = (cc / pw, cc % pw);
-        let width = pw.min(dh - p * pw);
+        let (start, width) = value_panel(s, dh, h, p);
         let len = (width - off).min(c0 + n - c);
-        let run = (h * s * dh + p * pw * s + j * width + off, c - c0, len);
+        let run = (start + j * width + off, c - c0, len);
         c += len;
         Some(run)
     })
+}
+
+/// Where column panel `p` of head `head`'s values starts in a sequence's
+/// head-by-head values of `s` rows, heads of `dh` features ([`pack_values`]),
+/// and its width: the layout's one formula.
+#[inline]
+fn value_panel(s: usize, dh: usize, head: usize, p: usize) -> (usize, usize) {
+    let pw = crate::panel();
+    (head * s * dh + p * pw * s, pw.min(dh - p * pw))
 }
 
 /// One sequence's keys and values as attention reads them, split into
@@ -222,14 +231,10 @@ impl KeysValues<'_> {
     /// first feature within the head and the rows (row stride = its width).
     fn value_panels(&self, head: usize, j0: usize) -> impl Iterator<Item = (usize, Rows<'_>)> {
         let (s, dh, pw) = (self.s, self.dh(), crate::panel());
-        let base = head * s * dh;
         (0..dh.div_ceil(pw)).map(move |p| {
-            let width = pw.min(dh - p * pw);
-            let start = base + p * pw * s + j0 * width;
-            (
-                p * pw,
-                Rows::new(&self.v[start..base + p * pw * s + s * width], width),
-            )
+            let (start, width) = value_panel(s, dh, head, p);
+            let rows = &self.v[start + j0 * width..start + s * width];
+            (p * pw, Rows::new(rows, width))
         })
     }
 }
@@ -877,7 +882,7 @@ unsafe fn softmax_avx2(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32
         return;
     }
     let (full, rem) = (s / 8, s % 8);
-    let tail = tail_mask_avx2(rem);
+    let tail = crate::microkernel::first_lanes_avx2(rem);
     let neg_inf = _mm256_set1_ps(f32::NEG_INFINITY);
     for (row, sum) in scores.chunks_exact_mut(s).zip(sums) {
         let p = row.as_ptr();
@@ -902,16 +907,6 @@ unsafe fn softmax_avx2(scores: &mut [f32], s: usize, scale: f32, sums: &mut [f32
         // SAFETY: AVX2 and FMA are available (this function's contract).
         *sum = unsafe { exp_row_avx2(row, scale, m) };
     }
-}
-
-/// The `vmaskmovps` mask of the first `n < 8` lanes.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-#[inline]
-fn tail_mask_avx2(n: usize) -> core::arch::x86_64::__m256i {
-    use core::arch::x86_64::*;
-    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-    _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), lanes)
 }
 
 /// `row = exp(scale·row − m)` on 8 lanes with a masked tail, returning
@@ -959,7 +954,7 @@ unsafe fn exp_row_avx2(row: &mut [f32], scale: f32, m: f32) -> f32 {
             i += 1;
         }
         if rem > 0 {
-            let mask = tail_mask_avx2(rem);
+            let mask = crate::microkernel::first_lanes_avx2(rem);
             // Masked-off lanes as -inf, so that their exponentials are
             // exactly +0 and adding them leaves those accumulators as they
             // are (every partial sum is ≥ +0).

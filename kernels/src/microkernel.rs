@@ -403,6 +403,17 @@ fn tile_rows(left: usize, mr: usize) -> usize {
     }
 }
 
+/// The `vmaskmovps` mask of the first `n ≤ 8` lanes (lane l's sign bit set
+/// iff l < n): the masked tails of the AVX2 micro-kernel and softmax.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+pub(crate) fn first_lanes_avx2(n: usize) -> core::arch::x86_64::__m256i {
+    use core::arch::x86_64::*;
+    let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    _mm256_cmpgt_epi32(_mm256_set1_epi32(n as i32), lanes)
+}
+
 /// Calls `$f::<R, ...>` for a runtime row count `$rows`, one of the listed
 /// counts (the tile heights a path uses; no other is instantiated).
 #[cfg(target_arch = "x86_64")]
@@ -691,10 +702,12 @@ mod avx2 {
             let cols = (n - j0).min(strip);
             let last = cols - (cols - 1) / L * L;
             // Lane l of the last vector is loaded/stored iff its sign bit is set.
-            let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-            let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(last as i32), lanes);
+            let mask = super::first_lanes_avx2(last);
             let mut i0 = 0;
             while i0 < m {
+                // (`.min(MR)` changes nothing, `tile_rows` never exceeds MR;
+                // with it LLVM keeps the full tile inlined here: without it,
+                // predictions ran up to 17% slower, the tiles out of line.)
                 let rows = super::tile_rows(m - i0, MR).min(MR);
                 // SAFETY: as in `avx512::gemm`: the tile's rows and columns
                 // are within m × n.
