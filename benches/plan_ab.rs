@@ -7,10 +7,13 @@
 //!                                [--cycles K]
 //! ```
 //!
-//! One session per plan (`--plans`: `fixed`, `measure` or a plan file, as
-//! `engine_times --plan` takes them), all on the same loaded model, so they
-//! read the same weights. Each cycle runs one prediction on every session,
-//! the order rotated from cycle to cycle, so a slow spell of the host (on
+//! One session, switched from plan to plan (`--plans`: `fixed`, `measure`
+//! or a plan file, as `engine_times --plan` takes them; `Session::set_plan`
+//! between calls), so that every plan runs on the same workspace and, on
+//! more than one thread, the same pool (sessions of their own would each
+//! have a worker, and one's spinning worker would take a core from the
+//! next). Each cycle runs one prediction on every plan, the order rotated
+//! from cycle to cycle, so a slow spell of the host (on
 //! the development VM they last seconds to minutes and cost up to 1.5x)
 //! falls on all plans alike; `ab.py`'s alternating processes can only
 //! interleave runs of about a second, across which the spells still differ.
@@ -18,7 +21,7 @@
 //! Printed per plan: the median and the 10th percentile of its times, and
 //! the median over cycles of its time divided by the first plan's time in
 //! the same cycle (the paired ratio: < 1 is faster than the first plan),
-//! with the share of cycles in which it was the faster. Every session's
+//! with the share of cycles in which it was the faster. Every plan's
 //! prediction is checked to be the same bits as the first's (every plan
 //! gives the same bits).
 
@@ -55,20 +58,21 @@ fn main() {
     let model = Model::load(&weights).unwrap_or_else(|e| panic!("{weights}: {e}"));
     let c = model.config();
     let scene = synthetic_scene(c, agents);
-    let mut sessions: Vec<_> = plans
+    let mut session = session(&model, agents, threads);
+    let plans: Vec<_> = plans
         .iter()
         .map(|how| {
-            let mut s = session(&model, agents, threads);
-            let described = common::apply_plan(&mut s, how, &model);
+            let described = common::apply_plan(&mut session, how, &model);
             println!("plan {how}: {described}");
-            s
+            (how.as_str(), session.plan())
         })
         .collect();
-    let p = sessions.len();
+    let p = plans.len();
     let mut futures = vec![vec![[0f64; 2]; c.t_pred]; p];
     for _ in 0..20.max(cycles / 20) {
-        for (s, f) in sessions.iter_mut().zip(&mut futures) {
-            s.predict(&scene, f).unwrap();
+        for ((_, plan), f) in plans.iter().zip(&mut futures) {
+            session.set_plan(*plan);
+            session.predict(&scene, f).unwrap();
         }
     }
     for f in &futures[1..] {
@@ -84,10 +88,9 @@ fn main() {
     for cycle in 0..cycles {
         for k in 0..p {
             let i = (cycle + k) % p;
+            session.set_plan(plans[i].1);
             let start = Instant::now();
-            sessions[i]
-                .predict(black_box(&scene), &mut futures[i])
-                .unwrap();
+            session.predict(black_box(&scene), &mut futures[i]).unwrap();
             times[i].push(start.elapsed().as_secs_f64() * 1e6);
             black_box(&futures[i]);
         }
@@ -102,11 +105,18 @@ fn main() {
         .unwrap_or_else(|| "?".into());
     println!(
         "CPU {cpu}; {agents} agents, {} threads, {cycles} cycles of {p} predictions",
-        sessions[0].threads()
+        session.threads()
     );
-    println!("{:>28} {:>10} {:>10} {:>12} {:>8}", "plan", "median", "p10", "paired", "faster");
-    for (i, how) in plans.iter().enumerate() {
-        let ratios: Vec<f64> = times[i].iter().zip(&times[0]).map(|(t, t0)| t / t0).collect();
+    println!(
+        "{:>28} {:>10} {:>10} {:>12} {:>8}",
+        "plan", "median", "p10", "paired", "faster"
+    );
+    for (i, (how, _)) in plans.iter().enumerate() {
+        let ratios: Vec<f64> = times[i]
+            .iter()
+            .zip(&times[0])
+            .map(|(t, t0)| t / t0)
+            .collect();
         let faster = ratios.iter().filter(|&&r| r < 1.0).count() as f64 / cycles as f64;
         println!(
             "{:>28} {:>8.1}us {:>8.1}us {:>12.4} {:>7.0}%",

@@ -220,7 +220,7 @@ pub(crate) unsafe fn gemm_raw_epilogue(
             res: residual.map_or(std::ptr::null(), |(r, _)| r.as_ptr()),
             res_rs: residual.map_or(0, |(_, rs)| rs),
             relu,
-            pf: usize::from(variant.prefetch),
+            pf: variant.prefetch_rows(path),
         };
         match path {
             Path::Faer => {
@@ -289,7 +289,7 @@ struct Dims {
     res_rs: usize,
     /// `out = max(out, 0)` (NaN kept) after the rest of the epilogue.
     relu: bool,
-    /// Rows of `b` prefetched ahead ([`Variant::prefetch`]; 0: none).
+    /// Rows of `b` prefetched ahead ([`Variant::prefetch_rows`]; 0: none).
     pf: usize,
 }
 
@@ -326,8 +326,9 @@ impl TileEpilogue {
 }
 
 /// The first row tile of each column strip prefetches `b` [`Dims::pf`]
-/// rows ahead of its loads (the variant's distance; the default is
-/// [`crate::plan::DEFAULT_PREFETCH`], 24). That tile is the first to read the
+/// rows ahead of its loads (the variant's distance,
+/// [`Variant::prefetch_rows`]: by default 24 rows of 64 columns on AVX-512,
+/// 48 of 16 on AVX2). That tile is the first to read the
 /// strip, usually from L3 or memory (the weights of one layer after
 /// another); the rows of a strip are `b_rs` apart, which the hardware
 /// prefetchers do not follow.

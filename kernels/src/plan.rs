@@ -3,8 +3,9 @@
 //! A [`Variant`] is one way to run the register-tiled micro-kernel: its tile
 //! shape ([`Variant::tile`], an index into the path's table of shapes,
 //! [`tile_shape`]) and how far ahead it prefetches `b`
-//! ([`Variant::prefetch`], in rows of `b`; 0 = none). Every variant computes
-//! every element in the same order (`acc = 0; for p in 0..k { acc =
+//! ([`Variant::prefetch`], in steps of one or two rows of `b`:
+//! [`Variant::prefetch_rows`]; 0 = none). Every variant computes every
+//! element in the same order (`acc = 0; for p in 0..k { acc =
 //! fma(a[i,p], b[p,j], acc) }`, then the epilogue), so **every variant gives
 //! the same bits**; they differ only in how the elements are grouped into
 //! tiles and what is prefetched, i.e. in speed. On the portable path the
@@ -19,10 +20,11 @@
 
 use crate::path::Path;
 
-/// Rows of `b` prefetched ahead, as the fixed default uses.
+/// How far ahead the fixed default prefetches ([`Variant::prefetch`]).
 pub const DEFAULT_PREFETCH: u8 = 24;
 
-/// The prefetch distances of the variants (rows of `b`; 0 = no prefetch).
+/// The prefetch distances of the variants ([`Variant::prefetch`]; 0 = no
+/// prefetch).
 /// Every one is a valid plan entry and is tested for bits; a planner times
 /// only the non-zero ones ([`Variant::candidates_for`]).
 pub const PREFETCH_CHOICES: [u8; 3] = [DEFAULT_PREFETCH, 0, 48];
@@ -36,8 +38,9 @@ pub const TILES: usize = 3;
 pub struct Variant {
     /// Index into the path's tile shapes ([`tile_shape`]), `< TILES`.
     pub tile: u8,
-    /// Rows of `b` the first row tile of a strip prefetches ahead of its
-    /// loads (0: none).
+    /// How far ahead of its loads the first row tile of a strip prefetches
+    /// `b` (0: none), in steps of one row of `b` on AVX-512 and two rows on
+    /// AVX2 ([`Variant::prefetch_rows`]).
     pub prefetch: u8,
 }
 
@@ -74,8 +77,9 @@ impl Variant {
     /// prefetchers alone keep up with a contiguous panel, so it looked up to
     /// 1.35x faster there; in whole predictions, whose weights stream from
     /// further away, it was the slowest of the three (Zen 3, AVX2,
-    /// 16-column panels, jrdb N = 1: pf0 2340-2466 µs, pf24 2205-2396, pf48
-    /// 2077-2134 in three interleaved rounds; benches/notes.md).
+    /// 16-column panels, jrdb N = 1: no prefetch 2340-2466 µs, 24 rows
+    /// 2205-2396, 48 rows 2077-2134 in three interleaved rounds;
+    /// benches/notes.md).
     pub fn candidates_for(path: Path, cold: bool) -> Vec<Variant> {
         let mut all = Variant::candidates(path);
         all.retain(|v| v.prefetch != 0);
@@ -83,6 +87,24 @@ impl Variant {
             all.retain(|v| v.prefetch == DEFAULT_PREFETCH);
         }
         all
+    }
+
+    /// Rows of `b` the variant prefetches ahead on `path`
+    /// ([`Variant::prefetch`] steps of one row on AVX-512, of two on AVX2).
+    ///
+    /// The default distance, 24, was tuned on Zen 4's AVX-512 path: 24 rows
+    /// of a 64-column weight panel, 6 KiB ahead. Since AVX2 reads weights in
+    /// 16-column panels (benches/notes.md, "16-column weight panels on
+    /// AVX2"), 24 of its rows were only 1.5 KiB ahead; on the Zen 3, 48 rows
+    /// made jrdb N = 1 2.4% faster (1 thread) and left jta, traj and jrdb
+    /// N = 16 level, where 96 rows made jta 1.8% slower (`plan_ab`, paired
+    /// ratios; benches/notes.md, "sixth session").
+    pub fn prefetch_rows(self, path: Path) -> usize {
+        let rows_per_step = match path {
+            Path::Avx2Fma => 2,
+            Path::Avx512 | Path::Faer => 1,
+        };
+        usize::from(self.prefetch) * rows_per_step
     }
 
     /// Whether this variant exists (a tile index in range).
