@@ -8,15 +8,16 @@
 //! - [`Plan::measure`]: times the variants ([`k::Variant::candidates_for`]:
 //!   every tile shape at the two non-zero prefetch distances on products of
 //!   weights, every tile shape on attention's) on the products this model and session size
-//!   run, once, bounded ([`MEASURE_BUDGET`]), and keeps for each product the fastest, but only
-//!   where it beats the default by [`MARGIN`] ([`choose`]): the plan never
-//!   picks a variant measured slower than the default.
+//!   run, once, bounded ([`MEASURE_BUDGET`]), in [`ROUNDS`] rounds, and keeps for each
+//!   product the fastest of those that beat the default in every round and
+//!   by [`MARGIN`] at the median ([`choose`]): the plan never picks a
+//!   variant measured slower than the default.
 //! - [`crate::Session::measure_plan`]: the same, and on a session of more
 //!   than one thread also the split of each stack's short layers
 //!   ([`k::Split`]): one layer timed on the session's threads under both,
 //!   at the shortest and the longest call that can run either way
 //!   ([`measure_splits`]); [`k::Split::Rows`] is kept only where it beats the
-//!   default by [`MARGIN`] at both.
+//!   default at both, by the same rule ([`beats`]).
 //! - [`Plan::save`] / [`Plan::load`]: a small text file keyed by the CPU and
 //!   the model's shape, so that a vehicle can use the same plan on every boot
 //!   ([`PlanKey`]; a plan for another CPU or model is refused).
@@ -219,8 +220,7 @@ impl Plan {
                 unique.push(*s);
             }
         }
-        const ROUNDS: usize = 2;
-        let mut timed: Vec<(k::ProductShape, Vec<(k::Variant, f64)>)> = Vec::new();
+        let mut timed: Vec<(k::ProductShape, Vec<(k::Variant, f64)>, k::Variant)> = Vec::new();
         for (done, &shape) in unique.iter().enumerate() {
             let candidates = k::Variant::candidates_for(path, shape.cold);
             let probe = k::time_variant(
@@ -237,25 +237,32 @@ impl Plan {
             let share = left_until(deadline) / (unique.len() - done) as f64;
             let calls = share / (ROUNDS * candidates.len()) as f64 / probe.max(1e-7);
             let reps = (calls as usize).saturating_sub(1).clamp(1, 200);
-            // The candidates in rounds, so that a slow spell of the host
-            // falls on all of them rather than on one.
-            let mut best = vec![f64::INFINITY; candidates.len()];
-            for _round in 0..ROUNDS {
-                for (i, &variant) in candidates.iter().enumerate() {
-                    let t = k::time_variant(k::Gemm { path, variant }, shape, &mut bufs, reps);
-                    best[i] = best[i].min(t);
+            // The candidates in rounds, the order rotated from round to
+            // round, so that a slow spell of the host falls on all of them
+            // rather than on one, and each is compared with the default
+            // round by round ([`choose`]).
+            let mut rounds = vec![[f64::INFINITY; ROUNDS]; candidates.len()];
+            for round in 0..ROUNDS {
+                for j in 0..candidates.len() {
+                    let i = (j + round) % candidates.len();
+                    let variant = candidates[i];
+                    rounds[i][round] =
+                        k::time_variant(k::Gemm { path, variant }, shape, &mut bufs, reps);
                 }
             }
-            timed.push((shape, candidates.iter().copied().zip(best).collect()));
+            let timings: Vec<(k::Variant, [f64; ROUNDS])> =
+                candidates.iter().copied().zip(rounds).collect();
+            let chosen = choose(&timings);
+            let medians = timings.iter().map(|(v, r)| (*v, median(r))).collect();
+            timed.push((shape, medians, chosen));
         }
         let mut sites = Vec::with_capacity(products.len());
         for (stack, site, shape) in products {
-            let times = &timed
+            let (_, times, chosen) = timed
                 .iter()
-                .find(|(s, _)| *s == shape)
-                .expect("timed above")
-                .1;
-            let chosen = choose(times);
+                .find(|(s, ..)| *s == shape)
+                .expect("timed above");
+            let chosen = *chosen;
             plan.layer_mut(stack).set(site, chosen);
             let time_of = |v: k::Variant| {
                 times
@@ -438,22 +445,67 @@ impl Plan {
     }
 }
 
-/// The variant to keep from `times` (`(variant, seconds per call)`, the
-/// default first): the fastest, if it is at least [`MARGIN`] faster than
-/// the default; otherwise the default. Never one measured slower than the
-/// default.
-pub fn choose(times: &[(k::Variant, f64)]) -> k::Variant {
-    let default = times
+/// Timed rounds of the planner: each candidate (and the default) once per
+/// round, in rotated order.
+pub const ROUNDS: usize = 5;
+
+/// The variant to keep from `times` (each variant's seconds per call in
+/// each of the [`ROUNDS`] rounds): of those that beat the default in every
+/// round, by at least [`MARGIN`] at the median of their per-round ratios to
+/// it ([`beats`]), the one with the lowest median ratio; otherwise the
+/// default. Never one measured slower than the default.
+///
+/// Round by round rather than each variant's best time: on this project's
+/// shared Zen 3 a planner that kept the fastest of each variant's calls
+/// picked another plan on every run (five runs of `bench --threads 2`,
+/// five plans), and one of them ran whole predictions 3.8% slower than the
+/// fixed default (benches/notes.md, "sixth session").
+pub fn choose(times: &[(k::Variant, [f64; ROUNDS])]) -> k::Variant {
+    let Some((_, default)) = times.iter().find(|(v, _)| *v == k::Variant::DEFAULT) else {
+        return k::Variant::DEFAULT;
+    };
+    times
         .iter()
-        .find(|(v, _)| *v == k::Variant::DEFAULT)
-        .map_or(f64::INFINITY, |t| t.1);
-    let best = times
+        .filter(|(v, _)| *v != k::Variant::DEFAULT)
+        .filter_map(|(v, r)| beats(r, default).map(|ratio| (*v, ratio)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map_or(k::Variant::DEFAULT, |(v, _)| v)
+}
+
+/// The median of `candidate`'s per-round time ratios to `default` if the
+/// candidate was faster in every round, by at least [`MARGIN`] at that
+/// median, and its median time is below the default's; else `None`. A
+/// round with a time that is not finite (or not positive) is a loss.
+pub fn beats(candidate: &[f64], default: &[f64]) -> Option<f64> {
+    let ratios: Vec<f64> = candidate
         .iter()
-        .filter(|(_, t)| t.is_finite())
-        .min_by(|a, b| a.1.total_cmp(&b.1));
-    match best {
-        Some(&(v, t)) if t < default * (1.0 - MARGIN) => v,
-        _ => k::Variant::DEFAULT,
+        .zip(default)
+        .map(|(c, d)| {
+            if c.is_finite() && *d > 0.0 && d.is_finite() {
+                c / d
+            } else {
+                f64::NAN
+            }
+        })
+        .collect();
+    let every_round = !ratios.is_empty() && ratios.iter().all(|r| *r < 1.0);
+    let ratio = median(&ratios);
+    (every_round && ratio <= 1.0 - MARGIN && median(candidate) < median(default)).then_some(ratio)
+}
+
+/// The median of `v` (the mean of the middle two for an even count); NaN
+/// for an empty slice or one holding a NaN.
+fn median(v: &[f64]) -> f64 {
+    if v.is_empty() || v.iter().any(|x| x.is_nan()) {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let h = s.len() / 2;
+    if s.len() % 2 == 1 {
+        s[h]
+    } else {
+        (s[h - 1] + s[h]) / 2.0
     }
 }
 
@@ -496,12 +548,13 @@ pub(crate) fn split_shapes(c: &Config, max_agents: usize) -> Vec<(Stack, usize, 
 }
 
 /// Times the split of each stack's short layers ([`split_shapes`]) and
-/// sets it in `plan`: [`k::Split::Rows`] where it is at least [`MARGIN`]
-/// faster than [`k::Split::Steps`] at every timed call of the stack, else
-/// the default. `time(stack, sequences, layer plan, reps)` runs the
-/// stack's first layer `reps` times on those sequences (all rows queries)
-/// and returns seconds per call. Both splits in alternating rounds, the
-/// best round of each; about `budget` in all.
+/// sets it in `plan`: [`k::Split::Rows`] where it beats
+/// [`k::Split::Steps`] ([`beats`]: in every round, by [`MARGIN`] at the
+/// median ratio) at every timed call of the stack, else the default.
+/// `time(stack, sequences, layer plan, reps)` runs the stack's first layer
+/// `reps` times on those sequences (all rows queries) and returns seconds
+/// per call. Both splits in alternating rounds; the reported times are the
+/// medians of the rounds; about `budget` in all.
 pub(crate) fn measure_splits(
     config: &Config,
     max_agents: usize,
@@ -509,10 +562,11 @@ pub(crate) fn measure_splits(
     budget: Duration,
     mut time: impl FnMut(Stack, &k::Sequences<'_>, &k::LayerPlan, usize) -> f64,
 ) -> Vec<SplitTiming> {
-    const ROUNDS: usize = 3;
+    const SPLIT_ROUNDS: usize = 5;
     const WARM_CALLS: usize = 4;
     let shapes = split_shapes(config, max_agents);
     let mut out = Vec::with_capacity(shapes.len());
+    let mut wins = Vec::with_capacity(shapes.len());
     if shapes.is_empty() {
         return out;
     }
@@ -533,25 +587,26 @@ pub(crate) fn measure_splits(
             }
         }
         let left = (per_shape - warm.elapsed().as_secs_f64()).max(0.0);
-        let reps = ((left / (2 * ROUNDS) as f64 / probe.max(1e-7)) as usize).clamp(1, 50);
-        let mut best = [f64::INFINITY; 2];
-        for _round in 0..ROUNDS {
-            for (b, p) in best.iter_mut().zip(&plans) {
-                *b = b.min(time(stack, &seq, p, reps));
+        let reps = ((left / (2 * SPLIT_ROUNDS) as f64 / probe.max(1e-7)) as usize).clamp(1, 50);
+        let mut rounds = [[f64::INFINITY; SPLIT_ROUNDS]; 2];
+        for round in 0..SPLIT_ROUNDS {
+            for j in 0..2 {
+                let i = (j + round) % 2;
+                rounds[i][round] = time(stack, &seq, &plans[i], reps);
             }
         }
         out.push(SplitTiming {
             stack,
             sequences,
             len,
-            steps_s: best[0],
-            rows_s: best[1],
+            steps_s: median(&rounds[0]),
+            rows_s: median(&rounds[1]),
         });
+        wins.push((stack, beats(&rounds[1], &rounds[0]).is_some()));
     }
     for stack in Stack::ALL {
-        let mut timed = out.iter().filter(|t| t.stack == stack).peekable();
-        let rows_wins = timed.peek().is_some()
-            && timed.all(|t| t.rows_s.is_finite() && t.rows_s < t.steps_s * (1.0 - MARGIN));
+        let mut timed = wins.iter().filter(|t| t.0 == stack).peekable();
+        let rows_wins = timed.peek().is_some() && timed.all(|t| t.1);
         let split = if rows_wins {
             k::Split::Rows
         } else {
@@ -656,26 +711,46 @@ mod tests {
     }
 
     #[test]
-    fn choose_keeps_the_default_unless_clearly_faster() {
+    fn choose_keeps_the_default_unless_faster_in_every_round() {
         let d = k::Variant::DEFAULT;
-        // Faster by more than the margin: taken.
+        let r = |x: f64| [x; ROUNDS];
+        // Faster by more than the margin in every round: taken, the faster
+        // of two such.
         assert_eq!(
-            choose(&[(d, 1.0), (v(1, 24), 0.9), (v(2, 0), 0.95)]),
+            choose(&[(d, r(1.0)), (v(1, 24), r(0.9)), (v(2, 0), r(0.95))]),
             v(1, 24)
         );
         // Faster by less than the margin: the default stays.
-        assert_eq!(choose(&[(d, 1.0), (v(1, 24), 0.99)]), d);
+        assert_eq!(choose(&[(d, r(1.0)), (v(1, 24), r(0.99))]), d);
         // Slower: the default stays.
-        assert_eq!(choose(&[(d, 1.0), (v(1, 24), 1.5)]), d);
-        // Never a variant slower than the default, whatever the order.
+        assert_eq!(choose(&[(d, r(1.0)), (v(1, 24), r(1.5))]), d);
+        // Far faster in four rounds, slower in one: not a clear win.
+        let mut once_slower = r(0.5);
+        once_slower[2] = 1.1;
+        assert_eq!(choose(&[(d, r(1.0)), (v(1, 24), once_slower)]), d);
+        // Slow spells fall on both within a round: compared round by round,
+        // the candidate wins every one.
+        let spell = [1.0, 2.0, 1.0, 1.5, 1.0];
+        let paired = [0.9, 1.8, 0.9, 1.35, 0.9];
+        assert_eq!(choose(&[(d, spell), (v(1, 24), paired)]), v(1, 24));
+        // A NaN round is a loss; no default timed: the default.
+        let mut nan = r(0.5);
+        nan[0] = f64::NAN;
+        assert_eq!(choose(&[(d, r(1.0)), (v(1, 0), nan)]), d);
+        assert_eq!(choose(&[(v(1, 0), r(0.5))]), d);
+        // Never a variant whose median is not below the default's, whatever
+        // the order.
         for times in [
-            vec![(v(2, 48), 0.5), (d, 0.4), (v(1, 0), 0.6)],
-            vec![(d, 2.0), (v(1, 0), f64::NAN), (v(2, 0), 1.0)],
+            vec![(v(2, 48), r(0.5)), (d, r(0.4)), (v(1, 0), r(0.6))],
+            vec![(d, r(2.0)), (v(1, 0), r(f64::NAN)), (v(2, 0), r(1.0))],
         ] {
             let c = choose(&times);
-            let t = |x: k::Variant| times.iter().find(|p| p.0 == x).unwrap().1;
+            let t = |x: k::Variant| median(&times.iter().find(|p| p.0 == x).unwrap().1);
             assert!(c == d || t(c) < t(d), "{c:?} chosen from {times:?}");
         }
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(&[]).is_nan());
     }
 
     #[test]
