@@ -101,6 +101,11 @@ class ModelConfig:
     # network sees it, and the prediction back (no rotation when that step is missing or not
     # longer than 1 cm): docs in `_canonical_heading`; metadata `canonical_heading = true`.
     canonical_heading: bool = False
+    # Divide every trajectory by the primary's observed speed (its mean step, at least 0.1 m,
+    # over 0.4 m) before the network sees them, and multiply the prediction back: an issue-16
+    # experiment, docs in `_canonical_scale`; the engine does not run it yet (`to_metadata`
+    # refuses it).
+    canonical_scale: bool = False
 
     def __post_init__(self) -> None:
         if self.preset not in PRESET_CUES:
@@ -127,11 +132,13 @@ class ModelConfig:
             raise ValueError(f"canonical_heading must be true or false, got {self.canonical_heading!r}")
         if self.canonical_heading and self.t_obs < 2:
             raise ValueError("canonical_heading needs at least 2 observed frames (the primary's last step)")
+        if not isinstance(self.canonical_scale, bool):
+            raise ValueError(f"canonical_scale must be true or false, got {self.canonical_scale!r}")
 
     # Fields added for issue 16's experiments: left out of `to_dict` at their defaults, so
     # that the configs written into checkpoints and weights files (`source_config`) of models
     # without them stay what they were.
-    EXPERIMENT_DEFAULTS = {"prediction": "positions", "canonical_heading": False}
+    EXPERIMENT_DEFAULTS = {"prediction": "positions", "canonical_heading": False, "canonical_scale": False}
 
     def to_dict(self) -> dict:
         """`dataclasses.asdict`, without the experiment fields that hold their defaults
@@ -230,6 +237,8 @@ class ModelConfig:
         if self.prediction != "positions":
             raise ValueError(f"prediction {self.prediction!r}: the engine runs only models that predict "
                              "positions, so such a model cannot be exported")
+        if self.canonical_scale:
+            raise ValueError("canonical_scale: the engine does not run such models yet, so one cannot be exported")
         md = {
             "format": FORMAT,
             "format_version": str(FORMAT_VERSION),
@@ -457,6 +466,25 @@ class SocialTransmotion(nn.Module):
         turned = torch.stack([x * c + y * s, y * c - x * s], -1)  # float32, no fused multiply-add
         return {**inputs, "trajectory": turned}, (cos, sin)
 
+    def _canonical_scale(self, inputs: dict[str, Tensor]) -> tuple[dict[str, Tensor], Tensor]:
+        """`inputs` with every trajectory divided by the scene's scale k [B], which the prediction
+        is multiplied back with (canonical_scale).
+
+        k = max(speed, 0.1) / 0.4, speed = the mean length (metres) of the primary's observed
+        steps between two present frames (a frame is present if it is not (0, 0), the last
+        always is); 0.4 m when it has no such step (k = 1).
+        """
+        traj = inputs["trajectory"]
+        p = traj[:, 0, : self.cfg.t_obs].double()  # [B, t_obs, 2]
+        present = (p != 0).any(-1)
+        present[:, -1] = True
+        both = present[:, 1:] & present[:, :-1]
+        steps = torch.linalg.vector_norm(p[:, 1:] - p[:, :-1], dim=-1) * both
+        count = both.sum(-1)
+        speed = torch.where(count > 0, steps.sum(-1) / count.clamp(min=1), torch.full_like(steps[:, 0], 0.4))
+        k = (speed.clamp(min=0.1) / 0.4).to(traj.dtype)
+        return {**inputs, "trajectory": traj / k[:, None, None, None]}, k
+
     def _gather_cues(self, inputs: dict[str, Tensor], batch: int, agents: int) -> dict[str, Tensor]:
         """Model cue name -> [B, N, ...] tensor, zeros for a cue `inputs` lacks."""
         known = {CUE_KEYS[c] for c in self.cfg.cues}
@@ -529,6 +557,9 @@ class SocialTransmotion(nn.Module):
         rot = None
         if c.canonical_heading:
             inputs, rot = self._canonical_heading(inputs)
+        scale = None
+        if c.canonical_scale:
+            inputs, scale = self._canonical_scale(inputs)
         cues = self._gather_cues(inputs, batch, agents)
         if self.training:
             cues = self._mask_for_training(cues)
@@ -551,12 +582,16 @@ class SocialTransmotion(nn.Module):
             if c.prediction == "offsets":
                 last = inputs["trajectory"][:, :agents, c.t_obs - 1].to(out.dtype)  # [B, N, 2], 0 if missing
                 out = torch.cumsum(out, dim=2) + last[:, :, None]
+            if scale is not None:
+                out = out * scale[:, None, None, None]
             if rot is not None:
                 out = _rotate_back(out, rot)
             return out
         prediction = self.fc_out_traj(g[:t])[c.t_obs:].transpose(0, 1)  # primary's queries: [B, t_pred, 2]
         if c.prediction == "offsets":
             prediction = torch.cumsum(prediction, dim=1)  # the primary's last observed position is the origin
+        if scale is not None:
+            prediction = prediction * scale[:, None, None]
         if rot is not None:
             prediction = _rotate_back(prediction, rot)
         if not return_intermediates:

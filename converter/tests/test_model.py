@@ -245,10 +245,38 @@ def test_canonical_heading_makes_the_model_rotation_equivariant():
         assert torch.allclose(model(still, mask), plain(still, mask), atol=1e-6)
 
 
+def test_canonical_scale_makes_the_model_scale_equivariant_and_cannot_be_exported():
+    model, cfg = _traj_model(canonical_scale=True, canonical_heading=True)
+    plain, _ = _traj_model()
+    inputs, mask = _traj_inputs()
+    with torch.no_grad():
+        for k in (0.5, 3.0):
+            scaled = {"trajectory": inputs["trajectory"] * k}
+            for all_agents in (False, True):
+                p, q = model(inputs, mask, all_agents=all_agents), model(scaled, mask, all_agents=all_agents)
+                assert (q - p * k).abs().max() < 1e-4
+                # A plain model is not (the check above can fail).
+                p, q = plain(inputs, mask, all_agents=all_agents), plain(scaled, mask, all_agents=all_agents)
+                assert (q - p * k).abs().max() > 1e-3
+        # A primary all but standing still (1 mm steps): the 0.1 m floor, k = 0.25;
+        # one with no step between present frames (all missing but the last): k = 1.
+        still = inputs["trajectory"].clone()
+        still[:, 0, :, 0] = 0.001 * (7 - torch.arange(8.0))
+        still[:, 0, :, 1] = 0.0
+        assert torch.equal(model._canonical_scale({"trajectory": still})[1], torch.full((3,), 0.25))
+        still[:, 0] = 0.0
+        assert torch.equal(model._canonical_scale({"trajectory": still})[1], torch.ones(3))
+    with pytest.raises(ValueError, match="canonical_scale"):
+        cfg.to_metadata("test", {})
+    with pytest.raises(ValueError, match="canonical_scale"):
+        _traj_model(canonical_scale="yes")
+
+
 def test_to_dict_leaves_out_experiment_fields_at_their_defaults():
     plain = ModelConfig("traj", t_obs=8)
     assert "prediction" not in plain.to_dict() and "canonical_heading" not in plain.to_dict()
-    assert set(dataclasses.asdict(plain)) - set(plain.to_dict()) == {"prediction", "canonical_heading"}
+    assert set(dataclasses.asdict(plain)) - set(plain.to_dict()) == {"prediction", "canonical_heading",
+                                                                      "canonical_scale"}
     tried = ModelConfig("traj", t_obs=8, canonical_heading=True)
     assert tried.to_dict()["canonical_heading"] is True
     for cfg in (plain, tried):
