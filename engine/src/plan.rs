@@ -220,7 +220,9 @@ impl Plan {
                 unique.push(*s);
             }
         }
-        let mut timed: Vec<(k::ProductShape, Vec<(k::Variant, f64)>, k::Variant)> = Vec::new();
+        // Per distinct shape: each candidate's median time, and the choice.
+        type Timed = (k::ProductShape, Vec<(k::Variant, f64)>, k::Variant);
+        let mut timed: Vec<Timed> = Vec::new();
         for (done, &shape) in unique.iter().enumerate() {
             let candidates = k::Variant::candidates_for(path, shape.cold);
             let probe = k::time_variant(
@@ -241,17 +243,20 @@ impl Plan {
             // round, so that a slow spell of the host falls on all of them
             // rather than on one, and each is compared with the default
             // round by round ([`choose`]).
-            let mut rounds = vec![[f64::INFINITY; ROUNDS]; candidates.len()];
-            for round in 0..ROUNDS {
-                for j in 0..candidates.len() {
-                    let i = (j + round) % candidates.len();
+            let n = candidates.len();
+            let mut by_round = vec![vec![f64::INFINITY; n]; ROUNDS];
+            for (round, times) in by_round.iter_mut().enumerate() {
+                for j in 0..n {
+                    let i = (j + round) % n;
                     let variant = candidates[i];
-                    rounds[i][round] =
-                        k::time_variant(k::Gemm { path, variant }, shape, &mut bufs, reps);
+                    times[i] = k::time_variant(k::Gemm { path, variant }, shape, &mut bufs, reps);
                 }
             }
-            let timings: Vec<(k::Variant, [f64; ROUNDS])> =
-                candidates.iter().copied().zip(rounds).collect();
+            let timings: Vec<(k::Variant, [f64; ROUNDS])> = candidates
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| (v, std::array::from_fn(|r| by_round[r][i])))
+                .collect();
             let chosen = choose(&timings);
             let medians = timings.iter().map(|(v, r)| (*v, median(r))).collect();
             timed.push((shape, medians, chosen));
@@ -588,13 +593,15 @@ pub(crate) fn measure_splits(
         }
         let left = (per_shape - warm.elapsed().as_secs_f64()).max(0.0);
         let reps = ((left / (2 * SPLIT_ROUNDS) as f64 / probe.max(1e-7)) as usize).clamp(1, 50);
-        let mut rounds = [[f64::INFINITY; SPLIT_ROUNDS]; 2];
-        for round in 0..SPLIT_ROUNDS {
+        let mut by_round = [[f64::INFINITY; 2]; SPLIT_ROUNDS];
+        for (round, times) in by_round.iter_mut().enumerate() {
             for j in 0..2 {
                 let i = (j + round) % 2;
-                rounds[i][round] = time(stack, &seq, &plans[i], reps);
+                times[i] = time(stack, &seq, &plans[i], reps);
             }
         }
+        let rounds: [[f64; SPLIT_ROUNDS]; 2] =
+            std::array::from_fn(|i| std::array::from_fn(|r| by_round[r][i]));
         out.push(SplitTiming {
             stack,
             sequences,
