@@ -475,7 +475,7 @@ class SocialTransmotion(nn.Module):
         always is); 0.4 m when it has no such step (k = 1).
         """
         traj = inputs["trajectory"]
-        p = traj[:, 0, : self.cfg.t_obs].double()  # [B, t_obs, 2]
+        p = traj[:, 0].double()  # the primary's observed positions [B, t_obs, 2]
         present = (p != 0).any(-1)
         present[:, -1] = True
         both = present[:, 1:] & present[:, :-1]

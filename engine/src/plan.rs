@@ -462,8 +462,8 @@ pub const ROUNDS: usize = 5;
 ///
 /// Round by round rather than each variant's best time: on this project's
 /// shared Zen 3 a planner that kept the fastest of each variant's calls
-/// picked another plan on every run (five runs of `bench --threads 2`,
-/// five plans), and one of them ran whole predictions 3.8% slower than the
+/// picked another plan on every run (seven runs of `bench` on 1 and 2
+/// threads, seven plans), and one of them ran whole predictions 3.8% slower than the
 /// fixed default (benches/notes.md, "sixth session").
 pub fn choose(times: &[(k::Variant, [f64; ROUNDS])]) -> k::Variant {
     let Some((_, default)) = times.iter().find(|(v, _)| *v == k::Variant::DEFAULT) else {
@@ -478,9 +478,10 @@ pub fn choose(times: &[(k::Variant, [f64; ROUNDS])]) -> k::Variant {
 }
 
 /// The median of `candidate`'s per-round time ratios to `default` if the
-/// candidate was faster in every round, by at least [`MARGIN`] at that
-/// median, and its median time is below the default's; else `None`. A
-/// round with a time that is not finite (or not positive) is a loss.
+/// candidate was faster in every round and by at least [`MARGIN`] at that
+/// median (faster in every round, its median time is below the default's
+/// too); else `None`. A round with a time that is not finite (or a default
+/// that is not positive) is a loss.
 pub fn beats(candidate: &[f64], default: &[f64]) -> Option<f64> {
     let ratios: Vec<f64> = candidate
         .iter()
@@ -495,7 +496,7 @@ pub fn beats(candidate: &[f64], default: &[f64]) -> Option<f64> {
         .collect();
     let every_round = !ratios.is_empty() && ratios.iter().all(|r| *r < 1.0);
     let ratio = median(&ratios);
-    (every_round && ratio <= 1.0 - MARGIN && median(candidate) < median(default)).then_some(ratio)
+    (every_round && ratio <= 1.0 - MARGIN).then_some(ratio)
 }
 
 /// The median of `v` (the mean of the middle two for an even count); NaN
