@@ -238,6 +238,9 @@ class Times:
     cpu_s: float = 0.0
     wall_s: float = 0.0
     threads_effective: int = 0
+    # the engine's chunks on 2+ threads: each chunk's median (µs) and the two cores' hand-off round trip
+    # (ns) engine_times measured just before and just after it
+    chunks: list[dict] = field(default_factory=list)
 
     def median(self) -> float:
         return float(np.median(self.us))
@@ -283,8 +286,9 @@ def run_engine(exe: Path, weights: Path, n: int, threads: int, iters: int, warmu
     times = [float(v) for v in out["times_us"].split(",")] if out.get("times_us") else []
     cpu_us = [float(v) for v in out["cpu_us"].split(",")] if out.get("cpu_us") else []
     cpu = (r1.children_user - r0.children_user) + (r1.children_system - r0.children_system)
+    handoff = [float(v) for v in out["handoff_ns"].split(",")] if out.get("handoff_ns") else []
     return {"pred": pred, "times": times, "cpu_us": cpu_us, "threads_effective": int(out["threads_effective"]),
-            "cpu_s": cpu, "wall_s": wall}
+            "cpu_s": cpu, "wall_s": wall, "handoff_ns": handoff}
 
 
 # ---------------------------------------------------------------- build, machine, peak
@@ -833,6 +837,9 @@ def main() -> int:
                         times["engine"].cpu_us += e["cpu_us"]
                         times["engine"].cpu_s += e["cpu_s"]
                         times["engine"].wall_s += e["wall_s"]
+                        if e["handoff_ns"] and e["times"]:
+                            times["engine"].chunks.append({"median_us": float(np.median(e["times"])),
+                                                           "handoff_ns": e["handoff_ns"]})
             row = Row(preset, n, threads, flops(cfg, n), iters, times["torch"], times["ort"], times["engine"],
                       meter.others_cores())
             rows.append(row)
@@ -1073,6 +1080,7 @@ def render(args, command, started, finished, mach, vers, samples, checks, rows, 
                 L.append(f"| {a.preset} N={a.n} | {a.torch.median() / b.torch.median():.2f} | "
                          f"{a.ort.median() / b.ort.median():.2f} | {a.engine.median() / b.engine.median():.2f} |")
             L.append("")
+        L += render_handoff(rows, peaks)
         L.append("### 1 thread, on-CPU time\n")
         L.append("The same 1-thread runs, each call timed by the calling thread's on-CPU time instead of the wall "
                  "clock (PyTorch and ONNX Runtime on 1 intra-op thread run in the calling thread). This takes out "
@@ -1101,6 +1109,31 @@ def render(args, command, started, finished, mach, vers, samples, checks, rows, 
         L.append("## Notes\n")
         L.append(Path(args.notes).read_text().strip() + "\n")
     return "\n".join(L)
+
+
+def render_handoff(rows: list[Row], peaks: dict) -> list[str]:
+    """The 2-thread rows chunk by chunk, each with the round trip between two spinning threads that
+    engine_times measured just before and after it (benches/common handoff_ns)."""
+    multi = [r for r in rows if r.threads > 1 and r.engine.chunks]
+    if not multi:
+        return []
+    L = ["### 2-thread rows, chunk by chunk, and the cores' hand-off\n",
+         "A 2-thread prediction hands its work between the two threads at every step of every layer (seven "
+         "a layer for short layers). How long one hand-off takes depends on where the host placed the two "
+         "cores: `engine_times` measures the round trip between two spinning threads (set a flag, wait for the "
+         "answer) just before each engine chunk and just after it. Each chunk below is its median (µs), its "
+         "limit ratio, and the two round trips (ns). The row's median and limit ratio above pool every chunk; "
+         "this table only says which chunks ran with the cores far apart (benches/notes.md, \"Issue 17, "
+         "seventh session\").\n",
+         "| workload | t | chunks: median µs (limit ratio) [hand-off ns before / after] |",
+         "|---|---|---|"]
+    for r in multi:
+        ideal = r.flops / peaks[r.threads] / 1e3
+        cells = [f"{c['median_us']:.0f} ({c['median_us'] / ideal:.2f}) [{' / '.join(f'{h:.0f}' for h in c['handoff_ns'])}]"
+                 for c in r.engine.chunks]
+        L.append(f"| {r.preset} N={r.n} | {r.threads} | {'; '.join(cells)} |")
+    L.append("")
+    return L
 
 
 def goals(rows: list[Row], peaks: dict, wired: bool, peak_cpu: float) -> list[str]:

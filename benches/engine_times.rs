@@ -25,14 +25,21 @@
 //! round-trip f32), `times_us=<t1>,<t2>,...` (wall clock per call) and, on Linux,
 //! `cpu_us=...`: the calling thread's on-CPU time per call (CLOCK_THREAD_CPUTIME_ID), which on a
 //! shared machine leaves out the time the thread waited for a core (meaningful
-//! for 1 thread only: a pool's workers are not counted).
+//! for 1 thread only: a pool's workers are not counted). With more than one
+//! thread, `handoff_ns=<before>,<after>`: the round trip between two spinning
+//! threads (`common::handoff_ns`) just before the session is made and just
+//! after it is dropped, which says how far apart the host placed the cores
+//! the chunk ran on.
 
 use std::hint::black_box;
 use std::time::Instant;
 use transmotion::Model;
 
 mod common;
-use common::{session, synthetic_scene, thread_cpu_ns};
+use common::{handoff_ns, session, synthetic_scene, thread_cpu_ns};
+
+/// Round trips per batch of the hand-off probe (8 batches: a few ms).
+const HANDOFF_ROUNDS: u64 = 2000;
 
 fn main() {
     let mut args = std::env::args().skip(1);
@@ -63,6 +70,7 @@ fn main() {
     }
     let weights = weights.expect("--weights FILE");
     let model = Model::load(&weights).unwrap_or_else(|e| panic!("{weights}: {e}"));
+    let handoff_before = (threads > 1).then(|| handoff_ns(HANDOFF_ROUNDS));
     let c = model.config();
     let scene = synthetic_scene(c, agents);
     let mut session = match &pin {
@@ -97,6 +105,10 @@ fn main() {
             cpu.push((c1 - c0) as f64 / 1e3);
         }
         black_box(&future);
+    }
+    drop(session);
+    if let Some(before) = handoff_before {
+        println!("handoff_ns={before:.1},{:.1}", handoff_ns(HANDOFF_ROUNDS));
     }
     println!("threads_effective={effective}");
     println!("plan={plan}");

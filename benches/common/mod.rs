@@ -97,3 +97,61 @@ pub fn thread_cpu_ns() -> Option<u64> {
     #[cfg(not(target_os = "linux"))]
     None
 }
+
+/// The round trip between two threads, ns: one thread sets a shared flag,
+/// the other answers, `rounds` times, both spinning (as the engine's pool
+/// does between the steps of a prediction). The median of 8 batches.
+///
+/// This is the cost of the hand-offs a 2-thread prediction makes between its
+/// steps. On a VM it follows where the host placed the two vCPUs: on the
+/// 2-core Zen 3 VM of benches/notes.md it reads 100-130 ns or 410-540 ns
+/// from one minute to the next, and short predictions on 2 threads take
+/// about 1.4x as long in the second case. Gives up (returns what it has)
+/// after 100 ms, so a second thread that never runs cannot hang the caller.
+pub fn handoff_ns(rounds: u64) -> f64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use std::time::{Duration, Instant};
+    #[repr(align(128))]
+    struct Flag(AtomicU64);
+    let flag = Flag(AtomicU64::new(0));
+    let give_up = Instant::now() + Duration::from_millis(100);
+    // Waits until the flag reads `want`; false once past `give_up`.
+    let wait = |want: u64| {
+        let mut spins = 0u32;
+        while flag.0.load(Ordering::Acquire) != want {
+            spins = spins.wrapping_add(1);
+            if spins.is_multiple_of(1024) {
+                if Instant::now() > give_up {
+                    return false;
+                }
+                std::thread::yield_now();
+            }
+            std::hint::spin_loop();
+        }
+        true
+    };
+    const BATCHES: u64 = 8;
+    let mut batches = Vec::with_capacity(BATCHES as usize);
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            for i in 0..BATCHES * rounds {
+                if !wait(2 * i + 1) {
+                    return;
+                }
+                flag.0.store(2 * i + 2, Ordering::Release);
+            }
+        });
+        'batches: for b in 0..BATCHES {
+            let start = Instant::now();
+            for i in b * rounds..(b + 1) * rounds {
+                flag.0.store(2 * i + 1, Ordering::Release);
+                if !wait(2 * i + 2) {
+                    break 'batches;
+                }
+            }
+            batches.push(start.elapsed().as_secs_f64() * 1e9 / rounds as f64);
+        }
+    });
+    batches.sort_by(f64::total_cmp);
+    batches.get(batches.len() / 2).copied().unwrap_or(f64::NAN)
+}
