@@ -1169,6 +1169,13 @@ def goals(rows: list[Row], peaks: dict, wired: bool, peak_cpu: float) -> list[st
                f"{len(limits)} within; {verdict(not bad)}. Worst: {wr.preset} N={wr.n} t={wr.threads} at "
                f"{worst:.2f}x" + (f" ({worst / 1.25:.2f}x over the goal)" if bad else "") + ". Misses: "
                + (", ".join(f"{r.preset} N={r.n} t={r.threads} {x:.2f}x" for x, r in bad) if bad else "none") + ".")
+    # Issue 17's goal: 1-thread rows within 1.25x of the limit, rows on more threads within 1.4x.
+    bound = {r.threads: (1.25 if r.threads == 1 else 1.4) for r in rows}
+    miss17 = [(x, r) for x, r in limits if x > bound[r.threads]]
+    out.append(f"- **Issue 17: 1-thread rows within 1.25x, 2-thread rows within 1.4x of the limit**: "
+               f"{len(limits) - len(miss17)} of {len(limits)} within; {verdict(not miss17)}. Misses: "
+               + (", ".join(f"{r.preset} N={r.n} t={r.threads} {x:.2f}x" for x, r in miss17) if miss17 else "none")
+               + ". The 2-thread rows depend on where the host put the two cores (the chunk-by-chunk table).")
     cpu_lim = [(peak_cpu * r.engine.cpu_median() / (r.flops / 1e3), r) for r in rows if r.threads == 1]
     if cpu_lim:
         cw, cwr = max(cpu_lim, key=lambda x: x[0])
