@@ -323,3 +323,14 @@ def test_the_long_config_is_the_aug_recipe_over_120_epochs():
                              "--epochs", "120"])
     assert long == run
     assert long["train"]["epochs"] == 120
+
+
+def test_the_primary_config_is_the_canonical_recipe_with_the_loss_on_the_primary_alone():
+    """converter/configs/eth-ucy-primary.yaml is exactly what its runs used: eth-ucy-canonical.yaml
+    with --set train.neighbour_loss_weight=0."""
+    configs = CONVERTER / "configs"
+    _, primary = T.build_config(["--config", str(configs / "eth-ucy-primary.yaml"), "--out", "x", "--fold", "eth"])
+    _, run = T.build_config(["--config", str(configs / "eth-ucy-canonical.yaml"), "--out", "x", "--fold", "eth",
+                             "--set", "train.neighbour_loss_weight=0"])
+    assert primary == run
+    assert primary["train"]["neighbour_loss_weight"] == 0.0 and primary["model"]["canonical_heading"]
