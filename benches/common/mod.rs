@@ -104,7 +104,7 @@ pub fn thread_cpu_ns() -> Option<u64> {
 ///
 /// This is the cost of the hand-offs a 2-thread prediction makes between its
 /// steps. On a VM it follows where the host placed the two vCPUs: on the
-/// 2-core Zen 3 VM of benches/notes.md it reads 100-130 ns or 410-540 ns
+/// 2-core Zen 3 VM of benches/notes.md it reads 58-92 ns or 378-500 ns
 /// from one minute to the next, and short predictions on 2 threads take
 /// about 1.4x as long in the second case. Gives up (returns what it has)
 /// after 100 ms, so a second thread that never runs cannot hang the caller.
