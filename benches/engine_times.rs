@@ -29,7 +29,7 @@
 //! thread, `handoff_ns=<before>,<after>`: the round trip between two spinning
 //! threads (`common::handoff_ns`) just before the session is made and just
 //! after it is dropped, which says how far apart the host placed the cores
-//! the chunk ran on.
+//! the chunk ran on (with `--pin`, between the first two CPUs given).
 
 use std::hint::black_box;
 use std::time::Instant;
@@ -70,7 +70,10 @@ fn main() {
     }
     let weights = weights.expect("--weights FILE");
     let model = Model::load(&weights).unwrap_or_else(|e| panic!("{weights}: {e}"));
-    let handoff_before = (threads > 1).then(|| handoff_ns(HANDOFF_ROUNDS));
+    // With --pin, the probe runs on the first two of its CPUs.
+    let probe_cpus = pin.as_ref().filter(|c| c.len() > 1).map(|c| (c[0], c[1]));
+    let probe = move || handoff_ns(HANDOFF_ROUNDS, probe_cpus);
+    let handoff_before = (pin.as_ref().map_or(threads, Vec::len) > 1).then(probe);
     let c = model.config();
     let scene = synthetic_scene(c, agents);
     let mut session = match &pin {
@@ -108,7 +111,7 @@ fn main() {
     }
     drop(session);
     if let Some(before) = handoff_before {
-        println!("handoff_ns={before:.1},{:.1}", handoff_ns(HANDOFF_ROUNDS));
+        println!("handoff_ns={before:.1},{:.1}", probe());
     }
     println!("threads_effective={effective}");
     println!("plan={plan}");

@@ -108,7 +108,9 @@ pub fn thread_cpu_ns() -> Option<u64> {
 /// from one minute to the next, and short predictions on 2 threads take
 /// about 1.4x as long in the second case. Gives up (returns what it has)
 /// after 100 ms, so a second thread that never runs cannot hang the caller.
-pub fn handoff_ns(rounds: u64) -> f64 {
+/// With `cpus = Some((c0, c1))` the calling thread is pinned to `c0` (and
+/// stays so) and the answering thread to `c1`; None leaves both to the OS.
+pub fn handoff_ns(rounds: u64, cpus: Option<(usize, usize)>) -> f64 {
     use std::sync::atomic::{AtomicU64, Ordering};
     use std::time::{Duration, Instant};
     #[repr(align(128))]
@@ -132,8 +134,15 @@ pub fn handoff_ns(rounds: u64) -> f64 {
     };
     const BATCHES: u64 = 8;
     let mut batches = Vec::with_capacity(BATCHES as usize);
+    if let Some((c0, _)) = cpus {
+        transmotion::pin_current_thread(c0).unwrap_or_else(|e| panic!("pin to CPU {c0}: {e}"));
+    }
     std::thread::scope(|s| {
         s.spawn(|| {
+            if let Some((_, c1)) = cpus {
+                transmotion::pin_current_thread(c1)
+                    .unwrap_or_else(|e| panic!("pin to CPU {c1}: {e}"));
+            }
             for i in 0..BATCHES * rounds {
                 if !wait(2 * i + 1) {
                     return;
