@@ -31,19 +31,23 @@ fn plans(path: Path) -> Vec<(String, Plan)> {
             )
         })
         .collect();
-    let rows = LayerPlan::DEFAULT.with_split(Split::Rows);
-    out.push((
-        "split rows".into(),
-        Plan {
-            cmt: rows,
-            st: rows,
-        },
-    ));
+    for split in [Split::Rows, Split::Handover] {
+        let layer = LayerPlan::DEFAULT.with_split(split);
+        out.push((
+            format!("split {}", split.name()),
+            Plan {
+                cmt: layer,
+                st: layer,
+            },
+        ));
+    }
     for shift in 1..variants.len() {
         let mut plan = Plan::FIXED;
-        match shift % 2 {
+        match shift % 4 {
             0 => plan.st.set_split(Split::Rows),
-            _ => plan.cmt.set_split(Split::Rows),
+            1 => plan.cmt.set_split(Split::Rows),
+            2 => plan.st.set_split(Split::Handover),
+            _ => plan.cmt.set_split(Split::Handover),
         }
         for (s, stack) in Stack::ALL.into_iter().enumerate() {
             for (i, site) in Site::ALL.into_iter().enumerate() {
@@ -184,12 +188,13 @@ fn a_measured_split_is_never_slower_than_the_default() {
         println!("{}: measured in {:?}", f.weights_name(), report.elapsed);
         for t in &report.splits {
             println!(
-                "  {}.split {} x {}: steps {:.1} us, rows {:.1} us",
+                "  {}.split {} x {}: steps {:.1} us, rows {:.1} us, handover {:.1} us",
                 t.stack.name(),
                 t.sequences,
                 t.len,
                 t.steps_s * 1e6,
-                t.rows_s * 1e6
+                t.rows_s * 1e6,
+                t.handover_s * 1e6
             );
         }
         if selected_path() == Path::Faer {
@@ -214,12 +219,17 @@ fn a_measured_split_is_never_slower_than_the_default() {
                 assert!(t.sequences * t.len <= transmotion_kernels::TILE_MAX_ROWS);
                 assert!(t.steps_s.is_finite() && t.steps_s > 0.0, "{t:?}");
             }
-            // Rows only where it was faster at every timed call.
-            if report.plan.layer(stack).split() == Split::Rows {
-                assert!(
+            // Another split only where it was faster at every timed call.
+            match report.plan.layer(stack).split() {
+                Split::Steps => {}
+                Split::Rows => assert!(
                     timed.iter().all(|t| t.rows_s < t.steps_s),
                     "{stack:?}: {timed:?}"
-                );
+                ),
+                Split::Handover => assert!(
+                    timed.iter().all(|t| t.handover_s < t.steps_s),
+                    "{stack:?}: {timed:?}"
+                ),
             }
         }
     }

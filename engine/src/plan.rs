@@ -14,10 +14,11 @@
 //!   variant measured slower than the default.
 //! - [`crate::Session::measure_plan`]: the same, and on a session of more
 //!   than one thread also the split of each stack's short layers
-//!   ([`k::Split`]): one layer timed on the session's threads under both,
-//!   at the shortest and the longest call that can run either way
-//!   ([`measure_splits`]); [`k::Split::Rows`] is kept only where it beats the
-//!   default at both, by the same rule ([`beats`]).
+//!   ([`k::Split`]): one layer timed on the session's threads under each,
+//!   at the shortest and the longest call that can run every way
+//!   ([`measure_splits`]); [`k::Split::Rows`] or [`k::Split::Handover`] is
+//!   kept only where it beats the default at both, by the same rule
+//!   ([`beats`]).
 //! - [`Plan::save`] / [`Plan::load`]: a small text file keyed by the CPU and
 //!   the model's shape, so that a vehicle can use the same plan on every boot
 //!   ([`PlanKey`]; a plan for another CPU or model is refused).
@@ -139,10 +140,11 @@ pub struct SplitTiming {
     pub stack: Stack,
     pub sequences: usize,
     pub len: usize,
-    /// Seconds per layer call on [`k::Split::Steps`] (the default) and on
-    /// [`k::Split::Rows`].
+    /// Seconds per layer call on [`k::Split::Steps`] (the default), on
+    /// [`k::Split::Rows`] and on [`k::Split::Handover`].
     pub steps_s: f64,
     pub rows_s: f64,
+    pub handover_s: f64,
 }
 
 /// A measured plan and how it was chosen.
@@ -554,13 +556,14 @@ pub(crate) fn split_shapes(c: &Config, max_agents: usize) -> Vec<(Stack, usize, 
 }
 
 /// Times the split of each stack's short layers ([`split_shapes`]) and
-/// sets it in `plan`: [`k::Split::Rows`] where it beats
-/// [`k::Split::Steps`] ([`beats`]: in every round, by [`MARGIN`] at the
-/// median ratio) at every timed call of the stack, else the default.
-/// `time(stack, sequences, layer plan, reps)` runs the stack's first layer
-/// `reps` times on those sequences (all rows queries) and returns seconds
-/// per call. Both splits in alternating rounds; the reported times are the
-/// medians of the rounds; about `budget` in all.
+/// sets it in `plan`: a split other than [`k::Split::Steps`] where it beats
+/// the default ([`beats`]: in every round, by [`MARGIN`] at the median
+/// ratio) at every timed call of the stack (of two that do, the one with the
+/// lower sum of medians), else the default. `time(stack, sequences, layer
+/// plan, reps)` runs the stack's first layer `reps` times on those sequences
+/// (all rows queries) and returns seconds per call. Every split in rotated
+/// order each round; the reported times are the medians of the rounds;
+/// about `budget` in all.
 pub(crate) fn measure_splits(
     config: &Config,
     max_agents: usize,
@@ -570,8 +573,10 @@ pub(crate) fn measure_splits(
 ) -> Vec<SplitTiming> {
     const SPLIT_ROUNDS: usize = 5;
     const WARM_CALLS: usize = 4;
+    const N: usize = k::Split::ALL.len();
     let shapes = split_shapes(config, max_agents);
     let mut out = Vec::with_capacity(shapes.len());
+    // Per timed call: its stack, and per split whether it beat the default.
     let mut wins = Vec::with_capacity(shapes.len());
     if shapes.is_empty() {
         return out;
@@ -593,34 +598,39 @@ pub(crate) fn measure_splits(
             }
         }
         let left = (per_shape - warm.elapsed().as_secs_f64()).max(0.0);
-        let reps = ((left / (2 * SPLIT_ROUNDS) as f64 / probe.max(1e-7)) as usize).clamp(1, 50);
-        let mut by_round = [[f64::INFINITY; 2]; SPLIT_ROUNDS];
+        let reps = ((left / (N * SPLIT_ROUNDS) as f64 / probe.max(1e-7)) as usize).clamp(1, 50);
+        let mut by_round = [[f64::INFINITY; N]; SPLIT_ROUNDS];
         for (round, times) in by_round.iter_mut().enumerate() {
-            for j in 0..2 {
-                let i = (j + round) % 2;
+            for j in 0..N {
+                let i = (j + round) % N;
                 times[i] = time(stack, &seq, &plans[i], reps);
             }
         }
-        let rounds: [[f64; SPLIT_ROUNDS]; 2] =
+        let rounds: [[f64; SPLIT_ROUNDS]; N] =
             std::array::from_fn(|i| std::array::from_fn(|r| by_round[r][i]));
+        let medians = rounds.map(|r| median(&r));
         out.push(SplitTiming {
             stack,
             sequences,
             len,
-            steps_s: median(&rounds[0]),
-            rows_s: median(&rounds[1]),
+            steps_s: medians[0],
+            rows_s: medians[1],
+            handover_s: medians[2],
         });
-        wins.push((stack, beats(&rounds[1], &rounds[0]).is_some()));
+        let beat: [bool; N] =
+            std::array::from_fn(|i| i > 0 && beats(&rounds[i], &rounds[0]).is_some());
+        wins.push((stack, beat, medians));
     }
     for stack in Stack::ALL {
-        let mut timed = wins.iter().filter(|t| t.0 == stack).peekable();
-        let rows_wins = timed.peek().is_some() && timed.all(|t| t.1);
-        let split = if rows_wins {
-            k::Split::Rows
-        } else {
-            k::Split::Steps
-        };
-        plan.layer_mut(stack).set_split(split);
+        let timed: Vec<_> = wins.iter().filter(|t| t.0 == stack).collect();
+        let best = (1..N)
+            .filter(|&i| !timed.is_empty() && timed.iter().all(|t| t.1[i]))
+            .min_by(|&a, &b| {
+                let sum = |i: usize| timed.iter().map(|t| t.2[i]).sum::<f64>();
+                sum(a).total_cmp(&sum(b))
+            });
+        plan.layer_mut(stack)
+            .set_split(best.map_or(k::Split::Steps, |i| k::Split::ALL[i]));
     }
     out
 }
@@ -789,14 +799,44 @@ mod tests {
     }
 
     #[test]
-    fn measure_splits_keeps_rows_only_where_faster_at_every_call() {
+    fn measure_splits_keeps_another_split_only_where_faster_at_every_call() {
         let c = fixture_config("jrdb-full");
-        for (rows_cmt, rows_st, want) in [
+        let level = [1.0, 1.0];
+        for (rows_cmt, rows_st, handover, want) in [
             // CMT: rows faster at both calls; ST: faster at one only.
-            ([0.5, 0.5], [0.5, 1.2], (k::Split::Rows, k::Split::Steps)),
+            (
+                [0.5, 0.5],
+                [0.5, 1.2],
+                level,
+                (k::Split::Rows, k::Split::Steps),
+            ),
             // Within the margin: the default.
-            ([0.99, 0.99], [1.0, 1.0], (k::Split::Steps, k::Split::Steps)),
-            ([0.9, 0.9], [0.9, 0.9], (k::Split::Rows, k::Split::Rows)),
+            (
+                [0.99, 0.99],
+                [1.0, 1.0],
+                [0.99, 0.99],
+                (k::Split::Steps, k::Split::Steps),
+            ),
+            (
+                [0.9, 0.9],
+                [0.9, 0.9],
+                level,
+                (k::Split::Rows, k::Split::Rows),
+            ),
+            // Both faster at every call: the faster of the two; the
+            // hand-over alone faster at every call: the hand-over.
+            (
+                [0.9, 0.9],
+                [1.1, 1.1],
+                [0.8, 0.95],
+                (k::Split::Handover, k::Split::Handover),
+            ),
+            (
+                [0.8, 0.8],
+                [1.0, 1.0],
+                [0.9, 0.9],
+                (k::Split::Rows, k::Split::Handover),
+            ),
         ] {
             let mut plan = Plan::FIXED;
             let mut calls = [0usize; 2];
@@ -815,6 +855,7 @@ mod tests {
                     match p.split() {
                         k::Split::Steps => 1.0,
                         k::Split::Rows => table[short],
+                        k::Split::Handover => handover[short],
                     }
                 },
             );
@@ -823,7 +864,7 @@ mod tests {
             assert_eq!(
                 (plan.cmt.split(), plan.st.split()),
                 want,
-                "{rows_cmt:?} {rows_st:?}"
+                "{rows_cmt:?} {rows_st:?} {handover:?}"
             );
         }
     }

@@ -27,6 +27,18 @@
 //! instead of seven barriers), when they run on more than one thread on a
 //! micro-kernel path ([`Schedule::choose`]).
 //!
+//! A plan's [`Split::Handover`] changes the tile schedule's feed-forward on
+//! the AVX2 path with more than one thread: thread `t` computes FF1's
+//! column blocks `t·B/T .. (t+1)·B/T` into its own scratch, which are the
+//! range of FF2's depth it sums; then, panel by panel of FF2's output,
+//! thread 0 stores its raw sums, each next thread waits for them
+//! ([`Team::wait_until`]), continues them over its range and hands them on
+//! ([`Team::publish`]), and the last applies the bias and residual
+//! ([`crate::linear::KPart`]). Every element's sum is the same ascending
+//! chain over the whole depth as on one thread, so the bits are the same;
+//! no hidden activation crosses between the cores and the barrier between
+//! FF1 and FF2 goes, at the cost of the first panel's wait.
+//!
 //! Both compute every output element with the same kernels, operands and
 //! summation order, so the results are bit-identical whatever the thread
 //! count, and on the micro-kernel paths whatever the schedule too (faer, on
@@ -39,14 +51,16 @@ use crate::attention::{
     attention_block_residual_t_on, attention_block_scratch_len, attention_head_on,
     attention_kv_t_on, value_runs, AttentionWeightsT, KeysValues, Probs,
 };
-use crate::linear::{linear_t_block_on, linear_t_on, Fuse, OutBlock, PanelCols};
+use crate::linear::{
+    linear_t_block_on, linear_t_on, panel, panel_gemm_part, Fuse, KPart, OutBlock, PanelCols,
+};
 use crate::mlp::mlp_residual_t_on;
 use crate::norm::layer_norm_on;
 use crate::path::{selected, Path};
 use crate::plan::{Kernels, LayerPlan, Site, Split};
-use crate::pool::{for_each_block, run_team, Pool, Team};
+use crate::pool::{for_each_block, run_team, Pool, Team, TEAM_HANDOVERS};
 use crate::shared::SharedMut;
-use crate::view::{Rows, RowsMut};
+use crate::view::{RawRows, Rows, RowsMut};
 use std::ops::Range;
 
 /// The most rows per work block of the row-block schedule (K/V projection,
@@ -358,6 +372,14 @@ impl Schedule {
             _ => Schedule::for_rows(rows),
         }
     }
+}
+
+/// Whether the tile schedule's split-k hand-over ([`Split::Handover`]) runs
+/// on `path` with a team of `threads` for a feed-forward width `f`: on the
+/// AVX2 path (the only one whose micro-kernel continues stored sums), with
+/// more than one thread and at least one FF1 column block per thread.
+fn handover_runs(path: Path, threads: usize, f: usize) -> bool {
+    path == Path::Avx2Fma && threads > 1 && f.div_ceil(TILE_FF_COLS) >= threads
 }
 
 /// One call of the layer: the kernel path (with its plan) and schedule it
@@ -704,58 +726,122 @@ impl Call<'_, '_> {
 
             // SAFETY: nothing writes `mid` from here to the end of the layer.
             let mid = unsafe { mid.slice(0, nq * d) };
-            for cb in Step::FeedForward1.tasks(team, f.div_ceil(TILE_FF_COLS)) {
-                let c0 = cb * TILE_FF_COLS;
-                let nc = TILE_FF_COLS.min(f - c0);
-                let ff1 = PanelCols {
+            let ff1_tasks = f.div_ceil(TILE_FF_COLS);
+            // FF1 columns c0..c0 + nc (relu(mid · W1ᵀ + b1)) into `dst`.
+            let ff1 = |c0: usize, nc: usize, dst: OutBlock<'_, '_>| {
+                let cols = PanelCols {
                     wt: w.linear1_t,
                     n_total: f,
                     c0,
                     n: nc,
                     bias: &w.linear1_bias[c0..c0 + nc],
                 };
-                let dst = OutBlock {
-                    buf: &hidden,
-                    start: c0,
-                    rs: f,
-                };
-                // SAFETY: the column block of `hidden` is this task's alone.
+                // SAFETY: the caller's block of `dst` is its alone.
                 unsafe {
                     linear_t_block_on(
                         kern.gemm(Site::Ff1),
                         dst,
                         Rows::new(mid, d),
-                        ff1,
+                        cols,
                         Fuse::Relu,
                         nq,
                         d,
                     )
                 };
-            }
-            team.barrier();
+            };
+            let (t, threads) = (team.tid(), team.threads());
+            if kern.plan.split() == Split::Handover && handover_runs(path, threads, f) {
+                // Split-k hand-over (module docs): this thread's FF1 column
+                // blocks, into its own scratch, are the range of FF2's depth
+                // it sums; panel by panel it continues the sums of the
+                // thread before and hands them to the next.
+                let mine = ff1_tasks * t / threads..ff1_tasks * (t + 1) / threads;
+                let ks = mine.start * TILE_FF_COLS..(mine.end * TILE_FF_COLS).min(f);
+                let kw = ks.len();
+                let own = SharedMut::new(&mut scr.hidden[..nq * kw]);
+                for cb in mine {
+                    let c0 = cb * TILE_FF_COLS;
+                    let dst = OutBlock {
+                        buf: &own,
+                        start: c0 - ks.start,
+                        rs: kw,
+                    };
+                    ff1(c0, TILE_FF_COLS.min(f - c0), dst);
+                }
+                // SAFETY: `own` is this thread's scratch, written just above.
+                let hid = unsafe { own.slice(0, nq * kw) };
+                let part = match t {
+                    0 => KPart::First,
+                    _ if t + 1 == threads => KPart::Last,
+                    _ => KPart::Middle,
+                };
+                for (p, c0) in (0..d).step_by(panel()).enumerate() {
+                    if t > 0 {
+                        team.wait_until(TEAM_HANDOVERS + t - 1, p + 1);
+                    }
+                    let nc = panel().min(d - c0);
+                    let ff2 = PanelCols {
+                        wt: w.linear2_t,
+                        n_total: d,
+                        c0,
+                        n: nc,
+                        bias: &w.linear2_bias[c0..c0 + nc],
+                    };
+                    let residual = Fuse::Residual(Rows::new(&mid[c0..], d));
+                    // SAFETY: columns c0..c0 + nc of `out` are this thread's
+                    // from the hand-over it waited for (the first thread's
+                    // from the start of the step) until it publishes its own.
+                    unsafe {
+                        let ptr = out.ptr_for(c0, (nq - 1) * d + nc);
+                        panel_gemm_part(
+                            kern.gemm(Site::Ff2),
+                            RawRows { ptr, rs: d },
+                            Rows::new(hid, kw),
+                            ff2,
+                            residual,
+                            nq,
+                            f,
+                            ks.clone(),
+                            part,
+                        )
+                    };
+                    team.publish(TEAM_HANDOVERS + t, p + 1);
+                }
+            } else {
+                for cb in Step::FeedForward1.tasks(team, ff1_tasks) {
+                    let c0 = cb * TILE_FF_COLS;
+                    let dst = OutBlock {
+                        buf: &hidden,
+                        start: c0,
+                        rs: f,
+                    };
+                    ff1(c0, TILE_FF_COLS.min(f - c0), dst);
+                }
+                team.barrier();
 
-            // SAFETY: nothing writes `hidden` from here to the end of the layer.
-            let hid = unsafe { hidden.slice(0, nq * f) };
-            for cb in Step::FeedForward2.tasks(team, q_cols) {
-                let ff2 = cols(w.linear2_t, w.linear2_bias, cb * TILE_COLS);
-                let dst = OutBlock {
-                    buf: &out,
-                    start: ff2.c0,
-                    rs: d,
-                };
-                let residual = Fuse::Residual(Rows::new(&mid[ff2.c0..], d));
-                // SAFETY: the column block of `out` is this task's alone.
-                unsafe {
-                    linear_t_block_on(
-                        kern.gemm(Site::Ff2),
-                        dst,
-                        Rows::new(hid, f),
-                        ff2,
-                        residual,
-                        nq,
-                        f,
-                    )
-                };
+                // SAFETY: nothing writes `hidden` from here to the end of the layer.
+                let hid = unsafe { hidden.slice(0, nq * f) };
+                for cb in Step::FeedForward2.tasks(team, q_cols) {
+                    let ff2 = cols(w.linear2_t, w.linear2_bias, cb * TILE_COLS);
+                    let dst = OutBlock {
+                        buf: &out,
+                        start: ff2.c0,
+                        rs: d,
+                    };
+                    let residual = Fuse::Residual(Rows::new(&mid[ff2.c0..], d));
+                    // SAFETY: the column block of `out` is this task's alone.
+                    unsafe {
+                        linear_t_block_on(
+                            kern.gemm(Site::Ff2),
+                            dst,
+                            Rows::new(hid, f),
+                            ff2,
+                            residual,
+                            nq,
+                            f,
+                        )
+                    };
+                }
             }
             team.barrier();
 

@@ -110,7 +110,8 @@ pub use plan::{
     TILES,
 };
 pub use pool::{
-    allowed_cpus, for_each_block, pin_current_thread, run_team, Pool, Team, TEAM_STEPS,
+    allowed_cpus, for_each_block, pin_current_thread, run_team, Pool, Team, TEAM_HANDOVERS,
+    TEAM_STEPS,
 };
 pub use shared::SharedMut;
 pub use timing::{time_variant, ProductShape, TimingBuffers};

@@ -9,7 +9,7 @@
 //! the fill-then-accumulate route, element for element.
 
 use crate::gemm::gemm_nt;
-use crate::microkernel::{gemm_raw_epilogue, Epilogue};
+use crate::microkernel::{gemm_raw_continue, gemm_raw_epilogue, Epilogue};
 use crate::path::{selected, Path};
 use crate::plan::Gemm;
 use crate::view::{RawRows, Rows, RowsMut, Shape};
@@ -347,6 +347,99 @@ pub(crate) unsafe fn panel_gemm(
     }
 }
 
+/// Which piece of a sum split over `k` one [`panel_gemm_part`] call computes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum KPart {
+    /// The first range: stores the raw sums (no bias, residual or ReLU).
+    First,
+    /// A range in between: continues the stored sums, stores them raw.
+    Middle,
+    /// The last range: continues the stored sums, then the epilogue.
+    Last,
+}
+
+/// Rows `ks` of the depth of `out[m × w.n] = fuse(bias + a · w)`, as
+/// [`panel_gemm`] (`k` the whole depth, `a` the `m` rows of columns `ks` of
+/// the input): the [`KPart::First`] call over `0..k1`, then
+/// [`KPart::Middle`] calls, then the [`KPart::Last`] over `..k` leave in
+/// `out` exactly the bits of one [`panel_gemm`] over all of `k`, whichever
+/// threads run the pieces, one after the other
+/// ([`crate::microkernel::gemm_raw_continue`]). AVX2 only.
+///
+/// # Safety
+///
+/// As [`panel_gemm`]; and for `Middle` and `Last`, `out` holds what the
+/// piece before wrote (visible to this thread).
+#[allow(clippy::too_many_arguments)]
+pub(crate) unsafe fn panel_gemm_part(
+    g: impl Into<Gemm>,
+    out: RawRows,
+    a: Rows<'_>,
+    w: PanelCols<'_>,
+    fuse: Fuse<'_>,
+    m: usize,
+    k: usize,
+    ks: std::ops::Range<usize>,
+    part: KPart,
+) {
+    let g: Gemm = g.into();
+    let PanelCols {
+        wt,
+        n_total: n,
+        c0,
+        n: nc,
+        bias,
+    } = w;
+    assert!(
+        c0 + nc <= n && wt.len() >= n * k && bias.len() >= nc && ks.start < ks.end && ks.end <= k,
+        "linear (panel part): columns {c0}..+{nc} of {n}, rows {ks:?} of k={k}, wt {}, bias {}",
+        wt.len(),
+        bias.len()
+    );
+    let (residual, relu) = match fuse {
+        Fuse::None => (None, false),
+        Fuse::Relu => (None, true),
+        Fuse::Residual(r) => (Some(r), false),
+    };
+    let pw = panel();
+    let mut c = c0;
+    while c < c0 + nc {
+        let (p, off) = (c / pw, c % pw);
+        let width = pw.min(n - p * pw);
+        let len = (width - off).min(c0 + nc - c);
+        let j = c - c0;
+        // Rows ks of the panel: its `[k × width]` block, from row ks.start.
+        let panel = Rows::new(&wt[p * pw * k + ks.start * width + off..], width);
+        let shape = Shape {
+            m,
+            k: ks.len(),
+            n: len,
+        };
+        let block = RawRows {
+            ptr: out.ptr.wrapping_add(j),
+            rs: out.rs,
+        };
+        let ep = match part {
+            KPart::First | KPart::Middle => Epilogue::Replace,
+            KPart::Last => Epilogue::Bias {
+                bias: &bias[j..j + len],
+                residual: residual.map(|r| Rows::new(&r.data[j.min(r.data.len())..], r.rs)),
+                relu,
+            },
+        };
+        // SAFETY: columns j..j + len of the caller's block (its contract);
+        // the kernels check `a`, the panel and the epilogue slices.
+        unsafe {
+            if part == KPart::First {
+                gemm_raw_epilogue(g, block, a, panel, shape, ep)
+            } else {
+                gemm_raw_continue(g, block, a, panel, shape, ep)
+            }
+        };
+        c += len;
+    }
+}
+
 /// `wt = w[n×k]ᵀ` in the **panel-major** layout the `_t` kernels read:
 /// columns in panels of `P = `[`panel()`] (64, or 16 on AVX2); panel `p`
 /// (columns `Pp..Pp + w`, `w = min(P, n - Pp)`) is a row-major `[k × w]`
@@ -385,5 +478,69 @@ pub fn transpose_in_proj(wt: &mut [f32], w: &[f32], d: usize) {
     for i in 0..3 {
         let r = i * d * d..(i + 1) * d * d;
         transpose(&mut wt[r.clone()], &w[r], d, d);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testing::{same_bits, Rng};
+
+    /// A sum split over the depth in pieces (first, middle, last, one after
+    /// the other) leaves the bits of one call over the whole depth, with the
+    /// bias and residual epilogue, the column tail and any piece sizes.
+    #[test]
+    fn panel_parts_over_the_depth_give_the_bits_of_one_call() {
+        let path = Path::Avx2Fma;
+        if !path.is_supported() || selected() != path {
+            return; // the panels are packed for the selected path
+        }
+        let mut rng = Rng::new(11);
+        for (m, k, n, cuts) in [
+            (30, 1024, 128, vec![512]),
+            (21, 1024, 128, vec![256, 640]),
+            (12, 256, 72, vec![128]),
+            (7, 200, 20, vec![1, 128, 199]),
+        ] {
+            let a = rng.vec(m * k, 1.0);
+            let w = rng.vec(n * k, 0.1);
+            let mut wt = vec![0.0; n * k];
+            transpose(&mut wt, &w, n, k);
+            let (bias, residual) = (rng.vec(n, 0.1), rng.vec(m * n, 1.0));
+            let cols = PanelCols::all(&wt, &bias);
+            let fuse = Fuse::Residual(Rows::new(&residual, n));
+            let mut one = vec![0.0f32; m * n];
+            // SAFETY: `one` is this test's own, m × n.
+            unsafe {
+                let out = RawRows {
+                    ptr: one.as_mut_ptr(),
+                    rs: n,
+                };
+                panel_gemm(path, out, Rows::new(&a, k), cols, fuse, m, k)
+            };
+            let mut parts = vec![f32::NAN; m * n];
+            let bounds: Vec<usize> = std::iter::once(0).chain(cuts).chain([k]).collect();
+            for (i, ks) in bounds.windows(2).map(|b| b[0]..b[1]).enumerate() {
+                let part = match i {
+                    0 => KPart::First,
+                    _ if ks.end == k => KPart::Last,
+                    _ => KPart::Middle,
+                };
+                // SAFETY: `parts` is this test's own, m × n; each piece runs
+                // after the one before, on this thread.
+                unsafe {
+                    let out = RawRows {
+                        ptr: parts.as_mut_ptr(),
+                        rs: n,
+                    };
+                    let a_ks = Rows::new(&a[ks.start..], k);
+                    panel_gemm_part(path, out, a_ks, cols, fuse, m, k, ks, part)
+                };
+            }
+            assert!(
+                same_bits(&one, &parts),
+                "m={m} k={k} n={n}: the pieces differ from one call"
+            );
+        }
     }
 }

@@ -45,7 +45,10 @@
 //! acc`). An element's value therefore depends
 //! only on its own row of `a` and column of `b`, never on the tile it falls
 //! in or on where the caller's row block starts: the AVX-512 and AVX2 paths
-//! give the same bits, and so does any split of the rows over threads.
+//! give the same bits, and so does any split of the rows over threads. On
+//! AVX2, [`gemm_raw_continue`] starts `acc` from `out` instead of 0, so a
+//! sum split over `k` into calls run one after the other (the first storing
+//! its raw sums) gives the bits of one call too.
 
 use crate::path::Path;
 use crate::plan::Gemm;
@@ -145,7 +148,57 @@ pub(crate) unsafe fn gemm_raw_epilogue(
     shape: Shape,
     ep: Epilogue<'_>,
 ) {
-    let Gemm { path, variant } = g.into();
+    // SAFETY: the caller's contract.
+    unsafe { gemm_raw(g.into(), out, a, b, shape, ep, false) }
+}
+
+/// [`gemm_raw_epilogue`], except that each element's sum starts from the
+/// value `out` holds instead of 0: `acc = out; for p in 0..k { acc = fma(a[i,p],
+/// b[p,j], acc) }`, then the epilogue. So a sum over `k` split in ranges,
+/// the first range's call storing its raw sums ([`Epilogue::Replace`]) and
+/// each later one continuing from them, gives the bits of one call over all
+/// of `k`: the same chain of roundings, run piece by piece (the split-k
+/// hand-over of `encoder::Call::tiles`). AVX2 only, `k > 0`, and not with
+/// [`Epilogue::Add`].
+///
+/// # Safety
+///
+/// As [`gemm_raw_epilogue`].
+pub(crate) unsafe fn gemm_raw_continue(
+    g: impl Into<Gemm>,
+    out: RawRows,
+    a: Rows<'_>,
+    b: Rows<'_>,
+    shape: Shape,
+    ep: Epilogue<'_>,
+) {
+    let g: Gemm = g.into();
+    assert!(
+        g.path == Path::Avx2Fma && shape.k > 0 && !matches!(ep, Epilogue::Add),
+        "gemm (continued): path {:?}, k={}, {ep:?}: only AVX2, k > 0, without Add",
+        g.path,
+        shape.k
+    );
+    // SAFETY: the caller's contract.
+    unsafe { gemm_raw(g, out, a, b, shape, ep, true) }
+}
+
+/// [`gemm_raw_epilogue`] (`start`: the sums start from `out`, as
+/// [`gemm_raw_continue`]).
+///
+/// # Safety
+///
+/// As [`gemm_raw_epilogue`].
+unsafe fn gemm_raw(
+    g: Gemm,
+    out: RawRows,
+    a: Rows<'_>,
+    b: Rows<'_>,
+    shape: Shape,
+    ep: Epilogue<'_>,
+    start: bool,
+) {
+    let Gemm { path, variant } = g;
     assert!(
         path.is_supported() && variant.is_valid(),
         "gemm: path {path:?} not supported here, or variant {variant:?} unknown"
@@ -221,6 +274,7 @@ pub(crate) unsafe fn gemm_raw_epilogue(
             res_rs: residual.map_or(0, |(_, rs)| rs),
             relu,
             pf: variant.prefetch_rows(path),
+            start,
         };
         match path {
             Path::Faer => {
@@ -291,6 +345,8 @@ struct Dims {
     relu: bool,
     /// Rows of `b` prefetched ahead ([`Variant::prefetch_rows`]; 0: none).
     pf: usize,
+    /// The sums start from `out` instead of 0 ([`gemm_raw_continue`]; AVX2 only).
+    start: bool,
 }
 
 /// Whether one tile prefetches `b` ahead of its loads (the first row tile
@@ -766,6 +822,21 @@ mod avx2 {
         ep: super::TileEpilogue,
     ) {
         let mut acc = [[_mm256_setzero_ps(); V]; R];
+        if d.start {
+            for (r, acc_r) in acc.iter_mut().enumerate() {
+                for (v, acc_rv) in acc_r.iter_mut().enumerate() {
+                    // SAFETY: in bounds per the contract (masked tail vector).
+                    unsafe {
+                        let o = out.add(r * d.out_rs + v * L);
+                        *acc_rv = if MASKED && v == V - 1 {
+                            _mm256_maskload_ps(o, mask)
+                        } else {
+                            _mm256_loadu_ps(o)
+                        };
+                    }
+                }
+            }
+        }
         let mut step = |p: usize| {
             // SAFETY: p < k; in-bounds offsets per the contract; `vmaskmovps`
             // does not access (or fault on) masked-off lanes.

@@ -211,17 +211,27 @@ pub enum Split {
     /// fewer barriers, at the cost of shorter row tiles and every thread
     /// reading every weight.
     Rows,
+    /// As [`Split::Steps`], except the feed-forward on the AVX2 path: each
+    /// thread's FF1 columns, in its own scratch, are a range of FF2's depth,
+    /// and FF2 runs panel by panel along the threads, each continuing the
+    /// raw sums of the one before (the split-k hand-over, `encoder` module
+    /// docs). No hidden activations cross between the cores and one barrier
+    /// less a layer, at the cost of one panel's wait a layer: it pays when
+    /// the two cores are far apart (benches/notes.md, "Issue 17, seventh
+    /// session"). Elsewhere (AVX-512, portable, 1 thread) it is `Steps`.
+    Handover,
 }
 
 impl Split {
-    /// Both splits, the default first.
-    pub const ALL: [Split; 2] = [Split::Steps, Split::Rows];
+    /// Every split, the default first.
+    pub const ALL: [Split; 3] = [Split::Steps, Split::Rows, Split::Handover];
 
     /// Short name (plan files, `inspect`).
     pub fn name(self) -> &'static str {
         match self {
             Split::Steps => "steps",
             Split::Rows => "rows",
+            Split::Handover => "handover",
         }
     }
 

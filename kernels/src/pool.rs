@@ -549,6 +549,10 @@ pub struct Team<'a> {
 /// ([`Team::claim`]).
 pub const TEAM_STEPS: usize = 16;
 
+/// The first of the team's counters that are hand-overs between its threads
+/// ([`Team::publish`]) rather than a step's claims ([`Team::claim`]).
+pub const TEAM_HANDOVERS: usize = 8;
+
 impl Team<'_> {
     /// This thread's id, `0..threads()`.
     pub fn tid(&self) -> usize {
@@ -584,6 +588,34 @@ impl Team<'_> {
             let t = counter.fetch_add(1, Ordering::Relaxed);
             (t < n).then_some(t)
         })
+    }
+
+    /// Publishes `value` on the team's hand-over counter `slot` (at least
+    /// [`TEAM_HANDOVERS`], below [`TEAM_STEPS`]: the counters of the steps'
+    /// claims come first): everything this thread wrote before is visible to
+    /// a thread that [`wait_until`](Self::wait_until) sees it. A counter
+    /// only grows.
+    pub fn publish(&self, slot: usize, value: usize) {
+        debug_assert!((TEAM_HANDOVERS..TEAM_STEPS).contains(&slot));
+        self.counters[slot].store(value, Ordering::Release);
+    }
+
+    /// Waits until hand-over counter `slot` reads at least `value`
+    /// ([`publish`](Self::publish)). Panics if another thread of the team
+    /// panicked.
+    pub fn wait_until(&self, slot: usize, value: usize) {
+        let mut spins = 0u32;
+        while self.counters[slot].load(Ordering::Acquire) < value {
+            if self.barrier.poisoned.load(Ordering::Relaxed) {
+                panic!("another thread of the team panicked");
+            }
+            if spins < CALLER_SPINS {
+                std::hint::spin_loop();
+                spins += 1;
+            } else {
+                std::thread::yield_now();
+            }
+        }
     }
 
     /// Waits until every thread of the team has reached this point (the end

@@ -20,7 +20,7 @@ use crate::mlp::mlp_residual_t_on;
 use crate::naive;
 use crate::norm::layer_norm_on;
 use crate::path::Path;
-use crate::plan::{Kernels, LayerPlan, Site, Variant};
+use crate::plan::{Kernels, LayerPlan, Site, Split, Variant};
 use crate::pool::Pool;
 use crate::shared::SharedMut;
 use crate::testing::*;
@@ -915,10 +915,20 @@ twin_test!(encoder_layer_matches_its_twin_on_every_schedule_and_thread_count:
         let pool = Pool::new(2).expect("a pool of 2 threads");
         let two = c.run(path, schedule, Some(&pool));
         assert!(same_bits(&one, &two), "{path:?}: 1 and 2 threads differ");
+        let three = Pool::new(3).expect("a pool of 3 threads");
+        // The split-k hand-over (`Split::Handover`) on 2 threads and on 3,
+        // where a thread in the middle of the chain continues and hands on.
+        let handover = Kernels {
+            path,
+            plan: LayerPlan::DEFAULT.with_split(Split::Handover),
+        };
+        for p in [&pool, &three] {
+            let h = c.run(handover, schedule, Some(p));
+            assert!(same_bits(&one, &h), "{path:?}: the hand-over split differs");
+        }
         if schedule == Schedule::Tiles && path != Path::Faer {
             // Row blocks: one block on one thread; one per thread on two or
             // three (a plan's `Split::Rows`).
-            let three = Pool::new(3).expect("a pool of 3 threads");
             for p in [None, Some(&pool), Some(&three)] {
                 let blocks = c.run(path, Schedule::RowBlocks, p);
                 assert!(same_bits(&one, &blocks), "{path:?}: tiles and row blocks differ");

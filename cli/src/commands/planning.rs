@@ -130,14 +130,16 @@ pub(crate) fn describe(plan: &Plan, origin: &Origin) -> String {
         }
         for t in &r.splits {
             out.push_str(&format!(
-                "  {}.split  {} x {} rows, {} threads: steps {:>7.2} us, rows {:>7.2} us ({:.2}x)\n",
+                "  {}.split  {} x {} rows, {} threads: steps {:>7.2} us, rows {:>7.2} us ({:.2}x), handover {:>7.2} us ({:.2}x)\n",
                 t.stack.name(),
                 t.sequences,
                 t.len,
                 r.threads,
                 t.steps_s * 1e6,
                 t.rows_s * 1e6,
-                t.steps_s / t.rows_s
+                t.steps_s / t.rows_s,
+                t.handover_s * 1e6,
+                t.steps_s / t.handover_s
             ));
         }
     }
