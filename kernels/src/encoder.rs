@@ -750,7 +750,7 @@ impl Call<'_, '_> {
                 };
             };
             let (t, threads) = (team.tid(), team.threads());
-            if kern.plan.split() == Split::Handover && handover_runs(path, threads, f) {
+            if kern.plan.split() == Split::Handover && nq > 0 && handover_runs(path, threads, f) {
                 // Split-k hand-over (module docs): this thread's FF1 column
                 // blocks, into its own scratch, are the range of FF2's depth
                 // it sums; panel by panel it continues the sums of the
