@@ -124,6 +124,17 @@ pub enum Fuse<'a> {
     Residual(Rows<'a>),
 }
 
+impl<'a> Fuse<'a> {
+    /// The residual (if any) and whether to apply the ReLU.
+    fn parts(self) -> (Option<Rows<'a>>, bool) {
+        match self {
+            Fuse::None => (None, false),
+            Fuse::Relu => (None, true),
+            Fuse::Residual(r) => (Some(r), false),
+        }
+    }
+}
+
 /// A block of a matrix that other threads write other blocks of: the
 /// elements from `start` of `buf`, row stride `rs`.
 #[derive(Clone, Copy)]
@@ -316,25 +327,18 @@ pub(crate) unsafe fn panel_gemm(
         wt.len(),
         bias.len()
     );
-    let (residual, relu) = match fuse {
-        Fuse::None => (None, false),
-        Fuse::Relu => (None, true),
-        Fuse::Residual(r) => (Some(r), false),
-    };
-    let pw = panel();
-    let mut c = c0;
-    while c < c0 + nc {
-        let (p, off) = (c / pw, c % pw);
-        let width = pw.min(n - p * pw);
-        let len = (width - off).min(c0 + nc - c);
-        let j = c - c0;
-        let ep = Epilogue::Bias {
-            bias: &bias[j..j + len],
-            residual: residual.map(|r| Rows::new(&r.data[j.min(r.data.len())..], r.rs)),
-            relu,
-        };
+    let (residual, relu) = fuse.parts();
+    for piece in panel_pieces(n, c0, nc) {
+        let PanelPiece {
+            j,
+            len,
+            start,
+            off,
+            width,
+        } = piece;
+        let ep = bias_epilogue(bias, residual, relu, j, len);
         // With k = 0 the panels are empty (and the product is not read).
-        let panel = Rows::new(&wt[(p * pw * k + off).min(wt.len())..], width);
+        let panel = Rows::new(&wt[(start * k + off).min(wt.len())..], width);
         let shape = Shape { m, k, n: len };
         let block = RawRows {
             ptr: out.ptr.wrapping_add(j),
@@ -343,7 +347,56 @@ pub(crate) unsafe fn panel_gemm(
         // SAFETY: columns j..j + len of the caller's block (its contract);
         // `gemm_raw_epilogue` checks `a`, the panel and the epilogue slices.
         unsafe { gemm_raw_epilogue(g, block, a, panel, shape, ep) };
-        c += len;
+    }
+}
+
+/// Where the columns `j..j + len` of a call (columns `c0 + j..` of the
+/// weight) lie: in the panel whose block starts at `start · k` (`start` =
+/// `P·p`), `width` columns wide, from its column `off`.
+#[derive(Clone, Copy)]
+struct PanelPiece {
+    j: usize,
+    len: usize,
+    start: usize,
+    off: usize,
+    width: usize,
+}
+
+/// The panels columns `c0..c0 + nc` of an `n`-column panel-major weight
+/// touch, in order ([`transpose`]'s layout).
+fn panel_pieces(n: usize, c0: usize, nc: usize) -> impl Iterator<Item = PanelPiece> {
+    let pw = panel();
+    let mut c = c0;
+    std::iter::from_fn(move || {
+        (c < c0 + nc).then(|| {
+            let (p, off) = (c / pw, c % pw);
+            let width = pw.min(n - p * pw);
+            let len = (width - off).min(c0 + nc - c);
+            let piece = PanelPiece {
+                j: c - c0,
+                len,
+                start: p * pw,
+                off,
+                width,
+            };
+            c += len;
+            piece
+        })
+    })
+}
+
+/// The bias (and residual, ReLU) epilogue of columns `j..j + len` of a call.
+fn bias_epilogue<'a>(
+    bias: &'a [f32],
+    residual: Option<Rows<'a>>,
+    relu: bool,
+    j: usize,
+    len: usize,
+) -> Epilogue<'a> {
+    Epilogue::Bias {
+        bias: &bias[j..j + len],
+        residual: residual.map(|r| Rows::new(&r.data[j.min(r.data.len())..], r.rs)),
+        relu,
     }
 }
 
@@ -396,20 +449,17 @@ pub(crate) unsafe fn panel_gemm_part(
         wt.len(),
         bias.len()
     );
-    let (residual, relu) = match fuse {
-        Fuse::None => (None, false),
-        Fuse::Relu => (None, true),
-        Fuse::Residual(r) => (Some(r), false),
-    };
-    let pw = panel();
-    let mut c = c0;
-    while c < c0 + nc {
-        let (p, off) = (c / pw, c % pw);
-        let width = pw.min(n - p * pw);
-        let len = (width - off).min(c0 + nc - c);
-        let j = c - c0;
+    let (residual, relu) = fuse.parts();
+    for piece in panel_pieces(n, c0, nc) {
+        let PanelPiece {
+            j,
+            len,
+            start,
+            off,
+            width,
+        } = piece;
         // Rows ks of the panel: its `[k × width]` block, from row ks.start.
-        let panel = Rows::new(&wt[p * pw * k + ks.start * width + off..], width);
+        let panel = Rows::new(&wt[start * k + ks.start * width + off..], width);
         let shape = Shape {
             m,
             k: ks.len(),
@@ -421,11 +471,7 @@ pub(crate) unsafe fn panel_gemm_part(
         };
         let ep = match part {
             KPart::First | KPart::Middle => Epilogue::Replace,
-            KPart::Last => Epilogue::Bias {
-                bias: &bias[j..j + len],
-                residual: residual.map(|r| Rows::new(&r.data[j.min(r.data.len())..], r.rs)),
-                relu,
-            },
+            KPart::Last => bias_epilogue(bias, residual, relu, j, len),
         };
         // SAFETY: columns j..j + len of the caller's block (its contract);
         // the kernels check `a`, the panel and the epilogue slices.
@@ -436,7 +482,6 @@ pub(crate) unsafe fn panel_gemm_part(
                 gemm_raw_continue(g, block, a, panel, shape, ep)
             }
         };
-        c += len;
     }
 }
 

@@ -604,18 +604,8 @@ impl Team<'_> {
     /// ([`publish`](Self::publish)). Panics if another thread of the team
     /// panicked.
     pub fn wait_until(&self, slot: usize, value: usize) {
-        let mut spins = 0u32;
-        while self.counters[slot].load(Ordering::Acquire) < value {
-            if self.barrier.poisoned.load(Ordering::Relaxed) {
-                panic!("another thread of the team panicked");
-            }
-            if spins < CALLER_SPINS {
-                std::hint::spin_loop();
-                spins += 1;
-            } else {
-                std::thread::yield_now();
-            }
-        }
+        self.barrier
+            .spin_while(|| self.counters[slot].load(Ordering::Acquire) < value);
     }
 
     /// Waits until every thread of the team has reached this point (the end
@@ -653,8 +643,14 @@ impl Barrier {
             self.generation.fetch_add(1, Ordering::AcqRel);
             return;
         }
+        self.spin_while(|| self.generation.load(Ordering::Acquire) == generation);
+    }
+
+    /// Spins while `waiting()` (yielding after [`CALLER_SPINS`]); panics if
+    /// another thread of the team panicked.
+    fn spin_while(&self, waiting: impl Fn() -> bool) {
         let mut spins = 0u32;
-        while self.generation.load(Ordering::Acquire) == generation {
+        while waiting() {
             if self.poisoned.load(Ordering::Relaxed) {
                 panic!("another thread of the team panicked");
             }
