@@ -6,7 +6,8 @@ mod common;
 use common::*;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
-use transmotion::{Model, Scene};
+use transmotion::{Model, Plan, Scene};
+use transmotion_kernels::{LayerPlan, Split};
 
 struct Counting;
 static COUNT: AtomicUsize = AtomicUsize::new(0);
@@ -45,17 +46,26 @@ fn two_thread_predictions_do_not_allocate_on_any_thread() {
             }
             let mut session = model.session_with_threads(n, 2).unwrap();
             let mut out = vec![[0f64; 2]; n * c.t_pred];
-            session.predict_all(&scene, &mut out).unwrap(); // workers warm up
-            let before = COUNT.load(Ordering::SeqCst);
-            for _ in 0..3 {
-                session.predict_all(&scene, &mut out).unwrap();
-                session.predict(&scene, &mut out[..c.t_pred]).unwrap();
+            // Every split of the short layers (the hand-over's chain too).
+            for split in Split::ALL {
+                let layer = LayerPlan::DEFAULT.with_split(split);
+                session.set_plan(Plan {
+                    cmt: layer,
+                    st: layer,
+                });
+                session.predict_all(&scene, &mut out).unwrap(); // workers warm up
+                let before = COUNT.load(Ordering::SeqCst);
+                for _ in 0..3 {
+                    session.predict_all(&scene, &mut out).unwrap();
+                    session.predict(&scene, &mut out[..c.t_pred]).unwrap();
+                }
+                assert_eq!(
+                    COUNT.load(Ordering::SeqCst) - before,
+                    0,
+                    "{name} N={n} split {}: allocations with 2 threads",
+                    split.name()
+                );
             }
-            assert_eq!(
-                COUNT.load(Ordering::SeqCst) - before,
-                0,
-                "{name} N={n}: allocations with 2 threads"
-            );
         }
     }
     a_group_parallel_batch_does_not_allocate_on_any_thread();
