@@ -334,3 +334,14 @@ def test_the_primary_config_is_the_canonical_recipe_with_the_loss_on_the_primary
                              "--set", "train.neighbour_loss_weight=0"])
     assert primary == run
     assert primary["train"]["neighbour_loss_weight"] == 0.0 and primary["model"]["canonical_heading"]
+
+
+def test_the_neighbours_config_is_the_canonical_recipe_with_twice_the_neighbour_loss():
+    """converter/configs/eth-ucy-neighbours.yaml is exactly what the shipped zara1 run used:
+    eth-ucy-canonical.yaml with --set train.neighbour_loss_weight=2.0."""
+    configs = CONVERTER / "configs"
+    _, cfg = T.build_config(["--config", str(configs / "eth-ucy-neighbours.yaml"), "--out", "x", "--fold", "zara1"])
+    _, run = T.build_config(["--config", str(configs / "eth-ucy-canonical.yaml"), "--out", "x", "--fold", "zara1",
+                             "--set", "train.neighbour_loss_weight=2.0"])
+    assert cfg == run
+    assert cfg["train"]["neighbour_loss_weight"] == 2.0 and cfg["model"]["canonical_heading"]
