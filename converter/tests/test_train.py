@@ -325,23 +325,16 @@ def test_the_long_config_is_the_aug_recipe_over_120_epochs():
     assert long["train"]["epochs"] == 120
 
 
-def test_the_primary_config_is_the_canonical_recipe_with_the_loss_on_the_primary_alone():
-    """converter/configs/eth-ucy-primary.yaml is exactly what its runs used: eth-ucy-canonical.yaml
-    with --set train.neighbour_loss_weight=0."""
+@pytest.mark.parametrize("config, fold, weight", [
+    ("eth-ucy-primary.yaml", "eth", 0.0),       # R20: the loss on the primary alone
+    ("eth-ucy-neighbours.yaml", "zara1", 2.0),  # R21: the shipped zara1 file
+])
+def test_the_neighbour_loss_configs_are_the_canonical_recipe_with_that_weight(config, fold, weight):
+    """converter/configs/eth-ucy-primary.yaml and eth-ucy-neighbours.yaml are exactly what their
+    runs used: eth-ucy-canonical.yaml with --set train.neighbour_loss_weight=W."""
     configs = CONVERTER / "configs"
-    _, primary = T.build_config(["--config", str(configs / "eth-ucy-primary.yaml"), "--out", "x", "--fold", "eth"])
-    _, run = T.build_config(["--config", str(configs / "eth-ucy-canonical.yaml"), "--out", "x", "--fold", "eth",
-                             "--set", "train.neighbour_loss_weight=0"])
-    assert primary == run
-    assert primary["train"]["neighbour_loss_weight"] == 0.0 and primary["model"]["canonical_heading"]
-
-
-def test_the_neighbours_config_is_the_canonical_recipe_with_twice_the_neighbour_loss():
-    """converter/configs/eth-ucy-neighbours.yaml is exactly what the shipped zara1 run used:
-    eth-ucy-canonical.yaml with --set train.neighbour_loss_weight=2.0."""
-    configs = CONVERTER / "configs"
-    _, cfg = T.build_config(["--config", str(configs / "eth-ucy-neighbours.yaml"), "--out", "x", "--fold", "zara1"])
-    _, run = T.build_config(["--config", str(configs / "eth-ucy-canonical.yaml"), "--out", "x", "--fold", "zara1",
-                             "--set", "train.neighbour_loss_weight=2.0"])
+    _, cfg = T.build_config(["--config", str(configs / config), "--out", "x", "--fold", fold])
+    _, run = T.build_config(["--config", str(configs / "eth-ucy-canonical.yaml"), "--out", "x", "--fold", fold,
+                             "--set", f"train.neighbour_loss_weight={weight}"])
     assert cfg == run
-    assert cfg["train"]["neighbour_loss_weight"] == 2.0 and cfg["model"]["canonical_heading"]
+    assert cfg["train"]["neighbour_loss_weight"] == weight and cfg["model"]["canonical_heading"]

@@ -58,7 +58,7 @@ use crate::mlp::mlp_residual_t_on;
 use crate::norm::layer_norm_on;
 use crate::path::{selected, Path};
 use crate::plan::{Kernels, LayerPlan, Site, Split};
-use crate::pool::{for_each_block, run_team, Pool, Team, TEAM_HANDOVERS};
+use crate::pool::{for_each_block, run_team, Pool, Team, TEAM_HANDOVERS, TEAM_STEPS};
 use crate::shared::SharedMut;
 use crate::view::{RawRows, Rows, RowsMut};
 use std::ops::Range;
@@ -377,9 +377,12 @@ impl Schedule {
 /// Whether the tile schedule's split-k hand-over ([`Split::Handover`]) runs
 /// on `path` with a team of `threads` for a feed-forward width `f`: on the
 /// AVX2 path (the only one whose micro-kernel continues stored sums), with
-/// more than one thread and at least one FF1 column block per thread.
+/// more than one thread, at least one FF1 column block per thread, and no
+/// more threads than the team has hand-over counters.
 fn handover_runs(path: Path, threads: usize, f: usize) -> bool {
-    path == Path::Avx2Fma && threads > 1 && f.div_ceil(TILE_FF_COLS) >= threads
+    path == Path::Avx2Fma
+        && (2..=TEAM_STEPS - TEAM_HANDOVERS).contains(&threads)
+        && f.div_ceil(TILE_FF_COLS) >= threads
 }
 
 /// One call of the layer: the kernel path (with its plan) and schedule it
@@ -1016,6 +1019,22 @@ unsafe fn norm_rows(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_hand_over_runs_only_where_each_thread_has_a_counter_and_a_column_block() {
+        assert!(handover_runs(Path::Avx2Fma, 2, 256));
+        assert!(handover_runs(Path::Avx2Fma, 8, 1024));
+        // One thread, too few FF1 blocks, more threads than counters, other paths.
+        assert!(!handover_runs(Path::Avx2Fma, 1, 1024));
+        assert!(!handover_runs(Path::Avx2Fma, 3, 256));
+        assert!(!handover_runs(
+            Path::Avx2Fma,
+            TEAM_STEPS - TEAM_HANDOVERS + 1,
+            4096
+        ));
+        assert!(!handover_runs(Path::Avx512, 2, 1024));
+        assert!(!handover_runs(Path::Faer, 2, 1024));
+    }
 
     #[test]
     fn the_rows_split_takes_short_layers_on_more_than_one_thread_of_a_simd_path() {
