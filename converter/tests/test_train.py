@@ -325,16 +325,18 @@ def test_the_long_config_is_the_aug_recipe_over_120_epochs():
     assert long["train"]["epochs"] == 120
 
 
-@pytest.mark.parametrize("config, fold, weight", [
-    ("eth-ucy-primary.yaml", "eth", 0.0),       # R20: the loss on the primary alone
-    ("eth-ucy-neighbours.yaml", "zara1", 2.0),  # R21: the shipped zara1 file
+@pytest.mark.parametrize("config, base, fold, weight", [
+    ("eth-ucy-primary.yaml", "eth-ucy-canonical.yaml", "eth", 0.0),       # R20: the loss on the primary alone
+    ("eth-ucy-neighbours.yaml", "eth-ucy-canonical.yaml", "zara1", 2.0),  # R21: the shipped zara1 file
+    ("eth-ucy-long-neighbours.yaml", "eth-ucy-long.yaml", "univ", 2.0),   # R22: the long recipe, weight 2
 ])
-def test_the_neighbour_loss_configs_are_the_canonical_recipe_with_that_weight(config, fold, weight):
-    """converter/configs/eth-ucy-primary.yaml and eth-ucy-neighbours.yaml are exactly what their
-    runs used: eth-ucy-canonical.yaml with --set train.neighbour_loss_weight=W."""
+def test_the_neighbour_loss_configs_are_their_recipe_with_that_weight(config, base, fold, weight):
+    """converter/configs/eth-ucy-primary.yaml, eth-ucy-neighbours.yaml and eth-ucy-long-neighbours.yaml
+    are exactly what their runs used: their base recipe with --set train.neighbour_loss_weight=W."""
     configs = CONVERTER / "configs"
     _, cfg = T.build_config(["--config", str(configs / config), "--out", "x", "--fold", fold])
-    _, run = T.build_config(["--config", str(configs / "eth-ucy-canonical.yaml"), "--out", "x", "--fold", fold,
+    _, run = T.build_config(["--config", str(configs / base), "--out", "x", "--fold", fold,
                              "--set", f"train.neighbour_loss_weight={weight}"])
+    _, plain = T.build_config(["--config", str(configs / base), "--out", "x", "--fold", fold])
     assert cfg == run
-    assert cfg["train"]["neighbour_loss_weight"] == weight and cfg["model"]["canonical_heading"]
+    assert cfg["train"]["neighbour_loss_weight"] == weight != plain["train"]["neighbour_loss_weight"]
