@@ -59,6 +59,8 @@ ADE) and ``last.pt`` in ``--out``; ``last.pt`` is also written every
 Config: a YAML file (``converter/configs/eth-ucy.yaml``) with ``model``,
 ``train`` and ``data`` sections; any key can be overridden with
 ``--set section.key=value`` (YAML-parsed value), and the common ones have flags.
+A config may start from another: a top-level ``base: other.yaml`` (a path relative
+to the file) is read first and the file's own keys are merged over it.
 Checkpoints: ``{'model', 'model_config', 'optimizer', 'scheduler', 'epoch',
 'step', 'best_val_ade', 'train_config', 'rng', ...}``; ``converter/export.py``
 turns one into a weights file.
@@ -109,6 +111,21 @@ def _merge(base, over):
     return out
 
 
+def _load_config(path, seen=()):
+    """A config file's sections; a top-level ``base: OTHER.yaml`` (relative to the file) is read
+    first and this file's keys are merged over it."""
+    import yaml
+    path = os.path.abspath(path)
+    if path in seen:
+        raise SystemExit(f"config {path}: its base chain comes back to it")
+    with open(path) as f:
+        cfg = yaml.safe_load(f) or {}
+    base = cfg.pop("base", None)
+    if base is None:
+        return cfg
+    return _merge(_load_config(os.path.join(os.path.dirname(path), base), seen + (path,)), cfg)
+
+
 def build_config(argv=None):
     import yaml
     ap = argparse.ArgumentParser(description="Train Social-Transmotion")
@@ -131,10 +148,7 @@ def build_config(argv=None):
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE")
     args = ap.parse_args(argv)
-    cfg = copy.deepcopy(DEFAULTS)
-    if args.config:
-        with open(args.config) as f:
-            cfg = _merge(cfg, yaml.safe_load(f) or {})
+    cfg = _merge(DEFAULTS, _load_config(args.config)) if args.config else copy.deepcopy(DEFAULTS)
     flag_map = {"epochs": "train.epochs", "batch_size": "train.batch_size", "lr": "train.lr",
                 "max_samples_per_epoch": "train.max_samples_per_epoch", "window_stride": "train.window_stride",
                 "max_val_samples": "train.max_val_samples", "time_budget_minutes": "train.time_budget_minutes",

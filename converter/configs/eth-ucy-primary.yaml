@@ -3,48 +3,6 @@
 # it was better on eth's validation than the all-agent loss (two seeds against three); over these
 # 60 epochs it was worse on eth and zara1, so no shipped file uses it (weights/README.md, R20).
 # Kept so that those two runs can be repeated exactly.
-model:
-  preset: traj
-  t_obs: 8
-  t_pred: 12
-  d_model: 64
-  num_heads: 4
-  dim_feedforward: 256
-  num_layers_local: 2
-  num_layers_global: 2
-  person_rows: 1000
-  dropout: 0.0
-  modality_mask_rate: 0.3      # no effect: the traj preset has no other cue
-  meta_mask_rate: 0.0
-  canonical_heading: true
+base: eth-ucy-canonical.yaml
 train:
-  epochs: 60
-  batch_size: 32
-  lr: 1.0e-3
-  lr_schedule: cosine
-  lr_min_factor: 0.01
-  lr_decay_at: 0.8          # unused with the cosine schedule
-  lr_decay: 0.1
-  warmup_steps: 200
-  grad_clip: 1.0
-  rotate: true
-  flip: true
-  scale_range: [0.75, 1.33]
-  shuffle_neighbours: true
-  max_samples_per_epoch: 0
-  window_stride: 1
-  one_primary_per_window: true
   neighbour_loss_weight: 0.0     # the loss on the primary alone (R20)
-  max_val_samples: 300
-  val_batch_size: 16
-  seed: 0
-  time_budget_minutes: 0
-  ckpt_every_minutes: 10
-  threads: 1
-  bf16: false                # bfloat16 autocast measured 2.4x slower than float32 on this CPU for this model
-  max_agents: 8
-  freeze_person_rows: true
-  device: auto
-data:
-  root: /work/shared/data/eth-ucy
-  fold: null

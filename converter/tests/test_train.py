@@ -340,3 +340,18 @@ def test_the_neighbour_loss_configs_are_their_recipe_with_that_weight(config, ba
     _, plain = T.build_config(["--config", str(configs / base), "--out", "x", "--fold", fold])
     assert cfg == run
     assert cfg["train"]["neighbour_loss_weight"] == weight != plain["train"]["neighbour_loss_weight"]
+
+
+def test_a_config_base_is_read_first_and_a_cycle_is_an_error(tmp_path):
+    """`base: OTHER.yaml` (relative to the file) is merged under the file's own keys, section by
+    section; a chain of bases that comes back to a file stops with an error."""
+    (tmp_path / "a.yaml").write_text("train:\n  epochs: 7\n  lr: 0.5\nmodel:\n  d_model: 32\n")
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "b.yaml").write_text("base: ../a.yaml\ntrain:\n  lr: 0.25\n")
+    _, cfg = T.build_config(["--config", str(tmp_path / "sub" / "b.yaml"), "--out", "x", "--fold", "univ"])
+    assert (cfg["train"]["epochs"], cfg["train"]["lr"], cfg["model"]["d_model"]) == (7, 0.25, 32)
+    assert "base" not in cfg
+    (tmp_path / "c.yaml").write_text("base: d.yaml\n")
+    (tmp_path / "d.yaml").write_text("base: c.yaml\n")
+    with pytest.raises(SystemExit, match="base chain"):
+        T.build_config(["--config", str(tmp_path / "c.yaml"), "--out", "x", "--fold", "univ"])
