@@ -43,6 +43,9 @@ Options measured for issue 16 (weights/README.md has what each did):
   ``ema = d' ema + (1 - d') w`` after every optimizer step with ``d' = min(d, (1 + s) / (10 + s))``
   at step s; validation and ``best.pt`` then use the averaged weights (``last.pt`` keeps both,
   for ``--resume``). The averaged model is the same network, so export and the engine are unchanged;
+* ``train.frame_steps: [1, 2]``: each ETH-UCY training file is also read at twice the frame
+  interval (every other distinct frame, both offsets: ``frame_step_samples``), so that the
+  same scenes appear walked twice as fast per frame, neighbours at their true spacing;
 * ``model.prediction: offsets`` and ``model.canonical_heading: true`` (options of the
   reference model, ``model.ModelConfig``): the head's outputs as steps whose running sum is
   the path, and each scene rotated so that the primary's last observed step points along +x.
@@ -94,7 +97,7 @@ DEFAULTS = {
               "device": "auto", "warmup_steps": 0, "max_agents": 0, "freeze_person_rows": False,
               "neighbour_loss_weight": 0.0, "one_primary_per_window": False, "flip": False,
               "scale_range": None, "final_loss_weight": 0.0, "lr_schedule": "step", "lr_min_factor": 0.0,
-              "ema_decay": 0.0},
+              "ema_decay": 0.0, "frame_steps": [1]},
     "data": {"root": "/work/shared/data/eth-ucy", "fold": None, "train": None, "val": None, "test": None},
 }
 
@@ -180,15 +183,50 @@ def build_config(argv=None):
 
 # ---------------------------------------------------------------- data
 
-def load_train_samples(paths, mcfg, window_stride=1):
+def frame_step_samples(path, mcfg, step):
+    """Extra training samples of an ETH-UCY txt file or folder at ``step`` times the frame
+    interval: for each offset o < step, the rows of every step-th distinct frame starting at the
+    o-th are one more recording (named ``<file>@<step>.<o>``), windowed as data.py windows a file.
+    Its walkers cover ``step`` times the ground per frame, among real neighbours at real spacing
+    (where a speed scale would stretch the spacing too)."""
+    out = []
+    for f in D.txt_files(path):
+        rows = D.read_txt(f)
+        if rows.shape[0] == 0:
+            continue
+        _, f_idx = np.unique(rows[:, 0], return_inverse=True)
+        for o in range(step):
+            out.extend(D.windows_from_array(rows[f_idx % step == o], mcfg.t_obs, mcfg.t_pred,
+                                            mcfg.person_rows, f"{os.path.basename(f)}@{step}.{o}"))
+    return out
+
+
+def load_train_samples(paths, mcfg, window_stride=1, frame_steps=(1,)):
+    """Training samples of every comma-separated path. ``frame_steps`` (``train.frame_steps``,
+    default [1]): each step s > 1 adds ``frame_step_samples(path, mcfg, s)`` (ETH-UCY txt only);
+    1 is the recordings as they are and must be in the list."""
+    steps = [int(s) for s in frame_steps]
+    if 1 not in steps or any(s < 1 for s in steps) or len(set(steps)) != len(steps):
+        raise SystemExit(f"train.frame_steps must hold 1 and distinct steps >= 1, got {list(frame_steps)}")
     out = []
     for p in str(paths).split(","):
-        for s in D.load_samples(p.strip(), mcfg.t_obs, mcfg.t_pred, mcfg.person_rows):
+        p = p.strip()
+        for s in D.load_samples(p, mcfg.t_obs, mcfg.t_pred, mcfg.person_rows):
             if window_stride > 1:
                 w = int(s.source.rsplit(":", 1)[1]) if ":" in s.source else 0
                 if w % window_stride:
                     continue
             out.append(s)
+        for step in steps:
+            if step == 1:
+                continue
+            try:
+                ok = all(f.endswith(".txt") for f in D.txt_files(p))
+            except FileNotFoundError:
+                ok = False
+            if not ok:
+                raise SystemExit(f"train.frame_steps {steps}: {p} is not ETH-UCY .txt data")
+            out.extend(frame_step_samples(p, mcfg, step))
     return out
 
 
@@ -474,7 +512,7 @@ def main(argv=None):
         sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[milestone], gamma=float(tc["lr_decay"]))
 
     t_load = time.time()
-    train_s = load_train_samples(dc["train"], mcfg, int(tc["window_stride"]))
+    train_s = load_train_samples(dc["train"], mcfg, int(tc["window_stride"]), tc["frame_steps"])
     val_s = even_subset(D.load_samples(dc["val"], mcfg.t_obs, mcfg.t_pred, mcfg.person_rows), int(tc["max_val_samples"])) \
         if dc.get("val") else []
     cap = int(tc["max_agents"] or 0)

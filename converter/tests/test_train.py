@@ -355,3 +355,32 @@ def test_a_config_base_is_read_first_and_a_cycle_is_an_error(tmp_path):
     (tmp_path / "d.yaml").write_text("base: c.yaml\n")
     with pytest.raises(SystemExit, match="base chain"):
         T.build_config(["--config", str(tmp_path / "c.yaml"), "--out", "x", "--fold", "univ"])
+
+
+def test_frame_steps_add_the_recordings_at_twice_the_frame_interval(tmp_path):
+    """train.frame_steps [1, 2]: every other distinct frame of a file, both offsets, windowed as
+    data.py windows a file; its walkers move twice as far per frame; 1 must be in the list."""
+    folder = make_folder(tmp_path / "d", files=1, peds=4, frames=50)
+    mcfg = ModelConfig(preset="traj", t_obs=8, t_pred=12, d_model=16, num_heads=2,
+                       dim_feedforward=32, num_layers_local=1, num_layers_global=1, person_rows=32)
+    plain = T.load_train_samples(folder, mcfg)
+    both = T.load_train_samples(folder, mcfg, frame_steps=[1, 2])
+    extra = T.frame_step_samples(folder, mcfg, 2)
+    assert len(both) == len(plain) + len(extra) and len(extra) > 0
+    # 50 frames at step 2: two recordings of 25 frames, 25 - 20 + 1 windows each
+    assert sorted({s.source.rsplit(":", 1)[0] for s in extra}) == ["scene0.txt@2.0", "scene0.txt@2.1"]
+    assert len(T.window_groups(extra)) == 2 * (25 - 20 + 1)
+    rows = D.read_txt(os.path.join(folder, "scene0.txt"))
+    for s in extra:
+        o, w = s.source.split("@2.")[1].split(":")
+        pid = float(s.ids[0].split("-")[1])
+        frames = np.unique(rows[:, 0])[int(o)::2][int(w):int(w) + 20]
+        mine = rows[rows[:, 1] == pid]
+        want = np.array([mine[mine[:, 0] == f][0, 2:4] for f in frames])
+        np.testing.assert_array_equal(np.concatenate([s.trajectory[0], s.future]), want)
+    def step(ss):
+        return np.median([np.linalg.norm(np.diff(s.future, axis=0), axis=1).mean() for s in ss])
+    assert step(extra) == pytest.approx(2 * step(plain), rel=0.1)
+    for bad in ([2], [1, 0], [1, 1]):
+        with pytest.raises(SystemExit, match="frame_steps"):
+            T.load_train_samples(folder, mcfg, frame_steps=bad)
