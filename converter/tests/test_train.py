@@ -342,6 +342,22 @@ def test_the_neighbour_loss_configs_are_their_recipe_with_that_weight(config, ba
     assert cfg["train"]["neighbour_loss_weight"] == weight != plain["train"]["neighbour_loss_weight"]
 
 
+@pytest.mark.parametrize("config, base, fold", [
+    ("eth-ucy-neighbours-steps.yaml", "eth-ucy-neighbours.yaml", "zara1"),   # R25: the shipped zara1 file
+    ("eth-ucy-long-neighbours-steps.yaml", "eth-ucy-long-neighbours.yaml", "univ"),  # R25: the shipped univ file
+])
+def test_the_frame_step_configs_are_their_recipe_with_frame_steps_1_2(config, base, fold):
+    """converter/configs/*-steps.yaml are exactly what their runs used: their base recipe with
+    --set 'train.frame_steps=[1,2]'."""
+    configs = CONVERTER / "configs"
+    _, cfg = T.build_config(["--config", str(configs / config), "--out", "x", "--fold", fold])
+    _, run = T.build_config(["--config", str(configs / base), "--out", "x", "--fold", fold,
+                             "--set", "train.frame_steps=[1,2]"])
+    _, plain = T.build_config(["--config", str(configs / base), "--out", "x", "--fold", fold])
+    assert cfg == run
+    assert cfg["train"]["frame_steps"] == [1, 2] != plain["train"]["frame_steps"]
+
+
 def test_a_config_base_is_read_first_and_a_cycle_is_an_error(tmp_path):
     """`base: OTHER.yaml` (relative to the file) is merged under the file's own keys, section by
     section; a chain of bases that comes back to a file stops with an error."""
