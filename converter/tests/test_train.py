@@ -325,37 +325,23 @@ def test_the_long_config_is_the_aug_recipe_over_120_epochs():
     assert long["train"]["epochs"] == 120
 
 
-@pytest.mark.parametrize("config, base, fold, weight", [
-    ("eth-ucy-primary.yaml", "eth-ucy-canonical.yaml", "eth", 0.0),       # R20: the loss on the primary alone
-    ("eth-ucy-neighbours.yaml", "eth-ucy-canonical.yaml", "zara1", 2.0),  # R21: the shipped zara1 file
-    ("eth-ucy-long-neighbours.yaml", "eth-ucy-long.yaml", "univ", 2.0),   # R22: the long recipe, weight 2
+@pytest.mark.parametrize("config, base, fold, key, value", [
+    ("eth-ucy-primary.yaml", "eth-ucy-canonical.yaml", "eth", "neighbour_loss_weight", 0.0),       # R20
+    ("eth-ucy-neighbours.yaml", "eth-ucy-canonical.yaml", "zara1", "neighbour_loss_weight", 2.0),  # R21
+    ("eth-ucy-long-neighbours.yaml", "eth-ucy-long.yaml", "univ", "neighbour_loss_weight", 2.0),   # R22
+    ("eth-ucy-neighbours-steps.yaml", "eth-ucy-neighbours.yaml", "zara1", "frame_steps", [1, 2]),  # R25: zara1's file
+    ("eth-ucy-long-neighbours-steps.yaml", "eth-ucy-long-neighbours.yaml", "univ", "frame_steps", [1, 2]),  # R25: univ's
 ])
-def test_the_neighbour_loss_configs_are_their_recipe_with_that_weight(config, base, fold, weight):
-    """converter/configs/eth-ucy-primary.yaml, eth-ucy-neighbours.yaml and eth-ucy-long-neighbours.yaml
-    are exactly what their runs used: their base recipe with --set train.neighbour_loss_weight=W."""
+def test_the_one_line_configs_are_their_base_recipe_with_that_setting(config, base, fold, key, value):
+    """The configs that are a base recipe plus one training setting (the other agents' loss weight,
+    train.frame_steps) are exactly what their runs used: the base with --set train.KEY=VALUE."""
     configs = CONVERTER / "configs"
     _, cfg = T.build_config(["--config", str(configs / config), "--out", "x", "--fold", fold])
     _, run = T.build_config(["--config", str(configs / base), "--out", "x", "--fold", fold,
-                             "--set", f"train.neighbour_loss_weight={weight}"])
+                             "--set", f"train.{key}={value}"])
     _, plain = T.build_config(["--config", str(configs / base), "--out", "x", "--fold", fold])
     assert cfg == run
-    assert cfg["train"]["neighbour_loss_weight"] == weight != plain["train"]["neighbour_loss_weight"]
-
-
-@pytest.mark.parametrize("config, base, fold", [
-    ("eth-ucy-neighbours-steps.yaml", "eth-ucy-neighbours.yaml", "zara1"),   # R25: the shipped zara1 file
-    ("eth-ucy-long-neighbours-steps.yaml", "eth-ucy-long-neighbours.yaml", "univ"),  # R25: the shipped univ file
-])
-def test_the_frame_step_configs_are_their_recipe_with_frame_steps_1_2(config, base, fold):
-    """converter/configs/*-steps.yaml are exactly what their runs used: their base recipe with
-    --set 'train.frame_steps=[1,2]'."""
-    configs = CONVERTER / "configs"
-    _, cfg = T.build_config(["--config", str(configs / config), "--out", "x", "--fold", fold])
-    _, run = T.build_config(["--config", str(configs / base), "--out", "x", "--fold", fold,
-                             "--set", "train.frame_steps=[1,2]"])
-    _, plain = T.build_config(["--config", str(configs / base), "--out", "x", "--fold", fold])
-    assert cfg == run
-    assert cfg["train"]["frame_steps"] == [1, 2] != plain["train"]["frame_steps"]
+    assert cfg["train"][key] == value != plain["train"][key]
 
 
 def test_a_config_base_is_read_first_and_a_cycle_is_an_error(tmp_path):
