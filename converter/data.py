@@ -169,6 +169,18 @@ def txt_files(path: str) -> List[str]:
     return [path]
 
 
+def frame_step_offsets(frames: np.ndarray, step: int) -> np.ndarray:
+    """For each row's frame number, its offset o < ``step`` when a recording is read at ``step``
+    times its frame interval: the o-th, (o + step)-th, (o + 2 step)-th ... distinct frames (in
+    increasing order) are the recording read from offset o. The rows of one offset are one more
+    recording, walked ``step`` times as far per frame (``train.frame_steps``,
+    ``converter/resample.py``)."""
+    if int(step) != step or step < 1:
+        raise ValueError(f"a frame step must be an integer >= 1, got {step!r}")
+    _, f_idx = np.unique(np.asarray(frames, dtype=np.float64), return_inverse=True)
+    return f_idx.reshape(-1) % int(step)
+
+
 def check_caps(neighbours: Optional[int] = None, radius: Optional[float] = None):
     """``(neighbours, radius)`` validated: K an integer >= 0, M a finite number > 0 (or None)."""
     if neighbours is not None:

@@ -194,9 +194,9 @@ def frame_step_samples(path, mcfg, step):
         rows = D.read_txt(f)
         if rows.shape[0] == 0:
             continue
-        _, f_idx = np.unique(rows[:, 0], return_inverse=True)
+        offset = D.frame_step_offsets(rows[:, 0], step)
         for o in range(step):
-            out.extend(D.windows_from_array(rows[f_idx % step == o], mcfg.t_obs, mcfg.t_pred,
+            out.extend(D.windows_from_array(rows[offset == o], mcfg.t_obs, mcfg.t_pred,
                                             mcfg.person_rows, f"{os.path.basename(f)}@{step}.{o}"))
     return out
 
@@ -205,18 +205,22 @@ def load_train_samples(paths, mcfg, window_stride=1, frame_steps=(1,)):
     """Training samples of every comma-separated path. ``frame_steps`` (``train.frame_steps``,
     default [1]): each step s > 1 adds ``frame_step_samples(path, mcfg, s)`` (ETH-UCY txt only);
     1 is the recordings as they are and must be in the list."""
-    steps = [int(s) for s in frame_steps]
+    if not isinstance(frame_steps, (list, tuple)) or not all(
+            isinstance(s, int) and not isinstance(s, bool) for s in frame_steps):
+        raise SystemExit(f"train.frame_steps must be a list of integers such as [1, 2], got {frame_steps!r}")
+    steps = list(frame_steps)
     if 1 not in steps or any(s < 1 for s in steps) or len(set(steps)) != len(steps):
-        raise SystemExit(f"train.frame_steps must hold 1 and distinct steps >= 1, got {list(frame_steps)}")
+        raise SystemExit(f"train.frame_steps must hold 1 and distinct steps >= 1, got {steps}")
+
+    def kept(s):
+        # train.window_stride keeps every stride-th window start of each recording, those read
+        # at a frame step included (their sources end in ":<window>" too)
+        return window_stride <= 1 or ":" not in s.source or int(s.source.rsplit(":", 1)[1]) % window_stride == 0
+
     out = []
     for p in str(paths).split(","):
         p = p.strip()
-        for s in D.load_samples(p, mcfg.t_obs, mcfg.t_pred, mcfg.person_rows):
-            if window_stride > 1:
-                w = int(s.source.rsplit(":", 1)[1]) if ":" in s.source else 0
-                if w % window_stride:
-                    continue
-            out.append(s)
+        out.extend(s for s in D.load_samples(p, mcfg.t_obs, mcfg.t_pred, mcfg.person_rows) if kept(s))
         for step in steps:
             if step == 1:
                 continue
@@ -226,7 +230,7 @@ def load_train_samples(paths, mcfg, window_stride=1, frame_steps=(1,)):
                 ok = False
             if not ok:
                 raise SystemExit(f"train.frame_steps {steps}: {p} is not ETH-UCY .txt data")
-            out.extend(frame_step_samples(p, mcfg, step))
+            out.extend(s for s in frame_step_samples(p, mcfg, step) if kept(s))
     return out
 
 

@@ -383,6 +383,43 @@ def test_frame_steps_add_the_recordings_at_twice_the_frame_interval(tmp_path):
     def step(ss):
         return np.median([np.linalg.norm(np.diff(s.future, axis=0), axis=1).mean() for s in ss])
     assert step(extra) == pytest.approx(2 * step(plain), rel=0.1)
-    for bad in ([2], [1, 0], [1, 1]):
+    for bad in ([2], [1, 0], [1, 1], 2, [1, 2.0], "1,2"):
         with pytest.raises(SystemExit, match="frame_steps"):
             T.load_train_samples(folder, mcfg, frame_steps=bad)
+    # train.window_stride thins the windows read at a frame step as it thins the others
+    thin = T.load_train_samples(folder, mcfg, window_stride=2, frame_steps=[1, 2])
+    assert sorted(s.source for s in thin) == sorted(
+        s.source for s in both if int(s.source.rsplit(":", 1)[1]) % 2 == 0)
+    assert any("@2." in s.source for s in thin)
+
+
+def test_resample_writes_the_frame_step_recordings_as_txt(tmp_path, capsys):
+    """converter/resample.py --step 2 writes NAME@2.o.txt with the original lines of every other
+    distinct frame; read back with data.py they are exactly train.frame_steps' extra windows."""
+    import resample as RS
+    folder = make_folder(tmp_path / "d", files=2, peds=4, frames=47)
+    mcfg = ModelConfig(preset="traj", t_obs=8, t_pred=12, d_model=16, num_heads=2,
+                       dim_feedforward=32, num_layers_local=1, num_layers_global=1, person_rows=32)
+    out = tmp_path / "out"
+    assert RS.main(["--step", "2", folder, str(out)]) == 0
+    assert sorted(os.listdir(out)) == ["scene0@2.0.txt", "scene0@2.1.txt", "scene1@2.0.txt", "scene1@2.1.txt"]
+    lines_in = sorted(ln for k in (0, 1) for ln in open(os.path.join(folder, f"scene{k}.txt")))
+    lines_out = sorted(ln for f in os.listdir(out) for ln in open(out / f))
+    assert lines_out == lines_in and capsys.readouterr().out.strip() == f"files=4 lines={len(lines_in)}"
+    extra = T.frame_step_samples(folder, mcfg, 2)
+    for k in (0, 1):
+        for o in (0, 1):
+            back = D.load_eth_ucy(str(out / f"scene{k}@2.{o}.txt"), 8, 12, max_agents=32)
+            mine = [s for s in extra if s.source.startswith(f"scene{k}.txt@2.{o}:")]
+            assert len(back) == len(mine) > 0
+            for a, b in zip(back, mine):
+                assert a.ids == b.ids and a.source.split(":")[1] == b.source.split(":")[1]
+                np.testing.assert_array_equal(a.trajectory, b.trajectory)
+                np.testing.assert_array_equal(a.future, b.future)
+    frames = sorted({float(ln.split()[0]) for ln in open(out / "scene0@2.1.txt")})
+    assert frames == sorted({float(ln.split()[0]) for ln in open(os.path.join(folder, "scene0.txt"))})[1::2]
+    (tmp_path / "bad.txt").write_text("0 1 2.0\n")
+    for argv in (["--step", "1", folder, str(out)], ["--step", "2", str(tmp_path / "none"), str(out)],
+                 ["--step", "2", str(tmp_path / "bad.txt"), str(out)]):
+        assert RS.main(argv) == 2
+        assert capsys.readouterr().err.startswith("error: ")
