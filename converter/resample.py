@@ -17,15 +17,14 @@ import argparse
 import os
 import sys
 
-import numpy as np
-
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import data as D  # noqa: E402
 
 
-def resample(src: str, out_dir: str, step: int) -> list[str]:
-    """Write every ``NAME@step.o.txt`` of the txt files of ``src`` into ``out_dir``; the paths."""
+def resample(src: str, out_dir: str, step: int) -> tuple[list[str], int]:
+    """Write every ``NAME@step.o.txt`` of the txt files of ``src`` into ``out_dir``; the paths
+    and the number of lines written."""
     if step < 2:
         raise ValueError(f"--step must be an integer >= 2 (1 is the recording itself), got {step}")
     files = D.txt_files(src)
@@ -33,20 +32,20 @@ def resample(src: str, out_dir: str, step: int) -> list[str]:
     if bad:
         raise ValueError(f"{bad[0]}: not an ETH-UCY .txt file")
     os.makedirs(out_dir, exist_ok=True)
-    written = []
+    written, n_lines = [], 0
     for f in files:
         with open(f) as fh:
             lines = [ln for ln in fh if ln.split()]
-        frames = np.asarray(D.read_txt(f)[:, 0])  # also checks every line has four numbers
-        offset = D.frame_step_offsets(frames, step) if lines else np.zeros(0, dtype=int)
+        offset = D.frame_step_offsets(D.read_txt(f)[:, 0], step)  # read_txt checks every line
         stem = os.path.basename(f)[:-len(".txt")]
         for o in range(step):
             path = os.path.join(out_dir, f"{stem}@{step}.{o}.txt")
+            mine = [ln if ln.endswith("\n") else ln + "\n" for ln, k in zip(lines, offset) if k == o]
             with open(path, "w") as out:
-                out.writelines(ln if ln.endswith("\n") else ln + "\n"
-                               for ln, k in zip(lines, offset) if k == o)
+                out.writelines(mine)
             written.append(path)
-    return written
+            n_lines += len(mine)
+    return written, n_lines
 
 
 def main(argv=None) -> int:
@@ -56,15 +55,11 @@ def main(argv=None) -> int:
     ap.add_argument("out", help="the folder to write NAME@STEP.O.txt into")
     args = ap.parse_args(argv)
     try:
-        paths = resample(args.src, args.out, args.step)
+        paths, n_lines = resample(args.src, args.out, args.step)
     except (ValueError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    n = 0
-    for p in paths:
-        with open(p) as fh:
-            n += sum(1 for _ in fh)
-    print(f"files={len(paths)} lines={n}")
+    print(f"files={len(paths)} lines={n_lines}")
     return 0
 
 
