@@ -46,6 +46,9 @@ Options measured for issue 16 (weights/README.md has what each did):
 * ``train.frame_steps: [1, 2]``: each ETH-UCY training file is also read at twice the frame
   interval (every other distinct frame, both offsets: ``frame_step_samples``), so that the
   same scenes appear walked twice as fast per frame, neighbours at their true spacing;
+* ``train.time_reverse: true``: every ETH-UCY training recording (at each of the frame steps) is
+  also read played backwards, its frame numbers negated, so each window's future is the past of
+  the same walkers (twice the windows; ``train.max_samples_per_epoch`` keeps an epoch's length);
 * ``model.prediction: offsets`` and ``model.canonical_heading: true`` (options of the
   reference model, ``model.ModelConfig``): the head's outputs as steps whose running sum is
   the path, and each scene rotated so that the primary's last observed step points along +x.
@@ -97,7 +100,7 @@ DEFAULTS = {
               "device": "auto", "warmup_steps": 0, "max_agents": 0, "freeze_person_rows": False,
               "neighbour_loss_weight": 0.0, "one_primary_per_window": False, "flip": False,
               "scale_range": None, "final_loss_weight": 0.0, "lr_schedule": "step", "lr_min_factor": 0.0,
-              "ema_decay": 0.0, "frame_steps": [1]},
+              "ema_decay": 0.0, "frame_steps": [1], "time_reverse": False},
     "data": {"root": "/work/shared/data/eth-ucy", "fold": None, "train": None, "val": None, "test": None},
 }
 
@@ -183,12 +186,17 @@ def build_config(argv=None):
 
 # ---------------------------------------------------------------- data
 
-def frame_step_samples(path, mcfg, step):
+def frame_step_samples(path, mcfg, step, reverse=False):
     """Extra training samples of an ETH-UCY txt file or folder at ``step`` times the frame
     interval: for each offset o < step, the rows of every step-th distinct frame starting at the
     o-th are one more recording (named ``<file>@<step>.<o>``), windowed as data.py windows a file.
     Its walkers cover ``step`` times the ground per frame, among real neighbours at real spacing
-    (where a speed scale would stretch the spacing too)."""
+    (where a speed scale would stretch the spacing too).
+
+    With ``reverse`` (``train.time_reverse``), each of those recordings is played backwards
+    instead: its frame numbers negated, so every window's observed frames are the later ones and
+    its future the earlier ones (named ``<file>~rev``, or ``<file>@<step>.<o>~rev``; at step 1
+    the file itself, backwards)."""
     out = []
     for f in D.txt_files(path):
         rows = D.read_txt(f)
@@ -196,15 +204,22 @@ def frame_step_samples(path, mcfg, step):
             continue
         offset = D.frame_step_offsets(rows[:, 0], step)
         for o in range(step):
-            out.extend(D.windows_from_array(rows[offset == o], mcfg.t_obs, mcfg.t_pred,
-                                            mcfg.person_rows, f"{os.path.basename(f)}@{step}.{o}"))
+            part = rows[offset == o]
+            name = os.path.basename(f) if step == 1 else f"{os.path.basename(f)}@{step}.{o}"
+            if reverse:
+                part = part.copy()
+                part[:, 0] = -part[:, 0]
+                name += "~rev"
+            out.extend(D.windows_from_array(part, mcfg.t_obs, mcfg.t_pred, mcfg.person_rows, name))
     return out
 
 
-def load_train_samples(paths, mcfg, window_stride=1, frame_steps=(1,)):
+def load_train_samples(paths, mcfg, window_stride=1, frame_steps=(1,), time_reverse=False):
     """Training samples of every comma-separated path. ``frame_steps`` (``train.frame_steps``,
     default [1]): each step s > 1 adds ``frame_step_samples(path, mcfg, s)`` (ETH-UCY txt only);
-    1 is the recordings as they are and must be in the list."""
+    1 is the recordings as they are and must be in the list. ``time_reverse``
+    (``train.time_reverse``): every recording so read, at each of those steps, is added again
+    played backwards (``frame_step_samples(..., reverse=True)``; ETH-UCY txt only)."""
     if not isinstance(frame_steps, (list, tuple)) or not all(
             isinstance(s, int) and not isinstance(s, bool) for s in frame_steps):
         raise SystemExit(f"train.frame_steps must be a list of integers such as [1, 2], got {frame_steps!r}")
@@ -217,20 +232,27 @@ def load_train_samples(paths, mcfg, window_stride=1, frame_steps=(1,)):
         # at a frame step included (their sources end in ":<window>" too)
         return window_stride <= 1 or ":" not in s.source or int(s.source.rsplit(":", 1)[1]) % window_stride == 0
 
+    if not isinstance(time_reverse, bool):
+        raise SystemExit(f"train.time_reverse must be true or false, got {time_reverse!r}")
     out = []
     for p in str(paths).split(","):
         p = p.strip()
         out.extend(s for s in D.load_samples(p, mcfg.t_obs, mcfg.t_pred, mcfg.person_rows) if kept(s))
+        if steps == [1] and not time_reverse:
+            continue
+        try:
+            ok = all(f.endswith(".txt") for f in D.txt_files(p))
+        except FileNotFoundError:
+            ok = False
+        if not ok:
+            what = f"train.frame_steps {steps}" if steps != [1] else "train.time_reverse"
+            raise SystemExit(f"{what}: {p} is not ETH-UCY .txt data")
         for step in steps:
-            if step == 1:
-                continue
-            try:
-                ok = all(f.endswith(".txt") for f in D.txt_files(p))
-            except FileNotFoundError:
-                ok = False
-            if not ok:
-                raise SystemExit(f"train.frame_steps {steps}: {p} is not ETH-UCY .txt data")
-            out.extend(s for s in frame_step_samples(p, mcfg, step) if kept(s))
+            if step > 1:
+                out.extend(s for s in frame_step_samples(p, mcfg, step) if kept(s))
+        if time_reverse:
+            for step in steps:
+                out.extend(s for s in frame_step_samples(p, mcfg, step, reverse=True) if kept(s))
     return out
 
 
@@ -516,7 +538,8 @@ def main(argv=None):
         sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[milestone], gamma=float(tc["lr_decay"]))
 
     t_load = time.time()
-    train_s = load_train_samples(dc["train"], mcfg, int(tc["window_stride"]), tc["frame_steps"])
+    train_s = load_train_samples(dc["train"], mcfg, int(tc["window_stride"]), tc["frame_steps"],
+                                 tc["time_reverse"])
     val_s = even_subset(D.load_samples(dc["val"], mcfg.t_obs, mcfg.t_pred, mcfg.person_rows), int(tc["max_val_samples"])) \
         if dc.get("val") else []
     cap = int(tc["max_agents"] or 0)

@@ -395,6 +395,59 @@ def test_frame_steps_add_the_recordings_at_twice_the_frame_interval(tmp_path):
     assert any("@2." in s.source for s in thin)
 
 
+def test_time_reverse_adds_every_recording_played_backwards(tmp_path):
+    """train.time_reverse: each recording (at every frame step) is added again backwards; a
+    reversed window of a walker is that walker's forward window of the same frames, read from
+    its end; window_stride thins them too; anything but a bool is a clear error."""
+    folder = make_folder(tmp_path / "d", files=1, peds=4, frames=50)
+    mcfg = ModelConfig(preset="traj", t_obs=8, t_pred=12, d_model=16, num_heads=2,
+                       dim_feedforward=32, num_layers_local=1, num_layers_global=1, person_rows=32)
+    plain = T.load_train_samples(folder, mcfg)
+    steps = T.load_train_samples(folder, mcfg, frame_steps=[1, 2])
+    rev = T.load_train_samples(folder, mcfg, time_reverse=True)
+    both = T.load_train_samples(folder, mcfg, frame_steps=[1, 2], time_reverse=True)
+    back = [s for s in rev if "~rev" in s.source]
+    assert len(rev) == 2 * len(plain) and len(back) == len(plain) > 0
+    assert sorted({s.source.rsplit(":", 1)[0] for s in back}) == ["scene0.txt~rev"]
+    assert sorted({s.source.rsplit(":", 1)[0] for s in both if "~rev" in s.source}) == [
+        "scene0.txt@2.0~rev", "scene0.txt@2.1~rev", "scene0.txt~rev"]
+    assert len(both) == 2 * len(steps)
+    rows = D.read_txt(os.path.join(folder, "scene0.txt"))
+    frames = np.unique(rows[:, 0])
+    for s in [s for s in both if "~rev" in s.source]:
+        src, w = s.source.rsplit(":", 1)
+        fr = frames if "@2." not in src else frames[int(src.split("@2.")[1][0])::2]
+        window = fr[::-1][int(w):int(w) + 20]          # the recording's frames, latest first
+        pid = float(s.ids[0].split("-")[1])
+        mine = rows[rows[:, 1] == pid]
+        want = np.array([mine[mine[:, 0] == f][0, 2:4] for f in window])
+        np.testing.assert_array_equal(np.concatenate([s.trajectory[0], s.future]), want)
+    # a backwards window of a straight walker heads the other way
+    fwd = {(s.source.split(":")[0], s.ids[0]): s for s in plain}
+    s = back[0]
+    d_back = s.future[-1] - s.trajectory[0][-1]
+    d_fwd = next(v for k, v in fwd.items() if k[1] == s.ids[0])
+    assert np.dot(d_back, d_fwd.future[-1] - d_fwd.trajectory[0][-1]) < 0
+    thin = T.load_train_samples(folder, mcfg, window_stride=2, time_reverse=True)
+    assert sorted(x.source for x in thin) == sorted(
+        x.source for x in rev if int(x.source.rsplit(":", 1)[1]) % 2 == 0)
+    for bad in (1, "true", None):
+        with pytest.raises(SystemExit, match="time_reverse"):
+            T.load_train_samples(folder, mcfg, time_reverse=bad)
+    (tmp_path / "x.ndjson").write_text("")
+    with pytest.raises(SystemExit, match="time_reverse: .* is not ETH-UCY"):
+        T.load_train_samples(str(tmp_path / "x.ndjson"), mcfg, time_reverse=True)
+
+
+def test_time_reverse_runs_in_the_trainer(tmp_path, tiny_data, capsys):
+    """--set train.time_reverse=true reaches the trainer: twice the training samples."""
+    run_train(tmp_path / "a", tiny_data, "--epochs", "1")
+    run_train(tmp_path / "b", tiny_data, "--epochs", "1", "--set", "train.time_reverse=true")
+    counts = [int(ln.split("train samples ")[1].split()[0])
+              for ln in capsys.readouterr().out.splitlines() if ln.startswith("train samples ")]
+    assert len(counts) == 2 and counts[1] == 2 * counts[0] > 0
+
+
 def test_resample_writes_the_frame_step_recordings_as_txt(tmp_path, capsys):
     """converter/resample.py --step 2 writes NAME@2.o.txt with the original lines of every other
     distinct frame; read back with data.py they are exactly train.frame_steps' extra windows."""
