@@ -332,7 +332,8 @@ def test_the_long_config_is_the_aug_recipe_over_120_epochs():
     ("eth-ucy-neighbours-steps.yaml", "eth-ucy-neighbours.yaml", "zara1", "frame_steps", [1, 2]),  # R25: zara1's file
     ("eth-ucy-long-neighbours-steps.yaml", "eth-ucy-long-neighbours.yaml", "univ", "frame_steps", [1, 2]),  # R25: univ's
     ("eth-ucy-canonical-steps.yaml", "eth-ucy-canonical.yaml", "eth", "frame_steps", [1, 2]),  # R26: eth's file
-    ("eth-ucy-aug-steps.yaml", "eth-ucy-aug.yaml", "hotel", "frame_steps", [1, 2]),  # R26: hotel's and zara2's
+    ("eth-ucy-aug-steps.yaml", "eth-ucy-aug.yaml", "hotel", "frame_steps", [1, 2]),  # R26: hotel's and zara2's before R27
+    ("eth-ucy-long-steps.yaml", "eth-ucy-long.yaml", "zara2", "frame_steps", [1, 2]),  # R27: hotel's and zara2's
 ])
 def test_the_one_line_configs_are_their_base_recipe_with_that_setting(config, base, fold, key, value):
     """The configs that are a base recipe plus one training setting (the other agents' loss weight,
