@@ -424,11 +424,9 @@ def test_time_reverse_adds_every_recording_played_backwards(tmp_path):
         want = np.array([mine[mine[:, 0] == f][0, 2:4] for f in window])
         np.testing.assert_array_equal(np.concatenate([s.trajectory[0], s.future]), want)
     # a backwards window of a straight walker heads the other way
-    fwd = {(s.source.split(":")[0], s.ids[0]): s for s in plain}
     s = back[0]
-    d_back = s.future[-1] - s.trajectory[0][-1]
-    d_fwd = next(v for k, v in fwd.items() if k[1] == s.ids[0])
-    assert np.dot(d_back, d_fwd.future[-1] - d_fwd.trajectory[0][-1]) < 0
+    f = next(x for x in plain if x.ids[0] == s.ids[0])
+    assert np.dot(s.future[-1] - s.trajectory[0][-1], f.future[-1] - f.trajectory[0][-1]) < 0
     thin = T.load_train_samples(folder, mcfg, window_stride=2, time_reverse=True)
     assert sorted(x.source for x in thin) == sorted(
         x.source for x in rev if int(x.source.rsplit(":", 1)[1]) % 2 == 0)
