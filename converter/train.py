@@ -49,6 +49,13 @@ Options measured for issue 16 (weights/README.md has what each did):
 * ``train.time_reverse: true``: every ETH-UCY training recording (at each of the frame steps) is
   also read played backwards, its frame numbers negated, so each window's future is the past of
   the same walkers (twice the windows; ``train.max_samples_per_epoch`` keeps an epoch's length);
+* ``train.teachers: [W, ...]`` and ``train.distill_weight`` a (0 < a <= 1): distillation. The
+  teachers (weights files or trainer checkpoints of earlier runs, run in eval mode without
+  gradients) see each training batch exactly as the student does, after every augmentation,
+  and the mean of their predictions is a second target: the loss is (1 - a) x the loss against
+  the true futures + a x the same loss against the teachers' mean (the same agents and weights;
+  ``distillation_target``). The student is an ordinary model of its own config, so export and
+  the engine are unchanged; only training costs one teacher forward per teacher and batch;
 * ``model.prediction: offsets`` and ``model.canonical_heading: true`` (options of the
   reference model, ``model.ModelConfig``): the head's outputs as steps whose running sum is
   the path, and each scene rotated so that the primary's last observed step points along +x.
@@ -100,7 +107,8 @@ DEFAULTS = {
               "device": "auto", "warmup_steps": 0, "max_agents": 0, "freeze_person_rows": False,
               "neighbour_loss_weight": 0.0, "one_primary_per_window": False, "flip": False,
               "scale_range": None, "final_loss_weight": 0.0, "lr_schedule": "step", "lr_min_factor": 0.0,
-              "ema_decay": 0.0, "frame_steps": [1], "time_reverse": False},
+              "ema_decay": 0.0, "frame_steps": [1], "time_reverse": False, "teachers": [],
+              "distill_weight": 0.0},
     "data": {"root": "/work/shared/data/eth-ucy", "fold": None, "train": None, "val": None, "test": None},
 }
 
@@ -404,6 +412,55 @@ def all_agent_loss(pred, target, known, weight, final_weight=0.0):
     return (err * w).sum() / w.sum()
 
 
+def load_teachers(paths, weight, mcfg, device):
+    """The eval-mode, frozen teacher models of ``train.teachers`` (checked against the student's
+    config), or [] when distillation is off; ``weight`` is ``train.distill_weight``."""
+    if paths is None:
+        paths = []
+    if isinstance(paths, str) or not isinstance(paths, (list, tuple)) \
+            or not all(isinstance(p, str) for p in paths):
+        raise SystemExit(f"train.teachers must be a list of weights or checkpoint paths, not {paths!r}")
+    if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not 0.0 <= float(weight) <= 1.0 \
+            or math.isnan(float(weight)):
+        raise SystemExit(f"train.distill_weight must be a number in [0, 1], not {weight!r}")
+    if bool(paths) != (float(weight) > 0):
+        raise SystemExit("train.teachers and train.distill_weight > 0 go together: "
+                         f"{len(paths)} teacher(s) with distill_weight {weight}")
+    teachers = []
+    for p in paths:
+        if not os.path.isfile(p):
+            raise SystemExit(f"train.teachers: {p}: no such file")
+        try:
+            t, tcfg = E.load_model(p, str(device))
+        except Exception as e:  # a bad file is the user's error, not a traceback
+            raise SystemExit(f"train.teachers: {p}: {e}")
+        for key in ("preset", "t_obs", "t_pred"):
+            if getattr(tcfg, key) != getattr(mcfg, key):
+                raise SystemExit(f"train.teachers: {p} has {key} {getattr(tcfg, key)!r}, "
+                                 f"the student {getattr(mcfg, key)!r}")
+        for q in t.parameters():
+            q.requires_grad_(False)
+        teachers.append(t)
+    return teachers
+
+
+def distillation_target(teachers, inputs, mask, target, known):
+    """The teachers' mean prediction of a batch, as a target shaped like ``target``.
+
+    ``inputs``, ``mask`` are the student's (after augmentation); with ``known`` (all-agent loss)
+    every agent's prediction, and where an agent's future is unknown (its loss weight is 0) the
+    true target is kept, so that padded rows stay finite.
+    """
+    import torch
+    with torch.no_grad():
+        out = torch.stack([t(inputs, mask, all_agents=known is not None).float() for t in teachers]).mean(0)
+    if known is None:
+        return out
+    keep = known.clone()
+    keep[:, 0] = True
+    return torch.where(keep[:, :, None, None], out, target)
+
+
 def epoch_batches(n_samples, subset_n, epoch, seed, rank, world, batch_size, bucket, sizes, groups=None):
     """This rank's batches (lists of sample indices) for an epoch; deterministic in (seed, epoch).
 
@@ -537,6 +594,10 @@ def main(argv=None):
     else:
         sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[milestone], gamma=float(tc["lr_decay"]))
 
+    teachers = load_teachers(tc.get("teachers"), tc.get("distill_weight") or 0.0, mcfg, device)
+    distill_w = float(tc.get("distill_weight") or 0.0)
+    if teachers:
+        log(f"distillation: {len(teachers)} teacher(s), weight {distill_w}")
     t_load = time.time()
     train_s = load_train_samples(dc["train"], mcfg, int(tc["window_stride"]), tc["frame_steps"],
                                  tc["time_reverse"])
@@ -631,10 +692,14 @@ def main(argv=None):
             mask, target = mask.to(device), target.to(device)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=use_bf16):
                 pred = net(inputs, mask, all_agents=known is not None)
-            if known is None:
-                loss = l2_loss(pred, target, final_w)
-            else:
-                loss = all_agent_loss(pred, target, known, neighbour_w, final_w)
+            def batch_loss(tgt):
+                if known is None:
+                    return l2_loss(pred, tgt, final_w)
+                return all_agent_loss(pred, tgt, known, neighbour_w, final_w)
+            loss = batch_loss(target)
+            if teachers:
+                soft = distillation_target(teachers, inputs, mask, target, known)
+                loss = (1.0 - distill_w) * loss + distill_w * batch_loss(soft)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(model.parameters(), float(tc["grad_clip"]))

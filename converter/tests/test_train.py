@@ -477,3 +477,77 @@ def test_resample_writes_the_frame_step_recordings_as_txt(tmp_path, capsys):
                  ["--step", "2", str(tmp_path / "bad.txt"), str(out)]):
         assert RS.main(argv) == 2
         assert capsys.readouterr().err.startswith("error: ")
+
+
+def _losses(out):
+    return [float(ln.split("train_loss ")[1].split()[0]) for ln in out.splitlines() if " train_loss " in ln]
+
+
+@pytest.mark.parametrize("loss_set", [[], ["--set", "train.neighbour_loss_weight=1.0",
+                                           "--set", "train.one_primary_per_window=true"]],
+                         ids=["primary-loss", "all-agent-loss"])
+def test_distillation_blends_the_loss_against_the_teachers_mean(tmp_path, tiny_data, capsys, loss_set):
+    """With lr 0 the student stays at its initial weights. A teacher holding those same weights,
+    seeing every batch as the student does (rotation, flip, scale included), predicts exactly what
+    the student does, so the distillation half of the loss is 0: distill_weight 0.5 logs half the
+    plain run's loss and 1.0 logs 0. A teacher shown the batch before augmentation would not."""
+    common = ["--epochs", "1", "--seed", "3", "--set", "train.lr=0", "--set", "model.dropout=0",
+              "--set", "model.meta_mask_rate=0", "--set", "model.modality_mask_rate=0",
+              "--set", "train.flip=true", "--set", "train.scale_range=[0.8,1.25]", *loss_set]
+    plain = run_train(tmp_path / "plain", tiny_data, *common)
+    (plain_loss,) = _losses(capsys.readouterr().out)
+    assert plain_loss > 0.05
+    teacher = str(plain / "best.pt")
+    for w, expect in ((0.5, 0.5 * plain_loss), (1.0, 0.0)):
+        run_train(tmp_path / f"w{w}", tiny_data, *common, "--set", f"train.teachers=[{teacher}, {teacher}]",
+                  "--set", f"train.distill_weight={w}")
+        out = capsys.readouterr().out
+        assert "distillation: 2 teacher(s)" in out
+        (loss,) = _losses(out)
+        assert abs(loss - expect) <= 1.5e-4, (w, loss, expect)
+
+
+def test_distillation_target_is_the_teachers_mean_and_keeps_unknown_rows():
+    torch.manual_seed(0)
+    cfg = ModelConfig(preset="traj", t_obs=8, t_pred=12, d_model=16, num_heads=2, dim_feedforward=32,
+                      num_layers_local=1, num_layers_global=1, person_rows=32)
+    a, b = SocialTransmotion(cfg).eval(), SocialTransmotion(cfg).eval()
+    traj = torch.randn(2, 3, 8, 2)
+    inputs, mask = {"trajectory": traj}, \
+        torch.tensor([[True, True, True], [True, True, False]])
+    with torch.no_grad():
+        pa, pb = a(inputs, mask, all_agents=True), b(inputs, mask, all_agents=True)
+        qa, qb = a(inputs, mask), b(inputs, mask)
+    target = torch.full((2, 3, 12, 2), 7.0)
+    known = torch.tensor([[False, True, False], [False, False, False]])
+    got = T.distillation_target([a, b], inputs, mask, target, known)
+    want = target.clone()
+    for bi, ai in ((0, 0), (0, 1), (1, 0)):   # the primaries always, agent 1 of scene 0 (known)
+        want[bi, ai] = (pa[bi, ai] + pb[bi, ai]) / 2
+    torch.testing.assert_close(got, want)
+    torch.testing.assert_close(T.distillation_target([a, b], inputs, mask, target[:, 0], None), (qa + qb) / 2)
+
+
+def test_distillation_settings_are_checked(tmp_path, tiny_data):
+    cfg = ModelConfig(preset="traj", t_obs=8, t_pred=12, d_model=16, num_heads=2, dim_feedforward=32,
+                      num_layers_local=1, num_layers_global=1, person_rows=32)
+    assert T.load_teachers([], 0.0, cfg, "cpu") == []
+    with pytest.raises(SystemExit, match="go together"):
+        T.load_teachers([], 0.5, cfg, "cpu")
+    with pytest.raises(SystemExit, match="go together"):
+        T.load_teachers(["x.pt"], 0.0, cfg, "cpu")
+    with pytest.raises(SystemExit, match="must be a number in"):
+        T.load_teachers(["x.pt"], 1.5, cfg, "cpu")
+    with pytest.raises(SystemExit, match="must be a list"):
+        T.load_teachers("x.pt", 0.5, cfg, "cpu")
+    with pytest.raises(SystemExit, match="no such file"):
+        T.load_teachers([str(tmp_path / "nope.pt")], 0.5, cfg, "cpu")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(SystemExit, match="junk.pt"):
+        T.load_teachers([str(tmp_path / "junk.pt")], 0.5, cfg, "cpu")
+    run = run_train(tmp_path / "t", tiny_data, "--epochs", "1")
+    other = ModelConfig(**{**cfg.to_dict(), "t_pred": 10})
+    with pytest.raises(SystemExit, match="t_pred 12, the student 10"):
+        T.load_teachers([str(run / "best.pt")], 0.5, other, "cpu")
+    (teacher,) = T.load_teachers([str(run / "best.pt")], 0.5, cfg, "cpu")
+    assert not teacher.training and not any(p.requires_grad for p in teacher.parameters())
