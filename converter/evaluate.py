@@ -1,6 +1,6 @@
 """ADE / FDE of a Social-Transmotion model (or of constant velocity) on ETH-UCY / TrajNet++ data.
 
-    python converter/evaluate.py --weights W.safetensors|CKPT.pt --data DIR [--baseline cv]
+    python converter/evaluate.py --weights W.safetensors|CKPT.pt [W2 ...] --data DIR [--baseline cv]
                                  [--neighbours K] [--radius M]
 
 DIR is a folder of ETH-UCY ``*.txt`` files (e.g. ``eth-ucy/eth/test``), one such
@@ -11,6 +11,8 @@ position, ties by id), ``--radius M`` those within M metres, both apply both
 (``data.select_neighbours``).
 The model runs in eval mode (no masking, no dropout), scenes batched with
 boolean agent masks (a scene's prediction does not depend on its batch).
+Several ``--weights`` files score the mean of their predictions (an ensemble, for
+comparison only: it is not one model, and neither the engine nor ``export.py`` makes one).
 The last line printed is exactly ``ade=<f> fde=<f> samples=<n>``.
 """
 
@@ -163,7 +165,8 @@ def _radius(s: str) -> float:
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--weights", help="exported .safetensors or trainer checkpoint (.pt)")
+    ap.add_argument("--weights", nargs="+", help="exported .safetensors or trainer checkpoint (.pt); "
+                    "several: the mean of their predictions")
     ap.add_argument("--data", required=True, help="folder (or file) of ETH-UCY txt / TrajNet++ ndjson")
     ap.add_argument("--baseline", choices=["cv"], help="evaluate constant velocity instead of a model")
     ap.add_argument("--neighbours", type=_neighbours, metavar="K",
@@ -189,12 +192,19 @@ def main(argv=None):
             import torch
             if args.threads:
                 torch.set_num_threads(args.threads)
-            model, cfg = load_model(args.weights, args.device)
-            samples = D.load_samples(args.data, cfg.t_obs, cfg.t_pred, cfg.person_rows,
+            models = [load_model(w, args.device) for w in args.weights]
+            cfg = models[0][1]
+            for w, (_, c) in zip(args.weights[1:], models[1:]):
+                for key in ("preset", "t_obs", "t_pred"):
+                    if getattr(c, key) != getattr(cfg, key):
+                        raise ValueError(f"{w} has {key} {getattr(c, key)!r}, {args.weights[0]} "
+                                         f"{getattr(cfg, key)!r}: no mean of their predictions")
+            samples = D.load_samples(args.data, cfg.t_obs, cfg.t_pred, min(c.person_rows for _, c in models),
                                      neighbours=args.neighbours, radius=args.radius)
             if args.max_samples:
                 samples = samples[:args.max_samples]
-            preds = predict_model(model, cfg, samples, args.batch_size, args.device, progress=sys.stderr.isatty())
+            preds = np.mean([predict_model(m, c, samples, args.batch_size, args.device,
+                                           progress=sys.stderr.isatty()) for m, c in models], axis=0)
     except (OSError, ValueError, KeyError) as e:
         print(f"evaluate: {e}", file=sys.stderr)
         return 1
@@ -202,7 +212,8 @@ def main(argv=None):
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"ade": ade, "fde": fde, "samples": len(samples), "data": args.data,
-                       "weights": args.weights, "baseline": args.baseline,
+                       "weights": (args.weights[0] if args.weights and len(args.weights) == 1
+                                   else args.weights), "baseline": args.baseline,
                        "neighbours": args.neighbours, "radius": args.radius,
                        "seconds": time.time() - t0}, f, indent=1)
     print(f"ade={ade:.4f} fde={fde:.4f} samples={len(samples)}")

@@ -127,3 +127,32 @@ def test_bad_caps_on_the_command_line(tmp_path, capsys, flag, value):
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert flag in err and value in err
+
+
+def test_several_weights_score_the_mean_of_their_predictions(tmp_path, capsys):
+    """--weights A B: the metrics of the mean of A's and B's predictions, which differ from
+    either's own; files that disagree on the horizon are refused."""
+    rows = []
+    for k in range(22):
+        rows += [(10 * k, 1, 0.3 * k, 0.01 * k * k), (10 * k, 2, 1.0 - 0.2 * k, 1.0), (10 * k, 3, 0.25 * k, -2.0)]
+    write(tmp_path / "s.txt", rows)
+    a = str(Path(E.__file__).resolve().parent.parent / "tests/fixtures/traj-tiny.weights.safetensors")
+    model_a, cfg = E.load_model(a)
+    torch.manual_seed(5)
+    b = str(tmp_path / "b.pt")
+    torch.save({"model": SocialTransmotion(cfg).state_dict(), "model_config": cfg.to_dict()}, b)
+    model_b, _ = E.load_model(b)
+    samples = D.load_samples(str(tmp_path), cfg.t_obs, cfg.t_pred, cfg.person_rows)
+    pa, pb = E.predict_model(model_a, cfg, samples), E.predict_model(model_b, cfg, samples)
+    want = E.metrics((pa + pb) / 2, samples)
+    assert want != E.metrics(pa, samples) and want != E.metrics(pb, samples)
+    out = tmp_path / "out.json"
+    assert E.main(["--weights", a, b, "--data", str(tmp_path), "--json", str(out)]) == 0
+    got = json.loads(out.read_text())
+    assert (got["ade"], got["fde"], got["samples"]) == (*want, len(samples)) and got["weights"] == [a, b]
+    assert LINE.match(capsys.readouterr().out.strip().splitlines()[-1])
+    c = str(tmp_path / "c.pt")
+    other = ModelConfig(**{**cfg.to_dict(), "t_pred": cfg.t_pred - 2})
+    torch.save({"model": SocialTransmotion(other).state_dict(), "model_config": other.to_dict()}, c)
+    assert E.main(["--weights", a, c, "--data", str(tmp_path)]) == 1
+    assert "no mean of their predictions" in capsys.readouterr().err
