@@ -347,6 +347,19 @@ def test_the_one_line_configs_are_their_base_recipe_with_that_setting(config, ba
     assert cfg["train"][key] == value != plain["train"][key]
 
 
+def test_the_distillation_config_is_its_base_recipe_with_four_teachers():
+    """eth-ucy-canonical-steps-distill.yaml (R30, eth's file) is eth-ucy-canonical-steps.yaml with
+    the four teacher runs and weight 0.5, as its run was given them with --set."""
+    configs = CONVERTER / "configs"
+    teachers = [f"runs/eth-seed{k}/best.pt" for k in range(4)]
+    _, cfg = T.build_config(["--config", str(configs / "eth-ucy-canonical-steps-distill.yaml"), "--out", "x",
+                             "--fold", "eth"])
+    _, run = T.build_config(["--config", str(configs / "eth-ucy-canonical-steps.yaml"), "--out", "x",
+                             "--fold", "eth", "--set", f"train.teachers=[{','.join(teachers)}]",
+                             "--set", "train.distill_weight=0.5"])
+    assert cfg == run and cfg["train"]["teachers"] == teachers
+
+
 def test_a_config_base_is_read_first_and_a_cycle_is_an_error(tmp_path):
     """`base: OTHER.yaml` (relative to the file) is merged under the file's own keys, section by
     section; a chain of bases that comes back to a file stops with an error."""
