@@ -429,7 +429,8 @@ def load_teachers(paths, weight, mcfg, device):
     teachers = []
     for p in paths:
         if not os.path.isfile(p):
-            raise SystemExit(f"train.teachers: {p}: no such file")
+            raise SystemExit(f"train.teachers: {p}: no such file (train the teacher runs first; "
+                             "a config that names teachers says how in its comment)")
         try:
             t, tcfg = E.load_model(p, str(device))
         except Exception as e:  # a bad file is the user's error, not a traceback
