@@ -68,6 +68,16 @@ def model_keys(cfg):
     return [CUE_KEYS[c] for c in cfg.cues]
 
 
+def first_mismatch(cfg, other):
+    """(key, cfg's value, other's value) for the first of preset, t_obs and t_pred on which two
+    model configs differ, or None: models that agree on them read the same scenes and predict the
+    same horizon, so their predictions can be compared or averaged."""
+    for key in ("preset", "t_obs", "t_pred"):
+        if getattr(cfg, key) != getattr(other, key):
+            return key, getattr(cfg, key), getattr(other, key)
+    return None
+
+
 def collate(items):
     """Pad a list of (inputs dict of [N, ...] arrays) to the batch's max N; returns (inputs, agent_mask)."""
     import torch
@@ -195,10 +205,10 @@ def main(argv=None):
             models = [load_model(w, args.device) for w in args.weights]
             cfg = models[0][1]
             for w, (_, c) in zip(args.weights[1:], models[1:]):
-                for key in ("preset", "t_obs", "t_pred"):
-                    if getattr(c, key) != getattr(cfg, key):
-                        raise ValueError(f"{w} has {key} {getattr(c, key)!r}, {args.weights[0]} "
-                                         f"{getattr(cfg, key)!r}: no mean of their predictions")
+                bad = first_mismatch(c, cfg)
+                if bad:
+                    raise ValueError(f"{w} has {bad[0]} {bad[1]!r}, {args.weights[0]} {bad[2]!r}: "
+                                     "no mean of their predictions")
             samples = D.load_samples(args.data, cfg.t_obs, cfg.t_pred, min(c.person_rows for _, c in models),
                                      neighbours=args.neighbours, radius=args.radius)
             if args.max_samples:

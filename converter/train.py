@@ -435,10 +435,9 @@ def load_teachers(paths, weight, mcfg, device):
             t, tcfg = E.load_model(p, str(device))
         except Exception as e:  # a bad file is the user's error, not a traceback
             raise SystemExit(f"train.teachers: {p}: {e}")
-        for key in ("preset", "t_obs", "t_pred"):
-            if getattr(tcfg, key) != getattr(mcfg, key):
-                raise SystemExit(f"train.teachers: {p} has {key} {getattr(tcfg, key)!r}, "
-                                 f"the student {getattr(mcfg, key)!r}")
+        bad = E.first_mismatch(tcfg, mcfg)
+        if bad:
+            raise SystemExit(f"train.teachers: {p} has {bad[0]} {bad[1]!r}, the student {bad[2]!r}")
         for q in t.parameters():
             q.requires_grad_(False)
         teachers.append(t)
