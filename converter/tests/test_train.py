@@ -347,15 +347,20 @@ def test_the_one_line_configs_are_their_base_recipe_with_that_setting(config, ba
     assert cfg["train"][key] == value != plain["train"][key]
 
 
-def test_the_distillation_config_is_its_base_recipe_with_four_teachers():
-    """eth-ucy-canonical-steps-distill.yaml (R30, eth's file) is eth-ucy-canonical-steps.yaml with
-    the four teacher runs and weight 0.5, as its run was given them with --set."""
+@pytest.mark.parametrize("name, base, fold, teachers", [
+    ("eth-ucy-canonical-steps-distill.yaml", "eth-ucy-canonical-steps.yaml", "eth",
+     [f"runs/eth-seed{k}/best.pt" for k in range(4)]),
+    ("eth-ucy-neighbours-steps-distill.yaml", "eth-ucy-neighbours-steps.yaml", "zara1",
+     ["runs/zara1-seed0/best.pt", "runs/zara1-seed1/best.pt", "runs/zara1-reverse/best.pt"]),
+])
+def test_the_distillation_configs_are_their_base_recipe_with_the_teachers(name, base, fold, teachers):
+    """eth-ucy-canonical-steps-distill.yaml (R30, eth's file) and eth-ucy-neighbours-steps-distill.yaml
+    (R31, zara1's) are their base recipes with the teacher runs and weight 0.5, as their runs were
+    given them with --set."""
     configs = CONVERTER / "configs"
-    teachers = [f"runs/eth-seed{k}/best.pt" for k in range(4)]
-    _, cfg = T.build_config(["--config", str(configs / "eth-ucy-canonical-steps-distill.yaml"), "--out", "x",
-                             "--fold", "eth"])
-    _, run = T.build_config(["--config", str(configs / "eth-ucy-canonical-steps.yaml"), "--out", "x",
-                             "--fold", "eth", "--set", f"train.teachers=[{','.join(teachers)}]",
+    _, cfg = T.build_config(["--config", str(configs / name), "--out", "x", "--fold", fold])
+    _, run = T.build_config(["--config", str(configs / base), "--out", "x",
+                             "--fold", fold, "--set", f"train.teachers=[{','.join(teachers)}]",
                              "--set", "train.distill_weight=0.5"])
     assert cfg == run and cfg["train"]["teachers"] == teachers
 
