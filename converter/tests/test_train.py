@@ -352,11 +352,13 @@ def test_the_one_line_configs_are_their_base_recipe_with_that_setting(config, ba
      [f"runs/eth-seed{k}/best.pt" for k in range(4)]),
     ("eth-ucy-neighbours-steps-distill.yaml", "eth-ucy-neighbours-steps.yaml", "zara1",
      ["runs/zara1-seed0/best.pt", "runs/zara1-seed1/best.pt", "runs/zara1-reverse/best.pt"]),
+    ("eth-ucy-long-steps-distill.yaml", "eth-ucy-long-steps.yaml", "hotel",
+     ["runs/hotel-seed0/best.pt", "runs/hotel-aug-seed0/best.pt", "runs/hotel-aug-seed1/best.pt"]),
 ])
 def test_the_distillation_configs_are_their_base_recipe_with_the_teachers(name, base, fold, teachers):
-    """eth-ucy-canonical-steps-distill.yaml (R30, eth's file) and eth-ucy-neighbours-steps-distill.yaml
-    (R31, zara1's) are their base recipes with the teacher runs and weight 0.5, as their runs were
-    given them with --set."""
+    """eth-ucy-canonical-steps-distill.yaml (R30, eth's file), eth-ucy-neighbours-steps-distill.yaml
+    (R31, zara1's) and eth-ucy-long-steps-distill.yaml (R33, hotel's student) are their base recipes
+    with the teacher runs and weight 0.5, as their runs were given them with --set."""
     configs = CONVERTER / "configs"
     _, cfg = T.build_config(["--config", str(configs / name), "--out", "x", "--fold", fold])
     _, run = T.build_config(["--config", str(configs / base), "--out", "x",
