@@ -6,7 +6,7 @@
 #   train.py --config converter/configs/eth-ucy-long-steps.yaml --fold hotel --seed 0 --out runs/hotel-seed0
 #   train.py --config converter/configs/eth-ucy-aug-steps.yaml --fold hotel --seed 0 --out runs/hotel-aug-seed0
 #   train.py --config converter/configs/eth-ucy-aug-steps.yaml --fold hotel --seed 1 --out runs/hotel-aug-seed1
-# weights/README.md (R33) says which run of this recipe, if any, became hotel's file.
+# hotel's file is this recipe's run with --seed 0; weights/README.md (R33) says how it was chosen.
 base: eth-ucy-long-steps.yaml
 train:
   teachers: [runs/hotel-seed0/best.pt, runs/hotel-aug-seed0/best.pt, runs/hotel-aug-seed1/best.pt]

@@ -357,7 +357,7 @@ def test_the_one_line_configs_are_their_base_recipe_with_that_setting(config, ba
 ])
 def test_the_distillation_configs_are_their_base_recipe_with_the_teachers(name, base, fold, teachers):
     """eth-ucy-canonical-steps-distill.yaml (R30, eth's file), eth-ucy-neighbours-steps-distill.yaml
-    (R31, zara1's) and eth-ucy-long-steps-distill.yaml (R33, hotel's student) are their base recipes
+    (R31, zara1's) and eth-ucy-long-steps-distill.yaml (R33, hotel's) are their base recipes
     with the teacher runs and weight 0.5, as their runs were given them with --set."""
     configs = CONVERTER / "configs"
     _, cfg = T.build_config(["--config", str(configs / name), "--out", "x", "--fold", fold])
