@@ -19,8 +19,15 @@ fn fixture(name: &str) -> PathBuf {
         .join(format!("{name}.weights.safetensors"))
 }
 
+/// A fresh path for `name`: a folder of its own for every call, because the
+/// tests of this file run in parallel threads of one process (`cargo test`),
+/// and several write files of the same name (`write_inputs`'s `scene.json`);
+/// one folder per process let one test truncate a file another test's
+/// `transmotion` was reading.
 fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("transmotion-plot-{}", std::process::id()));
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("transmotion-plot-{}-{call}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     dir.join(name)
 }
