@@ -49,6 +49,8 @@ Options measured for issue 16 (weights/README.md has what each did):
 * ``train.time_reverse: true``: every ETH-UCY training recording (at each of the frame steps) is
   also read played backwards, its frame numbers negated, so each window's future is the past of
   the same walkers (twice the windows; ``train.max_samples_per_epoch`` keeps an epoch's length);
+* ``train.weight_decay`` w (0: off, plain Adam): AdamW's decoupled weight decay, w x the
+  learning rate each step, on the linear layers' weight matrices only (``decayed_parameters``);
 * ``train.teachers: [W, ...]`` and ``train.distill_weight`` a (0 < a <= 1): distillation. The
   teachers (weights files or trainer checkpoints of earlier runs, run in eval mode without
   gradients) see each training batch exactly as the student does, after every augmentation,
@@ -108,7 +110,7 @@ DEFAULTS = {
               "neighbour_loss_weight": 0.0, "one_primary_per_window": False, "flip": False,
               "scale_range": None, "final_loss_weight": 0.0, "lr_schedule": "step", "lr_min_factor": 0.0,
               "ema_decay": 0.0, "frame_steps": [1], "time_reverse": False, "teachers": [],
-              "distill_weight": 0.0},
+              "distill_weight": 0.0, "weight_decay": 0.0},
     "data": {"root": "/work/shared/data/eth-ucy", "fold": None, "train": None, "val": None, "test": None},
 }
 
@@ -510,6 +512,40 @@ def torch_ones_like_rows(w):
     return keep
 
 
+def decayed_parameters(model):
+    """The parameters ``train.weight_decay`` pulls towards zero: the weight matrices of the linear
+    layers (attention projections, feed-forward layers, the input and output heads). Biases, layer
+    norms and the embedding tables (max-norm renormalised, and the person table's rows 1.. frozen)
+    are left alone, as is usual for transformers."""
+    import torch
+    keep = set()
+    for module in model.modules():
+        if isinstance(module, torch.nn.Linear):
+            keep.add(id(module.weight))
+        elif isinstance(module, torch.nn.MultiheadAttention):
+            if module.in_proj_weight is not None:
+                keep.add(id(module.in_proj_weight))
+            for name in ("q_proj_weight", "k_proj_weight", "v_proj_weight"):
+                w = getattr(module, name, None)
+                if w is not None:
+                    keep.add(id(w))
+    return [p for p in model.parameters() if id(p) in keep]
+
+
+def make_optimizer(model, lr, weight_decay):
+    """Adam, as every shipped run used; with ``weight_decay`` > 0, AdamW (decoupled decay, the
+    decay applied as ``w -= lr_t * weight_decay * w`` each step) on ``decayed_parameters`` only."""
+    import torch
+    if weight_decay < 0 or not math.isfinite(weight_decay):
+        raise SystemExit(f"train.weight_decay must be >= 0, not {weight_decay}")
+    if weight_decay == 0:
+        return torch.optim.Adam(model.parameters(), lr=lr)
+    decayed = {id(p) for p in decayed_parameters(model)}
+    groups = [{"params": [p for p in model.parameters() if id(p) in decayed], "weight_decay": weight_decay},
+              {"params": [p for p in model.parameters() if id(p) not in decayed], "weight_decay": 0.0}]
+    return torch.optim.AdamW(groups, lr=lr)
+
+
 def ema_update(ema, model, d):
     """``ema = d ema + (1 - d) model`` for every parameter; buffers are copied."""
     import torch
@@ -556,7 +592,7 @@ def main(argv=None):
     n_params = sum(p.numel() for p in model.parameters())
     if tc["freeze_person_rows"]:
         freeze_person_rows(model)
-    opt = torch.optim.Adam(model.parameters(), lr=float(tc["lr"]))
+    opt = make_optimizer(model, float(tc["lr"]), float(tc.get("weight_decay") or 0.0))
     ema_decay = float(tc.get("ema_decay") or 0.0)
     if not 0.0 <= ema_decay < 1.0:
         raise SystemExit(f"train.ema_decay must be in [0, 1), not {ema_decay}")

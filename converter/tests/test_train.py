@@ -314,6 +314,51 @@ def test_weight_average(tmp_path, tiny_data):
         run_train(tmp_path / "bad", tiny_data, "--epochs", "1", "--set", "train.ema_decay=1.0")
 
 
+def test_weight_decay_reaches_only_the_weight_matrices(tmp_path, tiny_data):
+    """train.weight_decay: 0 keeps plain Adam (every shipped run); > 0 is AdamW whose decay covers
+    the linear layers' weight matrices (attention projections included) and nothing else; a
+    negative value is refused; a run with it trains, and resumes to the same weights."""
+    cfg = ModelConfig(preset="traj", t_obs=8, t_pred=12, d_model=16, num_heads=2, dim_feedforward=32,
+                      num_layers_local=1, num_layers_global=1, person_rows=32)
+    model = SocialTransmotion(cfg)
+    assert type(T.make_optimizer(model, 1e-3, 0.0)) is torch.optim.Adam
+    opt = T.make_optimizer(model, 1e-3, 0.05)
+    assert type(opt) is torch.optim.AdamW
+    names = {id(p): n for n, p in model.named_parameters()}
+    decayed = {names[id(p)] for p in opt.param_groups[0]["params"]}
+    assert opt.param_groups[0]["weight_decay"] == 0.05 and opt.param_groups[1]["weight_decay"] == 0.0
+    assert len(opt.param_groups[0]["params"]) + len(opt.param_groups[1]["params"]) == len(names)
+    for n in names.values():
+        matrix = n.endswith("weight") and ("linear" in n or "proj" in n or n.startswith("fc_"))
+        assert (n in decayed) == matrix, n
+    assert any("in_proj_weight" in n for n in decayed) and any("out_proj.weight" in n for n in decayed)
+    assert not any("encoding" in n or "norm" in n or n.endswith("bias") for n in decayed)
+    # one step with zero gradients: decayed weights shrink by lr * wd, the rest do not move
+    before = {n: p.detach().clone() for n, p in model.named_parameters()}
+    for p in model.parameters():
+        p.grad = torch.zeros_like(p)
+    opt.step()
+    for n, p in model.named_parameters():
+        want = before[n] * (1 - 1e-3 * 0.05) if n in decayed else before[n]
+        torch.testing.assert_close(p.detach(), want, rtol=1e-6, atol=1e-9, msg=n)
+    with pytest.raises(SystemExit):
+        T.make_optimizer(model, 1e-3, -0.1)
+
+    wd = ["--epochs", "2", "--set", "train.weight_decay=0.1", "--set", "train.max_val_samples=0"]
+    run = run_train(tmp_path, tiny_data, *wd)
+    full = torch.load(run / "last.pt", weights_only=True)
+    assert full["optimizer"]["param_groups"][0]["weight_decay"] == 0.1
+    run2 = tmp_path / "run2"
+    tr, va = tiny_data
+    base = ["--out", str(run2), "--train-data", tr, "--val-data", va, "--batch-size", "4",
+            "--max-samples-per-epoch", "12", "--threads", "1", *TINY_SET, *wd]
+    assert T.main(base + ["--set", "train.time_budget_minutes=1e-9"]) == 0
+    assert T.main(base + ["--resume"]) == 0
+    resumed = torch.load(run2 / "last.pt", weights_only=True)
+    for k, v in full["model"].items():
+        torch.testing.assert_close(resumed["model"][k], v, rtol=0, atol=0, msg=k)
+
+
 def test_the_long_config_is_the_aug_recipe_over_120_epochs():
     """converter/configs/eth-ucy-long.yaml is exactly what the 120-epoch runs used:
     eth-ucy-aug.yaml with --epochs 120."""
