@@ -6,9 +6,11 @@
 //! beyond its range, more than 1024 live tracks) and bad `.txt` rows too.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use transmotion::{Config, Model};
 use transmotion_cli::frames::read_jsonl;
+
+mod common;
+use common::{run, tmp};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -20,19 +22,6 @@ fn tiny(name: &str) -> PathBuf {
 
 fn config(name: &str) -> Config {
     Model::load(tiny(name)).unwrap().config().clone()
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("transmotion-frames-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_transmotion"))
-        .args(args)
-        .output()
-        .expect("run transmotion")
 }
 
 /// `stream` on `text` (written to `name`) with the `model` fixture must fail

@@ -5,9 +5,12 @@
 //! `predict --attention FILE` writes the attention JSON.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 use transmotion::{Model, Scene};
 use transmotion_cli::plot::Plot;
+
+mod common;
+use common::{run as transmotion, tmp};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -17,26 +20,6 @@ fn fixture(name: &str) -> PathBuf {
     root()
         .join("tests/fixtures")
         .join(format!("{name}.weights.safetensors"))
-}
-
-/// A fresh path for `name`: a folder of its own for every call, because the
-/// tests of this file run in parallel threads of one process (`cargo test`),
-/// and several write files of the same name (`write_inputs`'s `scene.json`);
-/// one folder per process let one test truncate a file another test's
-/// `transmotion` was reading.
-fn tmp(name: &str) -> PathBuf {
-    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let dir = std::env::temp_dir().join(format!("transmotion-plot-{}-{call}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
-}
-
-fn transmotion(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_transmotion"))
-        .args(args)
-        .output()
-        .expect("run transmotion")
 }
 
 fn ok(out: &Output) {

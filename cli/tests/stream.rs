@@ -8,18 +8,13 @@
 
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 use transmotion_cli::eth_ucy::{self, NeighbourCaps};
+
+mod common;
+use common::{run, tmp};
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn run(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_transmotion"))
-        .args(args)
-        .output()
-        .expect("run transmotion")
 }
 
 fn ok(args: &[&str]) -> String {
@@ -30,12 +25,6 @@ fn ok(args: &[&str]) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8(out.stdout).unwrap()
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("transmotion-stream-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir.join(name)
 }
 
 fn last_line(text: &str) -> &str {
