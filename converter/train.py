@@ -516,20 +516,16 @@ def decayed_parameters(model):
     """The parameters ``train.weight_decay`` pulls towards zero: the weight matrices of the linear
     layers (attention projections, feed-forward layers, the input and output heads). Biases, layer
     norms and the embedding tables (max-norm renormalised, and the person table's rows 1.. frozen)
-    are left alone, as is usual for transformers."""
+    are left alone, as is usual for transformers. The attention's q, k and v share one
+    ``in_proj_weight`` here (they all have width d_model)."""
     import torch
-    keep = set()
+    keep = []
     for module in model.modules():
         if isinstance(module, torch.nn.Linear):
-            keep.add(id(module.weight))
+            keep.append(module.weight)
         elif isinstance(module, torch.nn.MultiheadAttention):
-            if module.in_proj_weight is not None:
-                keep.add(id(module.in_proj_weight))
-            for name in ("q_proj_weight", "k_proj_weight", "v_proj_weight"):
-                w = getattr(module, name, None)
-                if w is not None:
-                    keep.add(id(w))
-    return [p for p in model.parameters() if id(p) in keep]
+            keep.append(module.in_proj_weight)
+    return keep
 
 
 def make_optimizer(model, lr, weight_decay):
