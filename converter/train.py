@@ -61,7 +61,8 @@ Options measured for issue 16 (weights/README.md has what each did):
 * ``model.prediction: offsets`` and ``model.canonical_heading: true`` (options of the
   reference model, ``model.ModelConfig``): the head's outputs as steps whose running sum is
   the path, and each scene rotated so that the primary's last observed step points along +x.
-  The engine does not run such models yet, so ``export.py`` refuses them.
+  The engine runs canonical-heading models (metadata ``canonical_heading = true``; the shipped
+  eth file is one); it does not run offsets models yet, so ``export.py`` refuses those.
 
 Each epoch logs its training seconds (``train_s``), its seconds with validation
 (``epoch_s``) and the run's total (``elapsed``, summed over resumes). Each epoch: validation ADE/FDE on ``data.val`` (a fixed, evenly spaced subset
